@@ -1,0 +1,69 @@
+"""Image lines: paper form, homogeneous form, fit covariance against Monte Carlo."""
+
+import numpy as np
+import pytest
+
+from vision.errors import InvalidInputError, VerticalLineError
+from vision.lines import ImageLine, fit_line
+
+
+def test_paper_form_roundtrip():
+    line = ImageLine.from_paper(0.3, -120.0)
+    k, q = line.paper_form()
+    assert (k, q) == pytest.approx((0.3, -120.0))
+    r, c = 40.0, 200.0  # r + k c + q = 0 with r = 120 - 0.3 * 200 = 60 would lie on it
+    assert line.distance([[c, 120.0 - 0.3 * c]])[0] == pytest.approx(0.0, abs=1e-12)
+    assert line.distance([[c, r]])[0] != pytest.approx(0.0)
+
+
+def test_vertical_line_has_no_paper_form():
+    line = ImageLine.through((100.0, 0.0), (100.0, 500.0))
+    with pytest.raises(VerticalLineError, match="vertical"):
+        line.paper_form()
+
+
+def test_paper_covariance_transform_matches_sampling(rng):
+    k, q = 0.4, -80.0
+    cov_kq = np.array([[1e-4, 2e-3], [2e-3, 0.25]])
+    line = ImageLine.from_paper(k, q, cov_kq)
+    draws = rng.multivariate_normal([k, q], cov_kq, 20000)
+    tr = np.array([[ImageLine.from_paper(*d).theta, ImageLine.from_paper(*d).rho] for d in draws])
+    np.testing.assert_allclose(np.cov(tr.T), line.cov, rtol=0.05, atol=1e-9)
+
+
+def test_fit_line_covariance_matches_monte_carlo(rng):
+    # a 60 px segment far from the image origin: strong theta-rho correlation
+    s = np.linspace(0, 60, 61)
+    truth = np.column_stack([700 + 0.8 * s, 400 - 0.6 * s])
+    sigma = 0.7
+    fits = [fit_line(truth + rng.normal(0, sigma, truth.shape), sigma) for _ in range(3000)]
+    tr = np.array([[f.theta, f.rho] for f in fits])
+    tr[:, 0] = np.unwrap(tr[:, 0])
+    predicted = fits[0].cov
+    np.testing.assert_allclose(np.diag(np.cov(tr.T)), np.diag(predicted), rtol=0.1)
+
+
+def test_fit_line_estimates_noise(rng):
+    pts = np.column_stack([np.arange(100.0), 2 * np.arange(100.0)]) + rng.normal(0, 0.5, (100, 2))
+    assert fit_line(pts).cov is not None
+
+
+@pytest.mark.parametrize("pts", [np.zeros((1, 2)), np.full((5, 2), np.nan), np.ones((4, 2))])
+def test_fit_line_bad_input(pts):
+    with pytest.raises(InvalidInputError):
+        fit_line(pts, 1.0)
+
+
+def test_orientation_is_canonical_and_keeps_covariance(rng):
+    """One line written with opposite normals must give one (theta, rho) and one covariance."""
+    s = np.linspace(0, 40, 41)
+    pts = np.column_stack([551 + 0.1 * s, 330 + 1.0 * s]) + rng.normal(0, 0.2, (41, 2))
+    fit = fit_line(pts, 0.2)
+    flipped = ImageLine(-fit.coeffs, fit.cov * np.array([[1, -1], [-1, 1]]))
+    np.testing.assert_allclose(flipped.coeffs, fit.coeffs)
+    np.testing.assert_allclose(flipped.cov, fit.cov)
+    assert fit.rho >= 0
+    # the perpendicular uncertainty at the segment's end is that of a 41-point fit, not pixels
+    end = pts[0]
+    g = np.array([np.array([-np.sin(fit.theta), np.cos(fit.theta)]) @ end, -1.0])
+    assert np.sqrt(g @ fit.cov @ g) < 0.1

@@ -1,0 +1,178 @@
+"""Image lines: the paper's slope form, a homogeneous form, and fitting with uncertainty.
+
+The paper writes an image line as ``r + k c + q = 0`` (eq. 4), row ``r`` and column ``c``. That form
+cannot hold a vertical image line (``dc = 0``: ``k`` is infinite), which is what a runway edge looks
+like from the centreline at zero roll. :class:`ImageLine` therefore stores the homogeneous form
+
+    a u + b v + c = 0,   a = cos(theta), b = sin(theta), c = -rho,   rho >= 0,
+
+with ``u`` the column and ``v`` the row (OpenCV order) and the normal pointing from the image
+origin toward the line (Hough's convention), and converts to and from the paper's form,
+``k = a / b`` and ``q = c / b``, where that exists. The 2x2 covariance is that of ``(theta, rho)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vision.errors import InvalidInputError, VerticalLineError
+
+
+@dataclass(frozen=True)
+class ImageLine:
+    """An image line ``a u + b v + c = 0`` with ``a^2 + b^2 = 1`` and optional (theta, rho) covariance."""
+
+    coeffs: NDArray[np.float64]
+    cov: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        l = np.asarray(self.coeffs, float).reshape(-1)
+        if l.size != 3 or not np.all(np.isfinite(l)):
+            raise InvalidInputError(f"an image line needs three finite coefficients, got {l}")
+        n = math.hypot(l[0], l[1])
+        if n == 0.0:
+            raise InvalidInputError(f"line coefficients {l} have a = b = 0 (the line at infinity)")
+        # canonical orientation rho >= 0 (the normal points from the image origin to the line), so
+        # that two descriptions of one line share (theta, rho) and their covariance
+        flip = l[2] > 0
+        object.__setattr__(self, "coeffs", -l / n if flip else l / n)
+        if self.cov is not None:
+            cov = np.array(self.cov, float)
+            if cov.shape != (2, 2) or not np.all(np.isfinite(cov)):
+                raise InvalidInputError("a line covariance must be a finite 2x2 matrix of (theta, rho)")
+            if flip:  # (theta, rho) -> (theta + pi, -rho)
+                cov[0, 1] = cov[1, 0] = -cov[0, 1]
+            object.__setattr__(self, "cov", cov)
+
+    @classmethod
+    def from_paper(cls, k: float, q: float, cov_kq: ArrayLike | None = None) -> ImageLine:
+        """Line ``r + k c + q = 0`` (paper eq. 4); ``cov_kq`` is the 2x2 covariance of ``(k, q)``."""
+        if cov_kq is None:
+            return cls(np.array([k, 1.0, q]))
+        # (theta, rho) of (k, 1, q)/hypot(k, 1) are (atan2(1, k), -q / hypot(k, 1)); first-order
+        # transform of the covariance (the constructor then fixes the orientation)
+        s = 1.0 + k * k
+        J = np.array([[-1.0 / s, 0.0], [q * k / s**1.5, -1.0 / math.sqrt(s)]])
+        return cls(np.array([k, 1.0, q]), J @ np.asarray(cov_kq, float) @ J.T)
+
+    @classmethod
+    def from_polar(cls, theta: float, rho: float, cov: ArrayLike | None = None) -> ImageLine:
+        return cls(np.array([math.cos(theta), math.sin(theta), -rho]), cov)
+
+    @classmethod
+    def through(cls, p1: ArrayLike, p2: ArrayLike) -> ImageLine:
+        """The line through two pixels ``(u, v)``."""
+        l = np.cross([*p1, 1.0], [*p2, 1.0])
+        if math.hypot(l[0], l[1]) < 1e-12:
+            raise InvalidInputError(f"points {p1} and {p2} coincide: they do not define a line")
+        return cls(l)
+
+    @property
+    def theta(self) -> float:
+        return math.atan2(self.coeffs[1], self.coeffs[0])
+
+    @property
+    def rho(self) -> float:
+        return -float(self.coeffs[2])
+
+    def paper_form(self) -> tuple[float, float]:
+        """``(k, q)`` of eq. (4); raises :class:`VerticalLineError` for a (near) vertical line."""
+        a, b, c = self.coeffs
+        if abs(b) < 1e-12:
+            raise VerticalLineError(
+                "a vertical image line has no form r + k c + q = 0 (k would be infinite); "
+                "use the homogeneous coefficients instead"
+            )
+        return float(a / b), float(c / b)
+
+    def distance(self, pixels: ArrayLike) -> NDArray[np.float64]:
+        """Signed distance in pixels of points ``(u, v)`` from the line."""
+        px = np.asarray(pixels, float).reshape(-1, 2)
+        return px @ self.coeffs[:2] + self.coeffs[2]
+
+    def intersect(self, other: ImageLine) -> NDArray[np.float64]:
+        """Homogeneous intersection point (third component 0 for parallel lines)."""
+        return np.cross(self.coeffs, other.coeffs)
+
+
+def fit_line(pixels: ArrayLike, sigma_px: float | None = None) -> ImageLine:
+    """Total-least-squares line through points ``(u, v)`` (OpenCV ``fitLine``, L2).
+
+    With ``sigma_px`` (isotropic point noise, 1σ) the result carries the first-order covariance of
+    ``(theta, rho)``: about the centroid the offset has variance ``σ²/n`` and the angle ``σ²/Σs_i²``
+    (``s_i`` the positions along the line), uncorrelated; ``rho`` is then moved to the image origin.
+    Without ``sigma_px`` the noise is estimated from the residuals (needs at least 3 points).
+    """
+    pts = np.asarray(pixels, float).reshape(-1, 2)
+    if len(pts) < 2:
+        raise InvalidInputError(f"a line fit needs at least 2 points, got {len(pts)}")
+    if not np.all(np.isfinite(pts)):
+        raise InvalidInputError("line fit points contain NaN or Inf")
+    vx, vy, x0, y0 = cv2.fitLine(pts.astype(np.float32), cv2.DIST_L2, 0, 1e-7, 1e-7).ravel()
+    # refine in double precision: fitLine works in float32
+    centroid = pts.mean(axis=0)
+    _, _, vt = np.linalg.svd(pts - centroid, full_matrices=False)
+    direction = vt[0]
+    if direction @ np.array([vx, vy]) < 0:
+        direction = -direction
+    normal = np.array([-direction[1], direction[0]])
+    s = (pts - centroid) @ direction
+    spread = float(s @ s)
+    if spread <= 0.0:
+        raise InvalidInputError("line fit points coincide: they do not define a line")
+    if sigma_px is None:
+        if len(pts) < 3:
+            raise InvalidInputError("estimating the line noise needs at least 3 points")
+        r = (pts - centroid) @ normal
+        sigma_px = math.sqrt(float(r @ r) / (len(pts) - 2))
+    theta = math.atan2(normal[1], normal[0])
+    rho = float(normal @ centroid)
+    var_theta = sigma_px**2 / spread
+    var_offset = sigma_px**2 / len(pts)
+    # rho = n(theta) . centroid: d rho / d theta = direction-component of the centroid
+    drho_dtheta = float(np.array([-math.sin(theta), math.cos(theta)]) @ centroid)
+    J = np.array([[1.0, 0.0], [drho_dtheta, 1.0]])
+    cov = J @ np.diag([var_theta, var_offset]) @ J.T
+    return ImageLine.from_polar(theta, rho, cov)
+
+
+@dataclass(frozen=True)
+class RunwayLines:
+    """The runway's lines in one image, in undistorted pixel coordinates.
+
+    ``left``, ``right`` and ``threshold`` form the paper's triangle (Fig. 2); ``far_end`` is the
+    optional fourth line, used by the refinement only.
+    """
+
+    left: ImageLine
+    right: ImageLine
+    threshold: ImageLine
+    far_end: ImageLine | None = None
+
+    def as_array(self) -> NDArray[np.float64]:
+        """(3, 3) homogeneous coefficients of left, right, threshold."""
+        return np.stack([self.left.coeffs, self.right.coeffs, self.threshold.coeffs])
+
+    def items(self) -> list[tuple[str, ImageLine]]:
+        named = [("left", self.left), ("right", self.right), ("threshold", self.threshold)]
+        if self.far_end is not None:
+            named.append(("far_end", self.far_end))
+        return named
+
+    @property
+    def has_covariance(self) -> bool:
+        return all(line.cov is not None for _, line in self.items())
+
+    def line_covariance(self) -> NDArray[np.float64]:
+        """6x6 block-diagonal covariance of (theta, rho) of left, right, threshold."""
+        cov = np.zeros((6, 6))
+        for i, line in enumerate((self.left, self.right, self.threshold)):
+            if line.cov is None:
+                raise InvalidInputError("the lines carry no covariance (fit them with sigma_px)")
+            cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = line.cov
+        return cov

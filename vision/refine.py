@@ -1,0 +1,99 @@
+"""Nonlinear least-squares polish of the runway pose over every visible line.
+
+The closed form (:mod:`vision.pose`) uses exactly three lines of the best-fit rectangle. The
+refinement minimises the whitened line residuals of all observed lines, the far end included when
+it is seen, against the *surveyed* corners (not the rectangle), with
+``scipy.optimize.least_squares``. It is the maximum-likelihood pose under the lines' Gaussian
+(theta, rho) errors, and its covariance is ``(J^T J)^-1`` of the whitened problem.
+
+Each observed line ``i`` is compared with the image of its world segment (two surveyed corners
+projected by the ideal camera): ``r_i = chol(Σ_i)^-1 [wrap(θ_pred - θ_obs), ρ_pred - ρ_obs]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from vision.camera import Camera
+from vision.errors import DegenerateGeometryError, InvalidInputError
+from vision.lines import RunwayLines
+from vision.pose import CameraPose, solve_pose
+from vision.runway import LINE_CORNERS, Runway
+
+
+@dataclass(frozen=True)
+class RefinedPose:
+    """Result of :func:`refine_pose`: pose, 6x6 covariance ``[δθ_w, δp_w]``, fit statistics."""
+
+    pose: CameraPose
+    covariance: NDArray[np.float64]
+    cost: float
+    n_residuals: int
+    n_evaluations: int
+    success: bool
+
+
+def refine_pose(lines: RunwayLines, camera: Camera, runway: Runway,
+                initial: CameraPose | None = None, max_evaluations: int = 50) -> RefinedPose:
+    """Maximum-likelihood pose from all observed lines with covariances.
+
+    ``initial`` defaults to the closed-form solution. Poses are ``R_cw = C_w^c`` with the camera
+    centre in ``w``.
+    """
+    observed = lines.items()
+    if not lines.has_covariance:
+        raise InvalidInputError("refinement weights the lines by their covariance: fit them with sigma_px")
+    if initial is None:
+        initial = solve_pose(lines, camera, runway)
+    K = camera.K
+    C0 = Rotation.from_matrix(initial.R_cw.T)
+    names = [name for name, _ in observed]
+    ends = np.stack([runway.corners_w[list(LINE_CORNERS[n])] for n in names])  # (m, 2, 3)
+    obs = np.array([[line.theta, line.rho] for _, line in observed])
+    whiten = np.stack([np.linalg.inv(np.linalg.cholesky(line.cov)) for _, line in observed])
+    obs_normal = np.array([line.coeffs[:2] for _, line in observed])
+
+    def residuals(x: NDArray) -> NDArray:
+        C = Rotation.from_rotvec(x[:3]) * C0
+        Xc = C.inv().apply((ends - x[3:]).reshape(-1, 3)).reshape(-1, 2, 3)
+        if np.any(Xc[:, :, 2] <= 0):
+            # a segment end behind the camera: no image line; a large finite residual steers away
+            return np.full(2 * len(names), 1e6)
+        h = Xc @ K.T
+        l = np.cross(h[:, 0], h[:, 1])
+        l = l / np.linalg.norm(l[:, :2], axis=1, keepdims=True)
+        flip = np.sign(np.sum(l[:, :2] * obs_normal, axis=1))
+        l = l * flip[:, None]
+        d_theta = np.angle(np.exp(1j * (np.arctan2(l[:, 1], l[:, 0]) - obs[:, 0])))
+        d_rho = -l[:, 2] - obs[:, 1]
+        return np.einsum("mij,mj->mi", whiten, np.column_stack([d_theta, d_rho])).ravel()
+
+    x0 = np.concatenate([np.zeros(3), initial.position_w])
+    scale = np.concatenate([np.full(3, 1e-3), np.full(3, 1.0)])
+    result = least_squares(residuals, x0, method="lm", x_scale=scale, max_nfev=max_evaluations * 7)
+    if not np.all(np.isfinite(result.x)) or result.cost >= 1e11:
+        raise DegenerateGeometryError("refinement diverged: a runway line left the camera's view",
+                                      "refinement_diverged")
+    C = Rotation.from_rotvec(result.x[:3]) * C0
+    J = result.jac
+    try:
+        cov = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError as exc:
+        raise DegenerateGeometryError("refined pose is unobservable from these lines",
+                                      "unobservable") from exc
+    pose = CameraPose(C.inv().as_matrix(), result.x[3:].copy())
+    return RefinedPose(pose, cov, float(result.cost), len(result.fun), int(result.nfev),
+                       bool(result.success))
+
+
+def reprojection_rms(camera: Camera, runway: Runway, pose: CameraPose,
+                     corners_px: ArrayLike) -> float:
+    """RMS pixel distance between observed undistorted corners and the projected surveyed ones."""
+    proj = camera.project(runway.corners_w, pose.R_cw, pose.position_w, distort=False)
+    d = proj - np.asarray(corners_px, float).reshape(4, 2)
+    return float(np.sqrt(np.nanmean(np.sum(d * d, axis=1))))
