@@ -67,3 +67,15 @@ def test_orientation_is_canonical_and_keeps_covariance(rng):
     end = pts[0]
     g = np.array([np.array([-np.sin(fit.theta), np.cos(fit.theta)]) @ end, -1.0])
     assert np.sqrt(g @ fit.cov @ g) < 0.1
+
+
+def test_local_uncertainty_is_at_the_centroid(rng):
+    s = np.linspace(0, 12, 13)
+    pts = np.column_stack([706 + 0.9 * s, 321 - 0.1 * s]) + rng.normal(0, 0.5, (13, 2))
+    fit = fit_line(pts, 0.5)
+    point, s_angle, s_offset = fit.local_uncertainty()
+    np.testing.assert_allclose(point, pts.mean(axis=0), atol=1e-6)
+    assert s_offset == pytest.approx(0.5 / np.sqrt(13))
+    centred = pts - pts.mean(axis=0)
+    assert s_angle == pytest.approx(0.5 / np.sqrt(np.sum((centred @ np.array([0.9, -0.1])) ** 2)
+                                                 / 0.82), rel=1e-3)

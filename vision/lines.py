@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -80,6 +79,27 @@ class ImageLine:
     def rho(self) -> float:
         return -float(self.coeffs[2])
 
+    def local_uncertainty(self) -> tuple[NDArray[np.float64], float, float]:
+        """The point on the line where angle and offset errors decouple, and their σ.
+
+        ``rho`` is measured from the image origin, so for a short segment far from it the pair
+        (theta, rho) is strongly correlated and, to second order, not Gaussian at all. About the
+        point at tangential coordinate ``t = cov_θρ / σ_θ²`` (the centroid of a fitted segment)
+        the line is described by an angle and a perpendicular offset that are uncorrelated:
+        returns ``(point (u, v), σ_angle rad, σ_offset px)``.
+        """
+        if self.cov is None:
+            raise InvalidInputError("the line carries no covariance")
+        var_t, cov_tr, var_r = self.cov[0, 0], self.cov[0, 1], self.cov[1, 1]
+        if not var_t > 0:
+            raise InvalidInputError("the line's angle variance must be positive")
+        t = cov_tr / var_t
+        normal = self.coeffs[:2]
+        tangent = np.array([-normal[1], normal[0]])
+        point = self.rho * normal + t * tangent
+        var_offset = max(var_r - cov_tr * t, 0.0)
+        return point, math.sqrt(var_t), math.sqrt(var_offset)
+
     def paper_form(self) -> tuple[float, float]:
         """``(k, q)`` of eq. (4); raises :class:`VerticalLineError` for a (near) vertical line."""
         a, b, c = self.coeffs
@@ -101,7 +121,7 @@ class ImageLine:
 
 
 def fit_line(pixels: ArrayLike, sigma_px: float | None = None) -> ImageLine:
-    """Total-least-squares line through points ``(u, v)`` (OpenCV ``fitLine``, L2).
+    """Total-least-squares line through points ``(u, v)`` (what OpenCV's ``fitLine`` L2 computes).
 
     With ``sigma_px`` (isotropic point noise, 1σ) the result carries the first-order covariance of
     ``(theta, rho)``: about the centroid the offset has variance ``σ²/n`` and the angle ``σ²/Σs_i²``
@@ -113,13 +133,11 @@ def fit_line(pixels: ArrayLike, sigma_px: float | None = None) -> ImageLine:
         raise InvalidInputError(f"a line fit needs at least 2 points, got {len(pts)}")
     if not np.all(np.isfinite(pts)):
         raise InvalidInputError("line fit points contain NaN or Inf")
-    vx, vy, x0, y0 = cv2.fitLine(pts.astype(np.float32), cv2.DIST_L2, 0, 1e-7, 1e-7).ravel()
-    # refine in double precision: fitLine works in float32
+    # cv2.fitLine (DIST_L2) is the same estimator but works in float32, which is too coarse for
+    # the covariance of a short segment 1,000 px from the origin; the SVD is the whole algorithm
     centroid = pts.mean(axis=0)
     _, _, vt = np.linalg.svd(pts - centroid, full_matrices=False)
     direction = vt[0]
-    if direction @ np.array([vx, vy]) < 0:
-        direction = -direction
     normal = np.array([-direction[1], direction[0]])
     s = (pts - centroid) @ direction
     spread = float(s @ s)

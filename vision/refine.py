@@ -7,7 +7,11 @@ it is seen, against the *surveyed* corners (not the rectangle), with
 (theta, rho) errors, and its covariance is ``(J^T J)^-1`` of the whitened problem.
 
 Each observed line ``i`` is compared with the image of its world segment (two surveyed corners
-projected by the ideal camera): ``r_i = chol(Σ_i)^-1 [wrap(θ_pred - θ_obs), ρ_pred - ρ_obs]``.
+projected by the ideal camera) about the line's own reference point ``c_i`` (the centroid of a
+fitted segment, :meth:`vision.lines.ImageLine.local_uncertainty`):
+``r_i = [wrap(θ_pred - θ_obs) / σ_angle, dist(c_i, predicted line) / σ_offset]``. Comparing
+``(θ, ρ)`` measured from the image origin instead is biased for short far-away segments (the far
+end at long range): ``ρ`` is second-order in the angle error there.
 """
 
 from __future__ import annotations
@@ -54,9 +58,11 @@ def refine_pose(lines: RunwayLines, camera: Camera, runway: Runway,
     C0 = Rotation.from_matrix(initial.R_cw.T)
     names = [name for name, _ in observed]
     ends = np.stack([runway.corners_w[list(LINE_CORNERS[n])] for n in names])  # (m, 2, 3)
-    obs = np.array([[line.theta, line.rho] for _, line in observed])
-    whiten = np.stack([np.linalg.inv(np.linalg.cholesky(line.cov)) for _, line in observed])
+    obs_theta = np.array([line.theta for _, line in observed])
     obs_normal = np.array([line.coeffs[:2] for _, line in observed])
+    local = [line.local_uncertainty() for _, line in observed]
+    ref_points = np.array([np.append(point, 1.0) for point, _, _ in local])
+    sigmas = np.array([[s_angle, s_offset] for _, s_angle, s_offset in local])
 
     def residuals(x: NDArray) -> NDArray:
         C = Rotation.from_rotvec(x[:3]) * C0
@@ -69,9 +75,9 @@ def refine_pose(lines: RunwayLines, camera: Camera, runway: Runway,
         l = l / np.linalg.norm(l[:, :2], axis=1, keepdims=True)
         flip = np.sign(np.sum(l[:, :2] * obs_normal, axis=1))
         l = l * flip[:, None]
-        d_theta = np.angle(np.exp(1j * (np.arctan2(l[:, 1], l[:, 0]) - obs[:, 0])))
-        d_rho = -l[:, 2] - obs[:, 1]
-        return np.einsum("mij,mj->mi", whiten, np.column_stack([d_theta, d_rho])).ravel()
+        d_angle = np.angle(np.exp(1j * (np.arctan2(l[:, 1], l[:, 0]) - obs_theta)))
+        d_offset = np.sum(l * ref_points, axis=1)
+        return (np.column_stack([d_angle, d_offset]) / sigmas).ravel()
 
     x0 = np.concatenate([np.zeros(3), initial.position_w])
     scale = np.concatenate([np.full(3, 1e-3), np.full(3, 1.0)])

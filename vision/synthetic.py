@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from vision.camera import Camera
 from vision.frames import world_to_camera_matrix
-from vision.lines import RunwayLines, fit_line
+from vision.lines import ImageLine, RunwayLines, fit_line
 from vision.runway import LINE_CORNERS, Runway
 
 
@@ -83,11 +83,20 @@ def observe(camera: Camera, runway: Runway, R_cw: NDArray, position_w: NDArray, 
 
 
 def perturb_lines(lines: RunwayLines, rng: np.random.Generator) -> RunwayLines:
-    """Draw lines from their own (theta, rho) covariances (for Monte Carlo checks)."""
-    from vision.lines import ImageLine
+    """Draw lines from their own covariances (for Monte Carlo checks).
 
+    Each line is turned about its reference point and shifted along its normal there
+    (:meth:`ImageLine.local_uncertainty`), the error model of a fitted segment; drawing ``(θ, ρ)``
+    directly would add a second-order offset ``ρ δθ²/2`` to short lines far from the origin.
+    """
     out = {}
     for name, line in lines.items():
-        d = rng.multivariate_normal(np.zeros(2), line.cov) if line.cov is not None else np.zeros(2)
-        out[name] = ImageLine.from_polar(line.theta + d[0], line.rho + d[1], line.cov)
+        if line.cov is None:
+            out[name] = line
+            continue
+        point, s_angle, s_offset = line.local_uncertainty()
+        theta = line.theta + rng.normal(0.0, s_angle)
+        normal = np.array([math.cos(theta), math.sin(theta)])
+        rho = float(normal @ point) + rng.normal(0.0, s_offset)
+        out[name] = ImageLine.from_polar(theta, rho, line.cov)
     return RunwayLines(**out)

@@ -1,0 +1,42 @@
+"""Refinement: consistency of its covariance and where it helps."""
+
+import numpy as np
+import pytest
+
+from vision.frames import world_to_camera_matrix
+from vision.pose import rotation_error, solve_pose
+from vision.refine import refine_pose
+from vision.synthetic import ApproachEnvelope, observe
+
+
+def test_refined_covariance_is_consistent(camera, runway, rng):
+    """Repeated noisy observations of one pose: mean NEES of the 6-DOF pose within a χ² bound."""
+    R = world_to_camera_matrix(*np.radians([3.0, -4.0, -3.0]))
+    p = np.array([15.0, runway.half_length + 2000.0, -2000.0 * np.tan(np.radians(3.0))])
+    n = 150
+    nees = []
+    for _ in range(n):
+        result = refine_pose(observe(camera, runway, R, p, 0.5, rng).lines, camera, runway)
+        e = np.concatenate([-rotation_error(result.pose.R_cw, R), result.pose.position_w - p])
+        nees.append(e @ np.linalg.solve(result.covariance, e))
+    # mean of n χ²(6) draws: 6 ± 3.3 σ with σ = sqrt(12 / n)
+    assert abs(np.mean(nees) - 6.0) < 3.3 * np.sqrt(12.0 / n)
+
+
+def test_refinement_helps_at_long_range(camera, runway, rng):
+    R, p = ApproachEnvelope(range_m=(3000.0, 5000.0)).sample(rng, 60, runway)
+    closed, refined = [], []
+    for Ri, pi in zip(R, p, strict=True):
+        lines = observe(camera, runway, Ri, pi, 0.5, rng).lines
+        closed.append(np.abs(solve_pose(lines, camera, runway).position_w - pi))
+        refined.append(np.abs(refine_pose(lines, camera, runway).pose.position_w - pi))
+    assert np.median(np.array(refined)[:, 2]) < 0.8 * np.median(np.array(closed)[:, 2])
+
+
+def test_refinement_needs_covariances(camera, runway):
+    from vision.errors import InvalidInputError
+    from vision.pose import lines_from_pose
+
+    lines = lines_from_pose(camera, runway, world_to_camera_matrix(0, 0, -0.05), [0, 2500.0, -50])
+    with pytest.raises(InvalidInputError, match="covariance"):
+        refine_pose(lines, camera, runway)
