@@ -73,9 +73,9 @@ def accuracy(frames: int, seed: int, sigmas: tuple[float, ...] = (0.5, 1.0)) -> 
     methods = {
         "closed form (exact)": lambda obs: solve_pose(obs.lines, camera, runway).position_w,
         "refined (4 lines)": lambda obs: refine_pose(obs.lines, camera, runway).pose.position_w,
-        "IPPE (4 corners)": lambda obs: _pnp(cv2.SOLVEPNP_IPPE)(camera, runway, obs.corners_px),
-        "SQPNP (4 corners)": lambda obs: _pnp(cv2.SOLVEPNP_SQPNP)(camera, runway, obs.corners_px),
-        "P3P (3+1 corners)": lambda obs: _p3p(camera, runway, obs.corners_px),
+        "IPPE (4 corners)": lambda obs: _pnp(cv2.SOLVEPNP_IPPE)(camera, runway, obs.corners_ideal_px),
+        "SQPNP (4 corners)": lambda obs: _pnp(cv2.SOLVEPNP_SQPNP)(camera, runway, obs.corners_ideal_px),
+        "P3P (3+1 corners)": lambda obs: _p3p(camera, runway, obs.corners_ideal_px),
     }
     rows = ["| σ px | range m | method | median \\|e_x\\| m | median \\|e_y\\| m | median \\|e_z\\| m "
             "| failures |", "|---|---|---|---|---|---|---|"]
@@ -129,7 +129,7 @@ def speed(repeats: int = 5) -> str:
     p = np.array([25.0, runway.half_length + 1500.0, -80.0])
     obs = observe(camera, runway, R, p, 0.5, rng)
     lines = obs.lines
-    corners = np.ascontiguousarray(obs.corners_px)
+    corners = np.ascontiguousarray(obs.corners_ideal_px)
     ippe = _pnp(cv2.SOLVEPNP_IPPE)
     cases = {
         "solve_pose (exact attitude + position)": lambda: solve_pose(lines, camera, runway),

@@ -48,38 +48,67 @@ class ApproachEnvelope:
 
 @dataclass(frozen=True)
 class NoisyObservation:
-    """One frame of noisy image data of the runway (undistorted pixels)."""
+    """One frame of noisy image data of the runway.
 
-    corners_px: NDArray[np.float64]  # (4, 2) noisy corners, order of vision.runway.CORNER_NAMES
-    edge_points: dict[str, NDArray[np.float64]]  # per line name, (n, 2) noisy points
-    lines: RunwayLines  # lines fitted through the edge points, with covariance
+    ``corners_px`` are in the raw (distorted) image, ``corners_ideal_px`` undistorted; both (4, 2)
+    in the order of :data:`vision.runway.CORNER_NAMES`, NaN where a corner is not seen.
+    ``edge_points`` are the raw points per line name; ``lines`` were fitted to the undistorted
+    points, with covariance. ``lines`` is None when a triangle line has too few points in view.
+    """
+
+    corners_px: NDArray[np.float64]
+    corners_ideal_px: NDArray[np.float64]
+    edge_points: dict[str, NDArray[np.float64]]
+    lines: RunwayLines | None
+
+
+def _inside(camera: Camera, px: NDArray) -> NDArray[np.bool_]:
+    return ((px[:, 0] >= 0) & (px[:, 0] <= camera.width - 1) & (px[:, 1] >= 0)
+            & (px[:, 1] <= camera.height - 1))
 
 
 def observe(camera: Camera, runway: Runway, R_cw: NDArray, position_w: NDArray, sigma_px: float,
-            rng: np.random.Generator, spacing_px: float = 1.0, max_points: int = 400
-            ) -> NoisyObservation:
-    """Project the surveyed runway, add isotropic pixel noise ``sigma_px`` to the corners and to
-    edge points spaced ``spacing_px`` along each side, fit the four lines.
+            rng: np.random.Generator, spacing_px: float = 1.0, max_points: int = 400,
+            clip_to_image: bool = False, min_points: int = 3) -> NoisyObservation:
+    """Project the surveyed runway, add isotropic pixel noise ``sigma_px`` in the raw image to the
+    corners and to edge points spaced about ``spacing_px`` along each side, undistort, fit lines.
 
-    Image bounds are not applied: the solver's accuracy, not the field of view, is under test.
+    ``R_cw = C_w^c``, ``position_w`` the camera centre in ``w``. With ``clip_to_image`` only what
+    falls inside the image is kept (as a detector would see it); otherwise image bounds are
+    ignored, which is what an accuracy benchmark of the solver wants. The noise is isotropic in
+    the raw image; the fitted covariance takes it as isotropic in the undistorted image too,
+    which holds to the first order of the distortion's local scale.
     """
-    corners = camera.project(runway.corners_w, R_cw, position_w, distort=False)
-    if not np.all(np.isfinite(corners)):
-        raise ValueError("a runway corner is behind the camera")
-    noisy_corners = corners + rng.normal(0.0, sigma_px, corners.shape)
+    ideal = camera.project(runway.corners_w, R_cw, position_w, distort=False)
+    if not np.all(np.isfinite(ideal[:2])):
+        raise ValueError("a threshold corner is behind the camera")
+    raw_corners = camera.project(runway.corners_w, R_cw, position_w, distort=True)
+    noisy_corners = raw_corners + rng.normal(0.0, sigma_px, raw_corners.shape)
+    if clip_to_image:
+        noisy_corners[~_inside(camera, noisy_corners)] = np.nan
     points: dict[str, NDArray] = {}
     fitted = {}
     for name, (i, j) in LINE_CORNERS.items():
-        # sample uniformly along the world segment so that perspective spacing is realistic
-        length = float(np.linalg.norm(corners[j] - corners[i]))
-        n = int(min(max_points, max(3, math.ceil(length / spacing_px) + 1)))
+        Xi, Xj = runway.corners_w[i], runway.corners_w[j]
+        if not (np.all(np.isfinite(ideal[i])) and np.all(np.isfinite(ideal[j]))):
+            continue  # a far corner behind the camera: no far end, edges end at the image border
+        # spacing from the ideal segment's length, sampled uniformly along the world segment so
+        # that perspective spacing is realistic
+        length = float(np.linalg.norm(ideal[j] - ideal[i]))
+        n = int(min(max_points, max(min_points, math.ceil(length / spacing_px) + 1)))
         s = np.linspace(0.0, 1.0, n)
-        Xw = runway.corners_w[i] + s[:, None] * (runway.corners_w[j] - runway.corners_w[i])
-        px = camera.project(Xw, R_cw, position_w, distort=False)
+        px = camera.project(Xi + s[:, None] * (Xj - Xi), R_cw, position_w, distort=True)
         px = px + rng.normal(0.0, sigma_px, px.shape)
+        if clip_to_image:
+            px = px[_inside(camera, px)]
         points[name] = px
-        fitted[name] = fit_line(px, sigma_px)
-    return NoisyObservation(noisy_corners, points, RunwayLines(**fitted))
+        if len(px) >= min_points:
+            fitted[name] = fit_line(camera.undistort(px), sigma_px)
+    corners_ideal = camera.undistort(np.nan_to_num(noisy_corners))
+    corners_ideal[~np.isfinite(noisy_corners).all(axis=1)] = np.nan
+    lines = (RunwayLines(**fitted) if all(k in fitted for k in ("left", "right", "threshold"))
+             else None)
+    return NoisyObservation(noisy_corners, corners_ideal, points, lines)
 
 
 def perturb_lines(lines: RunwayLines, rng: np.random.Generator) -> RunwayLines:

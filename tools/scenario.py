@@ -1,0 +1,274 @@
+"""Approach scenario: every parameter of a simulated approach, loadable from TOML.
+
+A scenario is a tree of frozen dataclasses with the defaults of the built-in default scenario
+(1280×720 camera with a 60° horizontal field of view, 3,000 × 45 m runway, start 4 km before the
+threshold at 70 m/s on a 3° glide path, tactical IMU at 200 Hz, camera 2 m ahead of and 0.5 m
+below the IMU, pitched 4° down, 20 Hz). Angles in the file are degrees (``*_deg``), everything
+else SI. Loading is strict: an unknown key, a wrong type or an out-of-range value is a
+:class:`ConfigError` naming the key.
+
+Example ``scenario.toml``::
+
+    seed = 7
+    [approach]
+    start_distance_m = 3000.0
+    lateral_offset_m = 20.0
+    [imu]
+    grade = "industrial"
+    [camera]
+    distortion = [-0.1, 0.02, 0.0, 0.0, 0.0]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from fusion.imu_model import PRESETS
+
+
+class ConfigError(ValueError):
+    """A scenario or configuration value that cannot be used; the message names the key."""
+
+
+def _check(condition: bool, key: str, message: str) -> None:
+    if not condition:
+        raise ConfigError(f"{key}: {message}")
+
+
+@dataclass(frozen=True)
+class RunwayConfig:
+    length_m: float = 3000.0
+    width_m: float = 45.0
+    #: optional surveyed corners [[x, y, z] x4] in w (threshold-left, threshold-right, far-right,
+    #: far-left); overrides length and width
+    corners_m: tuple[tuple[float, float, float], ...] | None = None
+
+    def validate(self, key: str) -> None:
+        _check(self.length_m > 0 and self.width_m > 0, key, "length_m and width_m must be positive")
+        _check(self.length_m > self.width_m, key, "a runway is longer than it is wide")
+        if self.corners_m is not None:
+            _check(len(self.corners_m) == 4 and all(len(c) == 3 for c in self.corners_m),
+                   f"{key}.corners_m", "four [x, y, z] corners")
+
+
+@dataclass(frozen=True)
+class EarthConfig:
+    latitude_deg: float | None = None
+    height_m: float = 0.0
+    runway_heading_deg: float = 0.0
+    earth_rotation: bool = False
+    spherical: bool = False
+
+    def validate(self, key: str) -> None:
+        if self.latitude_deg is not None:
+            _check(-90 <= self.latitude_deg <= 90, f"{key}.latitude_deg", "must be in [-90, 90]")
+        _check(not self.earth_rotation or self.latitude_deg is not None, f"{key}.earth_rotation",
+               "needs latitude_deg")
+
+
+@dataclass(frozen=True)
+class ApproachConfig:
+    start_distance_m: float = 4000.0  # before the threshold
+    duration_s: float | None = None  # default: until end_distance_m
+    end_distance_m: float = 0.0  # before the threshold (0: the threshold)
+    ground_speed_mps: float = 70.0
+    glide_slope_deg: float = 3.0
+    reference_point_m: float = 300.0  # aim point, distance past the threshold
+    lateral_offset_m: float = 0.0  # + right of the centreline
+    vertical_offset_m: float = 0.0  # + above the glide path
+    flare_length_m: float = 0.0  # softplus flare scale; 0: no flare
+    angle_of_attack_deg: float = 2.5  # body pitch above the flight path
+    crosswind_mps: float = 0.0  # from the left positive: the nose crabs left
+
+    def validate(self, key: str) -> None:
+        _check(self.ground_speed_mps > 0, f"{key}.ground_speed_mps", "must be positive")
+        _check(0 < self.glide_slope_deg < 30, f"{key}.glide_slope_deg", "must be in (0, 30)")
+        _check(self.start_distance_m > self.end_distance_m, key,
+               "start_distance_m must exceed end_distance_m")
+        _check(self.flare_length_m >= 0, f"{key}.flare_length_m", "must be >= 0")
+        _check(abs(self.crosswind_mps) < self.ground_speed_mps, f"{key}.crosswind_mps",
+               "must be smaller than the ground speed")
+        if self.duration_s is not None:
+            _check(self.duration_s > 0, f"{key}.duration_s", "must be positive")
+
+
+@dataclass(frozen=True)
+class TurbulenceConfig:
+    path_sigma_m: float = 1.0  # RMS lateral and vertical path perturbation
+    attitude_sigma_deg: float = 0.5  # RMS roll, pitch, yaw perturbation
+    min_frequency_hz: float = 0.02
+    max_frequency_hz: float = 0.5
+    components: int = 6
+
+    def validate(self, key: str) -> None:
+        _check(self.path_sigma_m >= 0 and self.attitude_sigma_deg >= 0, key, "sigmas must be >= 0")
+        _check(0 < self.min_frequency_hz < self.max_frequency_hz, key,
+               "need 0 < min_frequency_hz < max_frequency_hz")
+        _check(self.components >= 1, f"{key}.components", "must be at least 1")
+
+
+@dataclass(frozen=True)
+class ImuConfig:
+    grade: str = "tactical"
+    rate_hz: float = 200.0
+    stamp_jitter_s: float = 0.0  # σ of the sample times around the nominal grid
+    bias_correlation_time_s: float | None = None  # default: the grade's
+
+    def validate(self, key: str) -> None:
+        _check(self.grade in PRESETS, f"{key}.grade", f"unknown grade {self.grade!r}; presets: "
+               f"{', '.join(PRESETS)}")
+        _check(self.rate_hz > 0, f"{key}.rate_hz", "must be positive")
+        _check(0 <= self.stamp_jitter_s < 0.25 / self.rate_hz, f"{key}.stamp_jitter_s",
+               "must be >= 0 and well below the sample interval")
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    width: int = 1280
+    height: int = 720
+    hfov_deg: float = 60.0
+    distortion: tuple[float, ...] = ()
+    rate_hz: float = 20.0
+    mount_pitch_deg: float = -4.0  # negative: looking down
+    mount_yaw_deg: float = 0.0
+    mount_roll_deg: float = 0.0
+    lever_arm_m: tuple[float, float, float] = (2.0, 0.0, 0.5)  # camera in body FRD
+    latency_s: float = 0.0  # exposure to stamp
+    pixel_noise_px: float = 0.5
+
+    def validate(self, key: str) -> None:
+        _check(self.width > 0 and self.height > 0, key, "width and height must be positive")
+        _check(0 < self.hfov_deg < 180, f"{key}.hfov_deg", "must be in (0, 180)")
+        _check(len(self.distortion) in (0, 4, 5, 8, 12, 14), f"{key}.distortion",
+               "takes 0, 4, 5, 8, 12 or 14 OpenCV coefficients")
+        _check(self.rate_hz > 0, f"{key}.rate_hz", "must be positive")
+        _check(len(self.lever_arm_m) == 3, f"{key}.lever_arm_m", "needs three numbers")
+        _check(self.latency_s >= 0, f"{key}.latency_s", "must be >= 0")
+        _check(self.pixel_noise_px > 0, f"{key}.pixel_noise_px", "must be positive")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete simulated approach. ``seed`` drives every random draw."""
+
+    seed: int = 0
+    runway: RunwayConfig = field(default_factory=RunwayConfig)
+    earth: EarthConfig = field(default_factory=EarthConfig)
+    approach: ApproachConfig = field(default_factory=ApproachConfig)
+    turbulence: TurbulenceConfig = field(default_factory=TurbulenceConfig)
+    imu: ImuConfig = field(default_factory=ImuConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if dataclasses.is_dataclass(value):
+                value.validate(f.name)
+
+    @property
+    def duration_s(self) -> float:
+        a = self.approach
+        if a.duration_s is not None:
+            return a.duration_s
+        return (a.start_distance_m - a.end_distance_m) / a.ground_speed_mps
+
+    def replace(self, **sections: dict[str, Any]) -> Scenario:
+        """A copy with some fields changed: ``scenario.replace(imu={"grade": "consumer"})``."""
+        changes: dict[str, Any] = {}
+        for name, values in sections.items():
+            current = getattr(self, name)
+            changes[name] = (dataclasses.replace(current, **values) if isinstance(values, dict)
+                             else values)
+        return dataclasses.replace(self, **changes)
+
+
+def _coerce(value: Any, annotation: Any, key: str) -> Any:
+    """Check a TOML value against a dataclass field's annotation (after ``from __future__``)."""
+    hint = annotation
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        options = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _coerce(value, options[0], key)
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{key}: expected a list, got {type(value).__name__}")
+        args = typing.get_args(hint)
+        inner = args[0] if len(args) == 2 and args[1] is Ellipsis else None
+        if inner is None and len(args) != len(value):
+            raise ConfigError(f"{key}: expected {len(args)} values, got {len(value)}")
+        return tuple(_coerce(v, inner if inner is not None else a, f"{key}[{i}]")
+                     for i, (v, a) in enumerate(zip(value, args if inner is None
+                                                    else [inner] * len(value), strict=True)))
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key}: must be finite, got {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def _build(cls: type, data: dict[str, Any], key: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        where = f"[{key}]" if key else "the top level"
+        raise ConfigError(f"unknown key(s) {', '.join(map(repr, unknown))} in {where}; known: "
+                          f"{', '.join(fields)}")
+    kwargs = {}
+    for name, value in data.items():
+        sub = f"{key}.{name}" if key else name
+        hint = hints[name]
+        if dataclasses.is_dataclass(hint):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{sub}: expected a table [{sub}]")
+            kwargs[name] = _build(hint, value, sub)
+        else:
+            kwargs[name] = _coerce(value, hint, sub)
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{key or 'scenario'}: {exc}") from exc
+
+
+def scenario_from_dict(data: dict[str, Any]) -> Scenario:
+    """Build and validate a :class:`Scenario` from parsed TOML (or any nested dict)."""
+    return _build(Scenario, data, "")
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read a scenario TOML file (``tomllib``)."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such scenario file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    try:
+        return scenario_from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
