@@ -17,14 +17,25 @@ def test_help_without_command(capsys):
     assert "demo" in capsys.readouterr().out
 
 
-def test_demo_runs_and_is_consistent(capsys):
-    assert main(["demo", "--frames", "6"]) == 0
+def test_demo_runs_and_is_consistent(capsys, tmp_path):
+    path = tmp_path / "short.toml"
+    path.write_text("[approach]\nstart_distance_m = 1500.0\n")
+    assert main(["demo", "--scenario", str(path), "--seed", "2"]) == 0
     out = capsys.readouterr().out
-    assert "mean NEES" in out
+    nees = float(out.split("mean NEES ")[1].split()[0])
+    assert 4.0 < nees < 8.0  # 6 expected; ~500 fixes
 
 
 def test_demo_rejects_bad_options(capsys):
     with pytest.raises(SystemExit) as info:
-        main(["demo", "--sigma-px", "-1"])
+        main(["demo", "--every", "-1"])
     assert info.value.code == 2
-    assert "sigma-px" in capsys.readouterr().err
+    assert "--every" in capsys.readouterr().err
+
+
+def test_demo_bad_scenario_is_a_clear_error(capsys, tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("[imu]\ngrade = 'military'\n")
+    assert main(["demo", "--scenario", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "imu.grade" in err and "Traceback" not in err

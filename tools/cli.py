@@ -10,6 +10,8 @@ import argparse
 import sys
 from importlib.metadata import PackageNotFoundError, version
 
+from fusion.errors import FusionError
+from tools.scenario import ConfigError
 from vision.errors import VisionError
 
 
@@ -28,9 +30,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"runway-nav {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     demo = sub.add_parser("demo", help="run the main job on the built-in default scenario")
-    demo.add_argument("--frames", type=int, default=12, help="camera frames along the approach")
-    demo.add_argument("--sigma-px", type=float, default=0.5, help="edge-point noise, pixels")
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--scenario", metavar="TOML", help="scenario file (default: built-in)")
+    demo.add_argument("--seed", type=int, help="override the scenario's seed")
+    demo.add_argument("--every", type=float, default=4.0, metavar="S",
+                      help="print a row every S seconds (default 4)")
     return parser
 
 
@@ -43,14 +46,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "demo":
             from tools.demo import run
+            from tools.scenario import Scenario, load_scenario
 
-            if args.frames < 1:
-                parser.error("--frames must be at least 1")
-            if not args.sigma_px > 0:
-                parser.error("--sigma-px must be positive")
-            print(run(args.frames, args.sigma_px, args.seed))
+            if not args.every > 0:
+                parser.error("--every must be positive")
+            scenario = load_scenario(args.scenario) if args.scenario else Scenario()
+            if args.seed is not None:
+                scenario = scenario.replace(seed=args.seed)
+            print(run(scenario, args.every))
             return 0
-    except VisionError as exc:
+    except (VisionError, FusionError, ConfigError) as exc:
         print(f"runway-nav: error: {exc}", file=sys.stderr)
         return 2
     parser.error(f"unknown command {args.command!r}")
