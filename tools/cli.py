@@ -1,7 +1,8 @@
 """The ``runway-nav`` command.
 
-Subcommands arrive with the issues that build them (``simulate``, ``process``, ``tune``); today:
-``demo`` and the benchmarks.
+Subcommands arrive with the issues that build them (``process`` and ``tune`` with the filter);
+today: ``demo`` (the main job on the built-in default scenario) and ``simulate`` (an approach
+written as an MCAP log).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import argparse
 import sys
 from importlib.metadata import PackageNotFoundError, version
 
+from data.errors import LogError
 from fusion.errors import FusionError
 from tools.scenario import ConfigError
 from vision.errors import VisionError
@@ -34,7 +36,21 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, help="override the scenario's seed")
     demo.add_argument("--every", type=float, default=4.0, metavar="S",
                       help="print a row every S seconds (default 4)")
+    simulate = sub.add_parser("simulate", help="simulate an approach and write it as an MCAP log")
+    simulate.add_argument("--scenario", metavar="TOML", help="scenario file (default: built-in)")
+    simulate.add_argument("--seed", type=int, help="override the scenario's seed")
+    simulate.add_argument("--out", "-o", required=True, metavar="FILE.mcap")
+    simulate.add_argument("--images", choices=["jpeg", "raw", "none"], default="jpeg",
+                          help="camera images: JPEG CompressedImage (default), raw mono8, none")
+    simulate.add_argument("--tum", metavar="FILE", help="also write the truth as a TUM trajectory")
     return parser
+
+
+def _scenario(args: argparse.Namespace):
+    from tools.scenario import Scenario, load_scenario
+
+    scenario = load_scenario(args.scenario) if args.scenario else Scenario()
+    return scenario.replace(seed=args.seed) if args.seed is not None else scenario
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -46,16 +62,25 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "demo":
             from tools.demo import run
-            from tools.scenario import Scenario, load_scenario
 
             if not args.every > 0:
                 parser.error("--every must be positive")
-            scenario = load_scenario(args.scenario) if args.scenario else Scenario()
-            if args.seed is not None:
-                scenario = scenario.replace(seed=args.seed)
-            print(run(scenario, args.every))
+            print(run(_scenario(args), args.every))
             return 0
-    except (VisionError, FusionError, ConfigError) as exc:
+        if args.command == "simulate":
+            from data.export import write_tum
+            from tools.sim_log import DEFAULT_EPOCH, write_simulation
+            from tools.simulator import simulate
+
+            sim = simulate(_scenario(args))
+            write_simulation(sim, args.out, images=args.images)
+            if args.tum:
+                write_tum(args.tum, sim.truth.t + DEFAULT_EPOCH, sim.truth.position_w,
+                          sim.truth.quaternion)
+            print(f"wrote {args.out}: {len(sim.imu)} IMU samples, {len(sim.frames)} camera frames "
+                  f"({args.images} images), {sim.truth.t[-1]:.1f} s")
+            return 0
+    except (VisionError, FusionError, ConfigError, LogError) as exc:
         print(f"runway-nav: error: {exc}", file=sys.stderr)
         return 2
     parser.error(f"unknown command {args.command!r}")

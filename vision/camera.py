@@ -95,6 +95,19 @@ class Camera:
         return cls(K[0, 0], K[1, 1], K[0, 2], K[1, 2], width, height,
                    np.zeros(0) if dist is None else np.asarray(dist, float))
 
+    @classmethod
+    def from_calibration(cls, K: ArrayLike, width: int, height: int, D: ArrayLike = (),
+                         distortion_model: str = "plumb_bob") -> Camera:
+        """From a ROS ``CameraInfo`` / Foxglove ``CameraCalibration``: ``plumb_bob`` takes OpenCV's
+        5 coefficients, ``rational_polynomial`` its 8; an empty ``D`` means no distortion."""
+        D = np.asarray(D, float).ravel()
+        if distortion_model not in ("plumb_bob", "rational_polynomial", "") and D.any():
+            raise InvalidInputError(f"distortion model {distortion_model!r} is not supported "
+                                    "(plumb_bob, rational_polynomial)")
+        if not D.any():
+            D = np.zeros(0)
+        return cls.from_matrix(np.asarray(K, float).reshape(3, 3), width, height, D)
+
     @property
     def K(self) -> NDArray[np.float64]:
         """OpenCV intrinsic matrix, ``(u, v, 1)^T ~ K X_c``."""

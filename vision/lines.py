@@ -172,6 +172,13 @@ class RunwayLines:
     threshold: ImageLine
     far_end: ImageLine | None = None
 
+    @classmethod
+    def from_event(cls, event) -> RunwayLines:
+        """From a :class:`data.events.RunwayLinesEvent` (a ``runway_nav/msg/RunwayLines``)."""
+        def line(d):
+            return None if d is None else ImageLine(d.coeffs, d.cov)
+        return cls(line(event.left), line(event.right), line(event.threshold), line(event.far_end))
+
     def as_array(self) -> NDArray[np.float64]:
         """(3, 3) homogeneous coefficients of left, right, threshold."""
         return np.stack([self.left.coeffs, self.right.coeffs, self.threshold.coeffs])

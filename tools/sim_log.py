@@ -1,0 +1,101 @@
+"""Write a :class:`tools.simulator.Simulation` as an MCAP log, as a ROS 2 system would record it.
+
+Topics (frame ids and the runway frame: ``docs/messages.md``):
+
+| topic | type | content |
+|---|---|---|
+| ``/imu`` | sensor_msgs/Imu | corrupted IMU, frame ``imu_link`` (FRD) |
+| ``/camera/image/compressed`` | sensor_msgs/CompressedImage | JPEG (or ``/camera/image_raw``, raw mono8) |
+| ``/camera/camera_info`` | sensor_msgs/CameraInfo | intrinsics and distortion, each frame |
+| ``/runway/lines`` | runway_nav/RunwayLines | the simulated detector's lines with covariances |
+| ``/tf_static`` | tf2_msgs/TFMessage | base_link→imu_link, base_link→camera_optical, map→runway |
+| ``/ground_truth/odometry`` | nav_msgs/Odometry | truth pose of imu_link in runway, twist in imu_link |
+| ``/ground_truth/pose`` | geometry_msgs/PoseStamped | truth pose of imu_link in runway |
+
+Stamps are the simulation time plus ``epoch`` (seconds since 1970), so that ROS tools show a
+plausible date; the log time of each message is its stamp.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Literal
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from data.mcap_writer import BASE_FRAME, CAMERA_FRAME, IMU_FRAME, RUNWAY_FRAME, LogWriter
+from tools.render import render
+from tools.simulator import Simulation
+
+DEFAULT_EPOCH = 1_765_000_000.0  # 2025-12-06, an arbitrary recording date
+
+#: body FRD (imu_link) in base_link FLU (REP-103): a half turn about x
+R_FLU_FRD = Rotation.from_rotvec([np.pi, 0.0, 0.0])
+
+
+def runway_to_enu(heading_deg: float) -> Rotation:
+    """``C_w^ENU`` for a runway whose landing direction (-y_w) has true heading ``heading_deg``."""
+    h = np.radians(heading_deg)
+    x_w = np.array([np.cos(h), -np.sin(h), 0.0])  # right of the landing direction, in ENU
+    y_w = -np.array([np.sin(h), np.cos(h), 0.0])  # back toward the approach
+    z_w = np.array([0.0, 0.0, -1.0])  # down
+    return Rotation.from_matrix(np.column_stack([x_w, y_w, z_w]))
+
+
+def write_simulation(sim: Simulation, path: str | os.PathLike,
+                     images: Literal["jpeg", "raw", "none"] = "jpeg",
+                     epoch: float = DEFAULT_EPOCH, jpeg_quality: int = 90) -> None:
+    """Write ``sim`` to ``path`` (atomically)."""
+    rng = np.random.default_rng([sim.scenario.seed, 7])
+    cam = sim.camera
+    C_cb = Rotation.from_matrix(sim.R_cb.T)  # camera in body
+    with LogWriter(path) as log:
+        log.transforms("/tf_static", epoch, [
+            (BASE_FRAME, IMU_FRAME, [0.0, 0.0, 0.0], R_FLU_FRD.as_quat()),
+            (BASE_FRAME, CAMERA_FRAME, R_FLU_FRD.apply(sim.lever_arm_b),
+             (R_FLU_FRD * C_cb).as_quat()),
+            ("map", RUNWAY_FRAME, [0.0, 0.0, 0.0],
+             runway_to_enu(sim.earth.runway_heading_deg).as_quat()),
+        ])
+        frames = iter(sim.frames)
+        frame = next(frames, None)
+        truth_rot = sim.truth.rotation
+        truth_every = max(1, round(len(sim.truth.t) / max(sim.truth.t[-1], 1e-9) / 50.0))
+        for i, t in enumerate(sim.imu.t):
+            # camera frames whose stamp has come, in stamp order with the IMU
+            while frame is not None and frame.stamp <= t:
+                _write_frame(log, sim, frame, epoch, images, jpeg_quality, rng, cam)
+                frame = next(frames, None)
+            stamp = epoch + t
+            log.imu("/imu", stamp, IMU_FRAME, sim.imu.gyro[i], sim.imu.accel[i])
+            if i % truth_every == 0:
+                q = truth_rot[i].as_quat()
+                v_body = truth_rot[i].inv().apply(sim.truth.velocity_w[i])
+                w_body = sim.imu_ideal.gyro[i] - truth_rot[i].inv().apply(sim.earth.omega_ie_w)
+                log.odometry("/ground_truth/odometry", stamp, RUNWAY_FRAME, IMU_FRAME,
+                             sim.truth.position_w[i], q, v_body, w_body)
+                log.pose_stamped("/ground_truth/pose", stamp, RUNWAY_FRAME,
+                                 sim.truth.position_w[i], q)
+        while frame is not None:
+            _write_frame(log, sim, frame, epoch, images, jpeg_quality, rng, cam)
+            frame = next(frames, None)
+
+
+def _write_frame(log: LogWriter, sim: Simulation, frame, epoch: float, images: str,
+                 jpeg_quality: int, rng: np.random.Generator, cam) -> None:
+    stamp = epoch + frame.stamp
+    log.camera_info("/camera/camera_info", stamp, CAMERA_FRAME, cam.K, cam.dist, cam.width,
+                    cam.height)
+    if images != "none":
+        img = render(cam, sim.runway, frame.R_cw, frame.position_w, rng)
+        if images == "jpeg":
+            log.compressed_image("/camera/image/compressed", stamp, CAMERA_FRAME, img,
+                                 quality=jpeg_quality)
+        else:
+            log.raw_image("/camera/image_raw", stamp, CAMERA_FRAME, img)
+    obs = frame.observation
+    if obs is not None and obs.lines is not None:
+        lines = {name: (line.coeffs, line.cov, len(obs.edge_points.get(name, ())))
+                 for name, line in obs.lines.items()}
+        log.runway_lines("/runway/lines", stamp, CAMERA_FRAME, lines)
