@@ -6,6 +6,7 @@ yields, which is how topics are found by type.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -20,6 +21,14 @@ from data.events import (
     RunwayLinesEvent,
     TransformEvent,
 )
+
+
+class NonFiniteSample(ValueError):
+    """A message whose numbers are NaN or Inf: the reader counts and drops it."""
+
+    def __init__(self, stamp: float) -> None:
+        super().__init__(f"non-finite sample at t = {stamp!r}")
+        self.stamp = stamp
 
 
 def ros_time(stamp: Any) -> float:
@@ -39,8 +48,22 @@ def _quat(q: Any) -> np.ndarray:
 
 
 def _imu(m: Any, topic: str) -> ImuEvent:
-    return ImuEvent(ros_time(m.header.stamp), topic, m.header.frame_id, _vec(m.angular_velocity),
-                    _vec(m.linear_acceleration))
+    w, f = m.angular_velocity, m.linear_acceleration
+    stamp = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+    gx, gy, gz, ax, ay, az = w.x, w.y, w.z, f.x, f.y, f.z
+    if not math.isfinite(gx + gy + gz + ax + ay + az):  # NaN and Inf propagate through a sum
+        raise NonFiniteSample(stamp)
+    return ImuEvent(stamp, topic, m.header.frame_id, np.array((gx, gy, gz)),
+                    np.array((ax, ay, az)))
+
+
+def _finite_pose(adapter: Callable[[Any, str], PoseEvent]) -> Callable[[Any, str], PoseEvent]:
+    def checked(m: Any, topic: str) -> PoseEvent:
+        event = adapter(m, topic)
+        if not (np.all(np.isfinite(event.position)) and np.all(np.isfinite(event.orientation))):
+            raise NonFiniteSample(event.stamp)
+        return event
+    return checked
 
 
 def _compressed(m: Any, topic: str) -> ImageEvent:
@@ -137,16 +160,16 @@ ADAPTERS: dict[str, tuple[str, Adapter]] = {
     "sensor_msgs/msg/Image": ("image", _raw),
     "sensor_msgs/msg/CameraInfo": ("camera_info", _camera_info),
     "tf2_msgs/msg/TFMessage": ("transform", _tf),
-    "geometry_msgs/msg/PoseStamped": ("pose", _pose_stamped),
-    "geometry_msgs/msg/PoseWithCovarianceStamped": ("pose", _pose_cov),
-    "nav_msgs/msg/Odometry": ("pose", _odometry),
+    "geometry_msgs/msg/PoseStamped": ("pose", _finite_pose(_pose_stamped)),
+    "geometry_msgs/msg/PoseWithCovarianceStamped": ("pose", _finite_pose(_pose_cov)),
+    "nav_msgs/msg/Odometry": ("pose", _finite_pose(_odometry)),
     "runway_nav/msg/RunwayLines": ("runway_lines", _runway_lines),
     "foxglove.CompressedImage": ("image", _fg_compressed),
     "foxglove.RawImage": ("image", _fg_raw),
     "foxglove.CameraCalibration": ("camera_info", _fg_calibration),
     "foxglove.FrameTransform": ("transform", _fg_transform),
     "foxglove.FrameTransforms": ("transform", _fg_transforms),
-    "foxglove.PoseInFrame": ("pose", _fg_pose),
+    "foxglove.PoseInFrame": ("pose", _finite_pose(_fg_pose)),
 }
 
 KINDS = ("imu", "image", "camera_info", "transform", "pose", "runway_lines")

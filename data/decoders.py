@@ -1,8 +1,10 @@
 """Message decoding, a factory keyed by encoding (the mcap library's ``DecoderFactory``).
 
-* ``cdr`` messages with ``ros2msg`` schemas: rosbags' generated CDR deserializer, the types taken
+* ``cdr`` messages with ``ros2msg`` schemas: mcap-ros2-support-fast, which generates a decoder
   from the schema the file itself carries (so a log from another ROS 2 distribution decodes with
-  its own definitions);
+  its own definitions) and runs ~12x faster than mcap-ros2-support and ~2.7x faster than
+  rosbags (``docs/BENCHMARKS.md``); :class:`Ros2DecoderFactory` (rosbags) stays available as the
+  fallback and for comparison;
 * ``protobuf`` messages: mcap-protobuf-support, from the file descriptor set in the schema.
 
 A new encoding is one more factory in :data:`FACTORIES`; the reader does not change.
@@ -10,12 +12,15 @@ A new encoding is one more factory in :data:`FACTORIES`; the reader does not cha
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable
 from typing import Any
 
 from mcap.decoder import DecoderFactory
 from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+from mcap_ros2_support_fast.decoder import DecoderFactory as FastRos2DecoderFactory
+from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 
@@ -41,15 +46,33 @@ class Ros2DecoderFactory(DecoderFactory):
         self._store.register({k: v for k, v in types.items() if k not in self._store.types
                               or k == typename})
         store = self._store
+        msgdef = store.get_msgdef(typename)
+        little, big = msgdef.deserialize_cdr_le, msgdef.deserialize_cdr_be
+        cls = msgdef.cls
 
         def decode(data: bytes) -> Any:
-            return store.deserialize_cdr(data, typename)
+            # Typestore.deserialize_cdr's checks, with the generated functions looked up once
+            head = bytes(data[:2])
+            if head == b"\x00\x01":
+                func = little
+            elif head == b"\x00\x00":
+                func = big
+            else:
+                raise SerdeError(f"invalid or unsupported CDR encapsulation for {typename!r}")
+            try:
+                message, pos = func(data[4:], 0, cls, store)
+            except (struct.error, UnicodeDecodeError, ValueError) as exc:
+                raise SerdeError(f"could not deserialize {typename!r}: {exc}") from exc
+            if pos + 4 + 3 < len(data):
+                raise SerdeError(f"CDR message size mismatch for {typename!r}")
+            return message
 
         return decode
 
 
 #: Factories tried in order for each channel.
-FACTORIES: tuple[type[DecoderFactory], ...] = (Ros2DecoderFactory, ProtobufDecoderFactory)
+FACTORIES: tuple[type[DecoderFactory], ...] = (FastRos2DecoderFactory, Ros2DecoderFactory,
+                                               ProtobufDecoderFactory)
 
 
 def make_factories() -> list[DecoderFactory]:

@@ -31,10 +31,10 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
-from data.adapters import KINDS, adapter_for
+from data.adapters import KINDS, NonFiniteSample, adapter_for
 from data.decoders import make_factories
 from data.errors import LogFormatError, TopicError
-from data.events import Event, ImuEvent, PoseEvent
+from data.events import Event, TransformEvent
 
 
 class LogWarning(UserWarning):
@@ -295,14 +295,6 @@ def _salvage_records(f: BinaryIO, path: Path, validate_crcs: bool,
             yield rec
 
 
-def _finite(event: Event) -> bool:
-    if isinstance(event, ImuEvent):
-        return bool(np.all(np.isfinite(event.gyro)) and np.all(np.isfinite(event.accel)))
-    if isinstance(event, PoseEvent):
-        return bool(np.all(np.isfinite(event.position)) and np.all(np.isfinite(event.orientation)))
-    return math.isfinite(event.stamp)
-
-
 class LogReader:
     """Time-ordered typed events of the chosen topics of an MCAP log.
 
@@ -362,13 +354,14 @@ class LogReader:
             nonlocal emitted
             stats = report.streams[event.topic]
             prev = last.get(event.topic)
-            if event.stamp < emitted and not getattr(event, "static", False):
+            static = type(event) is TransformEvent and event.static
+            if event.stamp < emitted and not static:
                 stats.dropped_late += 1
                 if stats.dropped_late <= 3:
                     report.warn(f"{event.topic}: event at t = {event.stamp:.6f} arrived more than "
                                 f"{window} s (the reorder window) after later events; dropped")
                 return None
-            if prev is not None and not getattr(event, "static", False):
+            if prev is not None and not static:
                 if event.stamp < prev:
                     stats.dropped_backwards += 1
                     if stats.dropped_backwards <= 3:
@@ -411,20 +404,19 @@ class LogReader:
                 stats = report.streams[topic]
                 try:
                     out = adapt(decode(rec.data), topic)
+                except NonFiniteSample as exc:
+                    stats.dropped_nonfinite += 1
+                    if stats.dropped_nonfinite <= 3:
+                        report.warn(f"{topic}: {exc}; dropped")
+                    continue
                 except Exception as exc:  # one damaged message must not end the read
                     stats.decode_errors += 1
                     if stats.decode_errors <= 3:
                         report.warn(f"{topic}: message at log time {rec.log_time * 1e-9:.6f} s "
                                     f"does not decode ({type(exc).__name__}: {exc}); dropped")
                     continue
-                for event in out if isinstance(out, list) else (out,):
-                    if not _finite(event):
-                        stats.dropped_nonfinite += 1
-                        if stats.dropped_nonfinite <= 3:
-                            report.warn(f"{topic}: non-finite sample at t = {event.stamp!r}; "
-                                        "dropped")
-                        continue
-                    if getattr(event, "static", False):
+                for event in out if type(out) is list else (out,):
+                    if type(event) is TransformEvent and event.static:
                         # static transforms hold for all time: deliver at once
                         got = emit(event)
                         if got is not None:

@@ -39,3 +39,18 @@ def test_demo_bad_scenario_is_a_clear_error(capsys, tmp_path):
     assert main(["demo", "--scenario", str(path)]) == 2
     err = capsys.readouterr().err
     assert "imu.grade" in err and "Traceback" not in err
+
+
+def test_simulate_writes_a_readable_log(tmp_path, capsys):
+    from data.mcap_reader import LogReader
+
+    scenario = tmp_path / "s.toml"
+    scenario.write_text("[approach]\nduration_s = 2.0\n")
+    out = tmp_path / "sim.mcap"
+    tum = tmp_path / "truth.tum"
+    assert main(["simulate", "--scenario", str(scenario), "-o", str(out), "--images", "none",
+                 "--tum", str(tum)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    reader = LogReader(out, required=("imu", "camera_info", "runway_lines"))
+    assert sum(1 for _ in reader) > 400 and reader.report.complete
+    assert len(tum.read_text().splitlines()) == 401 + 1

@@ -387,3 +387,31 @@ def test_memory_does_not_grow_with_log_length(tmp_path):
                          check=True).stdout.split()
     assert int(out[0]) == 300
     assert float(out[1]) < 120.0  # MB above the interpreter's own peak, for a ~280 MB log
+
+
+def test_fast_and_rosbags_decoders_agree(sim_log):
+    """mcap-ros2-support-fast (the reader's) against rosbags, on every ROS type in our logs."""
+    from mcap.reader import make_reader
+
+    from data.decoders import FastRos2DecoderFactory, Ros2DecoderFactory
+
+    fast, slow = FastRos2DecoderFactory(), Ros2DecoderFactory()
+    seen = set()
+    with sim_log.open("rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages():
+            if schema.name in seen:
+                continue
+            seen.add(schema.name)
+            a = fast.decoder_for(channel.message_encoding, schema)(message.data)
+            b = slow.decoder_for(channel.message_encoding, schema)(message.data)
+            if hasattr(b, "header"):
+                assert (a.header.stamp.sec, a.header.stamp.nanosec, a.header.frame_id) == (
+                    b.header.stamp.sec, b.header.stamp.nanosec, b.header.frame_id)
+            if schema.name == "sensor_msgs/msg/Imu":
+                assert a.angular_velocity.x == b.angular_velocity.x
+            if schema.name == "sensor_msgs/msg/Image":
+                assert bytes(a.data) == bytes(b.data)
+            if schema.name == "runway_nav/msg/RunwayLines":
+                np.testing.assert_array_equal(a.left.covariance, b.left.covariance)
+    assert {"sensor_msgs/msg/Imu", "sensor_msgs/msg/Image", "runway_nav/msg/RunwayLines",
+            "nav_msgs/msg/Odometry", "tf2_msgs/msg/TFMessage"} <= seen

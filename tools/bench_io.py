@@ -1,0 +1,162 @@
+"""Log I/O benchmarks: IMU decode throughput, JPEG decode rate, memory on a large log.
+
+    python -m tools.bench_io imu [--messages 200000]
+    python -m tools.bench_io jpeg [--frames 400]
+    python -m tools.bench_io memory [--gigabytes 2.0]
+
+``imu`` times our reader (file to time-ordered ``ImuEvent``) against mcap-ros2-support's decoder
+in the same run; ``jpeg`` decodes 1280x720 JPEG frames of the simulated runway to grayscale
+through the reader; ``memory`` writes a raw-image log of the given size to a temporary folder
+and reads it, decoding every image, in a fresh process that reports its peak RSS.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from data.events import ImageEvent
+from data.mcap_reader import LogReader
+from data.mcap_writer import LogWriter
+
+
+def _imu_log(path: Path, n: int) -> None:
+    rng = np.random.default_rng(0)
+    gyro, accel = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    with LogWriter(path) as log:
+        for i in range(n):
+            log.imu("/imu", 100.0 + i * 0.005, "imu_link", gyro[i], accel[i])
+
+
+def imu(messages: int) -> str:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "imu.mcap"
+        _imu_log(path, messages)
+        best_ours = best_base = np.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            n = sum(1 for _ in LogReader(path))
+            best_ours = min(best_ours, time.perf_counter() - t0)
+            assert n == messages
+            t0 = time.perf_counter()
+            with path.open("rb") as fh:
+                for _, _, _, msg in make_reader(fh, decoder_factories=[DecoderFactory()]) \
+                        .iter_decoded_messages():
+                    _ = msg.header.stamp, msg.angular_velocity, msg.linear_acceleration
+            best_base = min(best_base, time.perf_counter() - t0)
+    return "\n".join([
+        f"| reader | IMU messages/s (best of 3, {messages} messages) | ratio |", "|---|---|---|",
+        f"| runway-nav LogReader (mcap-ros2-support-fast CDR, reorder buffer, checks, ImuEvent) | "
+        f"{messages / best_ours:,.0f} | {best_base / best_ours:.2f} |",
+        f"| mcap make_reader + mcap-ros2-support DecoderFactory (decode only) | "
+        f"{messages / best_base:,.0f} | 1.00 |"])
+
+
+def jpeg(frames: int) -> str:
+    """Rendered runway frames with the renderer's sensor noise (σ 2 grey levels, a typical
+    720p JPEG) and with heavy noise (σ 4, about twice the bytes: a worst case for libjpeg)."""
+    import cv2
+
+    from tools.render import render
+    from tools.scenario import Scenario
+    from tools.simulator import simulate
+
+    sim = simulate(Scenario().replace(approach={"duration_s": 10.0}), observe_frames=False)
+    rows = ["| 1280x720 JPEG q 90, read from the log and decoded to grayscale | KiB/frame | "
+            f"frames/s (best of 3, {frames} frames) | cv2.imdecode alone, frames/s |",
+            "|---|---|---|---|"]
+    for noise in (2.0, 4.0):
+        rng = np.random.default_rng(0)
+        images = [render(sim.camera, sim.runway, f.R_cw, f.position_w, rng, noise=noise)
+                  for f in sim.frames[:20]]
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "jpeg.mcap"
+            with LogWriter(path) as log:
+                for i in range(frames):
+                    log.compressed_image("/camera/image/compressed", 100.0 + i * 0.05,
+                                         "camera_optical", images[i % len(images)], quality=90)
+                    log.imu("/imu", 100.0 + i * 0.05, "imu_link", [0, 0, 0], [0, 0, -9.8])
+            best = np.inf
+            for _ in range(3):
+                t0 = time.perf_counter()
+                n = sum(e.gray().shape == (720, 1280)
+                        for e in LogReader(path, required=("image",))
+                        if isinstance(e, ImageEvent))
+                best = min(best, time.perf_counter() - t0)
+                assert n == frames
+        encoded = [cv2.imencode(".jpg", im, [cv2.IMWRITE_JPEG_QUALITY, 90])[1] for im in images]
+        t0 = time.perf_counter()
+        for i in range(frames):
+            cv2.imdecode(encoded[i % len(encoded)], cv2.IMREAD_GRAYSCALE)
+        alone = frames / (time.perf_counter() - t0)
+        size = np.mean([len(e) for e in encoded]) / 1024
+        rows.append(f"| rendered runway, sensor noise σ {noise:.0f} | {size:.0f} | "
+                    f"{frames / best:,.0f} | {alone:,.0f} |")
+    return "\n".join(rows)
+
+
+_MEMORY_CHILD = """
+import resource, sys, time
+from data.mcap_reader import LogReader
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+t0 = time.perf_counter()
+n = images = 0
+for e in LogReader(sys.argv[1], required=("imu", "image")):
+    n += 1
+    if hasattr(e, "gray"):
+        images += int(e.gray().mean() >= 0)
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(n, images, base / 1024, peak / 1024, time.perf_counter() - t0)
+"""
+
+
+def memory(gigabytes: float) -> str:
+    frame = np.random.default_rng(0).integers(0, 255, (720, 1280), dtype=np.uint8)
+    n_frames = int(np.ceil(gigabytes * 1e9 / frame.nbytes))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "big.mcap"
+        t0 = time.perf_counter()
+        with LogWriter(path, compression="none") as log:
+            for i in range(n_frames):
+                t = 100.0 + i * 0.05
+                log.raw_image("/camera/image_raw", t, "camera_optical", frame)
+                for k in range(10):
+                    log.imu("/imu", t + k * 0.005, "imu_link", [0, 0, 0], [0, 0, -9.8])
+        write_s = time.perf_counter() - t0
+        size = path.stat().st_size
+        out = subprocess.run([sys.executable, "-c", _MEMORY_CHILD, str(path)], check=True,
+                             capture_output=True, text=True).stdout.split()
+    n, images, base, peak, read_s = int(out[0]), int(out[1]), *map(float, out[2:])
+    return (f"| {size / 1e9:.2f} GB log, {images} raw 720p mono8 frames + {n - images} IMU "
+            f"messages | peak RSS {peak:.0f} MB (interpreter and imports alone: {base:.0f} MB) | "
+            f"read and decoded in {read_s:.1f} s, written in {write_s:.1f} s |")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m tools.bench_io", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="what", required=True)
+    sub.add_parser("imu").add_argument("--messages", type=int, default=200_000)
+    sub.add_parser("jpeg").add_argument("--frames", type=int, default=400)
+    sub.add_parser("memory").add_argument("--gigabytes", type=float, default=2.0)
+    args = parser.parse_args(argv)
+    if args.what == "imu":
+        print(imu(args.messages))
+    elif args.what == "jpeg":
+        print(jpeg(args.frames))
+    else:
+        print(memory(args.gigabytes))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
