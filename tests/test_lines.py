@@ -79,3 +79,19 @@ def test_local_uncertainty_is_at_the_centroid(rng):
     centred = pts - pts.mean(axis=0)
     assert s_angle == pytest.approx(0.5 / np.sqrt(np.sum((centred @ np.array([0.9, -0.1])) ** 2)
                                                  / 0.82), rel=1e-3)
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=200, deadline=None)
+@given(k=st.floats(-1e3, 1e3), q=st.floats(-1e4, 1e4), flip=st.booleans())
+def test_any_description_of_a_line_is_one_canonical_line(k, q, flip):
+    """Paper form and homogeneous form, either sign: the same canonical (theta, rho >= 0)."""
+    line = ImageLine.from_paper(k, q)
+    other = ImageLine(-line.coeffs if flip else line.coeffs)
+    np.testing.assert_allclose(other.coeffs, line.coeffs)
+    assert line.rho >= 0
+    k2, q2 = line.paper_form()
+    assert k2 == pytest.approx(k, rel=1e-9, abs=1e-9) and q2 == pytest.approx(q, rel=1e-9, abs=1e-6)

@@ -415,3 +415,52 @@ def test_fast_and_rosbags_decoders_agree(sim_log):
                 np.testing.assert_array_equal(a.left.covariance, b.left.covariance)
     assert {"sensor_msgs/msg/Imu", "sensor_msgs/msg/Image", "runway_nav/msg/RunwayLines",
             "nav_msgs/msg/Odometry", "tf2_msgs/msg/TFMessage"} <= seen
+
+
+def test_camera_imu_extrinsics_from_tf_static(short_sim, sim_log):
+    """The tree recovers the simulator's mounting (body FRD to camera) from /tf_static."""
+    from data.events import TransformEvent
+    from data.transforms import TransformTree
+
+    _, events = _events(sim_log)
+    tree = TransformTree(e for e in events if isinstance(e, TransformEvent))
+    R, t = tree.lookup("imu_link", "camera_optical")  # camera in the IMU (body) frame
+    np.testing.assert_allclose(t, short_sim.lever_arm_b, atol=1e-12)
+    np.testing.assert_allclose(R.as_matrix(), short_sim.R_cb.T, atol=1e-12)
+    with pytest.raises(LogError, match="no transform mentions frame 'lidar'"):
+        tree.lookup("lidar", "imu_link")
+
+
+@pytest.mark.parametrize("encoding", ["mono16", "rgb8", "bgr8"])
+def test_raw_image_encodings(tmp_path, encoding):
+    import cv2
+
+    rng = np.random.default_rng(5)
+    if encoding == "mono16":
+        img = rng.integers(0, 65535, (30, 40), dtype=np.uint16)
+        expected = img
+    else:
+        img = rng.integers(0, 255, (30, 40, 3), dtype=np.uint8)
+        code = cv2.COLOR_RGB2GRAY if encoding == "rgb8" else cv2.COLOR_BGR2GRAY
+        expected = cv2.cvtColor(img, code)
+    path = tmp_path / f"{encoding}.mcap"
+    with LogWriter(path) as log:
+        log.raw_image("/cam", 1.0, "cam", img, encoding)
+    _, events = _events(path, required=("image",))
+    np.testing.assert_array_equal(events[0].gray(), expected)
+
+
+def test_rational_polynomial_calibration_gives_the_camera(tmp_path):
+    from vision.camera import Camera
+
+    K = np.array([[900.0, 0, 640], [0, 905.0, 360], [0, 0, 1]])
+    D = [-0.3, 0.1, 1e-4, -2e-4, 0.01, 0.02, -0.01, 0.005]
+    path = tmp_path / "cal.mcap"
+    with LogWriter(path) as log:
+        log.camera_info("/cam/info", 1.0, "cam", K, D, 1280, 720)
+    _, events = _events(path, required=("camera_info",))
+    info = events[0]
+    assert info.distortion_model == "rational_polynomial"
+    cam = Camera.from_calibration(info.K, info.width, info.height, info.D, info.distortion_model)
+    np.testing.assert_array_equal(cam.K, K)
+    np.testing.assert_array_equal(cam.dist, D)

@@ -191,10 +191,15 @@ def test_vanishing_point_behind_camera(camera, runway):
 
 
 def test_runway_behind_camera(camera, runway):
-    R = world_to_camera_matrix(0.0, 0.0, -0.05)
+    facing_away = world_to_camera_matrix(0.0, np.pi, -0.05)  # heading 180°: looking back up the approach
     p = np.array([0.0, runway.half_length + 1000.0, -50.0])
     with pytest.raises(DegenerateGeometryError, match="behind the camera"):
-        lines_from_pose(camera, runway, R @ world_to_camera_matrix(0, np.pi, 0).T @ R.T @ R, p)
+        lines_from_pose(camera, runway, facing_away, p)
+    # lines of a runway behind the camera do not solve either
+    R = world_to_camera_matrix(0.0, 0.0, -0.05)
+    lines = lines_from_pose(camera, runway, R, p)
+    with pytest.raises(DegenerateGeometryError):
+        solve_position(lines, camera, runway, facing_away)
 
 
 def test_batch_reports_each_failure(camera, runway):

@@ -18,6 +18,7 @@ from dataclasses import replace
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from vision.camera import Camera
 from vision.errors import VisionError
@@ -28,6 +29,7 @@ from vision.pose import (
     solve_attitude,
     solve_pose,
     solve_pose_batch,
+    solve_position,
 )
 from vision.refine import refine_pose
 from vision.runway import Runway
@@ -205,9 +207,6 @@ def anchor_table(seed: int) -> str:
     R = world_to_camera_matrix(0.03, -0.05, -0.05)
     p = np.array([20.0, runway.half_length + 1500.0, -1500.0 * np.tan(np.radians(3.0))])
     lines = lines_from_pose(camera, runway, R, p)
-    from scipy.spatial.transform import Rotation
-
-    from vision.pose import solve_position
     rows += ["", "| 1 mrad error about | anchor | e_x m | e_y m | e_z m |", "|---|---|---|---|---|"]
     for axis, label in enumerate(("x_w (pitch)", "y_w (roll)", "z_w (heading)")):
         delta = np.zeros(3)

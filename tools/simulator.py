@@ -18,7 +18,7 @@ Outputs:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -138,8 +138,6 @@ def simulate(scenario: Scenario | None = None, observe_frames: bool = True) -> S
     imu_true = ideal_imu(truth, earth)
     grade = preset(scenario.imu.grade)
     if scenario.imu.bias_correlation_time_s is not None:
-        from dataclasses import replace
-
         grade = replace(grade, bias_correlation_time=scenario.imu.bias_correlation_time_s)
     imu_meas, errors = corrupt(imu_true, grade, rng_imu)
     traj = Trajectory(t_imu, truth.position_w, truth.velocity_w, truth.rotation.as_quat())

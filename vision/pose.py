@@ -269,6 +269,16 @@ def _attitude_seed(fx, fy, cx, cy, ll, lr, ls):
     return tuple(R[..., i, j] for i in range(3) for j in range(3)), status
 
 
+_ATTITUDE = {"exact": _attitude_exact, "seed": _attitude_seed}
+
+
+def _attitude_function(method: str):
+    try:
+        return _ATTITUDE[method]
+    except KeyError:
+        raise InvalidInputError(f"unknown attitude method {method!r}: use 'exact' or 'seed'") from None
+
+
 def _split(lines: NDArray) -> tuple:
     """(..., 3, 3) line array -> three tuples of components (float or array)."""
     return tuple(tuple(lines[..., i, j] for j in range(3)) for i in range(3))
@@ -292,13 +302,7 @@ def solve_attitude(lines: RunwayLines, camera: Camera, method: AttitudeMethod = 
     With a surveyed ``runway`` the attitude is relative to its best-fit rectangle and is returned
     relative to ``w``.
     """
-    ll, lr, ls = _line_tuples(lines)
-    if method == "exact":
-        R, status = _attitude_exact(*_intrinsics(camera), ll, lr, ls)
-    elif method == "seed":
-        R, status = _attitude_seed(*_intrinsics(camera), ll, lr, ls)
-    else:
-        raise InvalidInputError(f"unknown attitude method {method!r}: use 'exact' or 'seed'")
+    R, status = _attitude_function(method)(*_intrinsics(camera), *_line_tuples(lines))
     raise_for_status(status)
     R_cr = np.array(R, float).reshape(3, 3)
     return R_cr if runway is None else R_cr @ runway.R_wr.T
@@ -332,14 +336,9 @@ def solve_pose(lines: RunwayLines, camera: Camera, runway: Runway,
     """
     fx, fy, cx, cy = _intrinsics(camera)
     ll, lr, ls = _line_tuples(lines)
-    if method == "exact":
-        R, status = _attitude_exact(fx, fy, cx, cy, ll, lr, ls)
-    elif method == "seed":
-        R, status = _attitude_seed(fx, fy, cx, cy, ll, lr, ls)
-        R = tuple(float(v) for v in R)
-    else:
-        raise InvalidInputError(f"unknown attitude method {method!r}: use 'exact' or 'seed'")
+    R, status = _attitude_function(method)(fx, fy, cx, cy, ll, lr, ls)
     raise_for_status(status)
+    R = tuple(float(v) for v in R)
     p, status = _position(fx, fy, cx, cy, R, ll, lr, ls, runway.half_length, runway.half_width,
                           anchor == "paper")
     raise_for_status(status)
@@ -383,9 +382,7 @@ def solve_attitude_batch(lines: ArrayLike, camera: Camera, method: AttitudeMetho
     """Vectorized attitude: ``lines`` (N, 3, 3) rows left, right, threshold. Returns (R_cr, status),
     relative to the runway's best-fit rectangle frame."""
     arr, finite = _batch_lines(lines)
-    fn = {"exact": _attitude_exact, "seed": _attitude_seed}.get(method)
-    if fn is None:
-        raise InvalidInputError(f"unknown attitude method {method!r}: use 'exact' or 'seed'")
+    fn = _attitude_function(method)
     with np.errstate(divide="ignore", invalid="ignore"):
         R, status = fn(*_intrinsics(camera), *_split(arr))
     R = np.stack(np.broadcast_arrays(*R), axis=-1).reshape(-1, 3, 3)
