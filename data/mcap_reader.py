@@ -209,8 +209,9 @@ class StreamStats:
         return math.sqrt(self._m2 / (self._n_int - 1)) if self._n_int > 1 else math.nan
 
     def describe(self) -> str:
-        parts = [f"{self.topic}: {self.count} events, {self.rate_hz:.2f} Hz, jitter "
-                 f"{self.jitter * 1e3:.3f} ms"]
+        parts = [f"{self.topic}: {self.count} events"]
+        if not math.isnan(self.rate_hz):
+            parts.append(f"{self.rate_hz:.2f} Hz, jitter {self.jitter * 1e3:.3f} ms")
         for name in ("gaps", "dropped_nonfinite", "dropped_backwards", "dropped_duplicate",
                      "dropped_late", "decode_errors"):
             value = getattr(self, name)

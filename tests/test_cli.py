@@ -54,3 +54,23 @@ def test_simulate_writes_a_readable_log(tmp_path, capsys):
     reader = LogReader(out, required=("imu", "camera_info", "runway_lines"))
     assert sum(1 for _ in reader) > 400 and reader.report.complete
     assert len(tum.read_text().splitlines()) == 401 + 1
+
+
+def test_inspect_reports_streams_and_damage(tmp_path, capsys):
+    from data.mcap_writer import LogWriter
+
+    path = tmp_path / "log.mcap"
+    with LogWriter(path, chunk_size=4096) as log:
+        for i in range(600):
+            log.imu("/imu", 1.0 + i * 0.005, "imu_link", [0, 0, 0], [0, 0, -9.8])
+    assert main(["inspect", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "/imu  [sensor_msgs/msg/Imu, cdr]  600 messages" in out and "200.00 Hz" in out
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:9000])
+    assert main(["inspect", str(cut)]) == 1
+    captured = capsys.readouterr()
+    assert "INCOMPLETE" in captured.out and "truncated" in captured.err
+    assert "Traceback" not in captured.err
+    assert main(["inspect", str(path), "--topic", "imu=/nope"]) == 2
+    assert "no topic '/nope'" in capsys.readouterr().err

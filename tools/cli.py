@@ -43,7 +43,48 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--images", choices=["jpeg", "raw", "none"], default="jpeg",
                           help="camera images: JPEG CompressedImage (default), raw mono8, none")
     simulate.add_argument("--tum", metavar="FILE", help="also write the truth as a TUM trajectory")
+    inspect = sub.add_parser("inspect", help="list a log's topics and check its streams")
+    inspect.add_argument("log", metavar="FILE.mcap")
+    inspect.add_argument("--topic", action="append", default=[], metavar="KIND=TOPIC",
+                         help="choose the topic of a kind (imu, image, camera_info, pose, "
+                              "runway_lines, transform); repeatable")
     return parser
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    import warnings
+
+    from data.mcap_reader import LogReader, LogWarning
+
+    topics = {}
+    for item in args.topic:
+        kind, sep, topic = item.partition("=")
+        if not sep or not topic:
+            raise LogError(f"--topic takes KIND=TOPIC, got {item!r}")
+        topics[kind] = topic
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LogWarning)  # collected in the report, printed below
+        reader = LogReader(args.log, topics=topics, required=())
+        print(f"{args.log}: {len(reader.summary.topics)} topics"
+              f"{'' if reader.summary.has_summary else ' (no valid summary: counts from a scan)'}")
+        print(reader.summary.table())
+        print("reading " + ", ".join(f"{k}: {v}" for k, v in reader.selection.items()))
+        for kind in ("imu", "image", "camera_info", "pose", "runway_lines"):
+            candidates = [t.topic for t in reader.summary.of_kind(kind)]
+            if kind not in reader.selection and len(candidates) > 1:
+                print(f"not reading {kind}: {len(candidates)} candidates ({', '.join(candidates)});"
+                      f" choose with --topic {kind}=TOPIC")
+        for _ in reader:
+            pass
+    report = reader.report
+    for stats in report.streams.values():
+        print("  " + stats.describe())
+    for topic, why in report.skipped_channels.items():
+        print(f"  skipped {topic}: {why}")
+    for message in report.warnings:
+        print(f"warning: {message}", file=sys.stderr)
+    print("complete" if report.complete else "INCOMPLETE: the read stopped before the end")
+    return 0 if report.complete else 1
 
 
 def _scenario(args: argparse.Namespace):
@@ -67,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
                 parser.error("--every must be positive")
             print(run(_scenario(args), args.every))
             return 0
+        if args.command == "inspect":
+            return _inspect(args)
         if args.command == "simulate":
             from data.export import write_tum
             from tools.sim_log import DEFAULT_EPOCH, write_simulation
