@@ -44,8 +44,10 @@ def test_fit_line_covariance_matches_monte_carlo(rng):
 
 
 def test_fit_line_estimates_noise(rng):
-    pts = np.column_stack([np.arange(100.0), 2 * np.arange(100.0)]) + rng.normal(0, 0.5, (100, 2))
-    assert fit_line(pts).cov is not None
+    """Without sigma_px the noise comes from the residuals: close to the true 0.5 px."""
+    pts = np.column_stack([np.arange(400.0), 2 * np.arange(400.0)]) + rng.normal(0, 0.5, (400, 2))
+    _, _, s_offset = fit_line(pts).local_uncertainty()
+    assert s_offset * np.sqrt(400) == pytest.approx(0.5, rel=0.1)
 
 
 @pytest.mark.parametrize("pts", [np.zeros((1, 2)), np.full((5, 2), np.nan), np.ones((4, 2))])

@@ -40,3 +40,22 @@ def test_refinement_needs_covariances(camera, runway):
     lines = lines_from_pose(camera, runway, world_to_camera_matrix(0, 0, -0.05), [0, 2500.0, -50])
     with pytest.raises(InvalidInputError, match="covariance"):
         refine_pose(lines, camera, runway)
+
+
+def test_corners_add_information_and_stay_consistent(camera, runway, rng):
+    """Lines plus independently detected corners: smaller errors, NEES still χ²(6)."""
+    R = world_to_camera_matrix(*np.radians([2.0, 3.0, -3.0]))
+    p = np.array([-10.0, runway.half_length + 3000.0, -3000.0 * np.tan(np.radians(3.0))])
+    n = 120
+    err_lines, err_both, nees = [], [], []
+    for _ in range(n):
+        obs = observe(camera, runway, R, p, 0.5, rng)
+        lines_only = refine_pose(obs.lines, camera, runway)
+        both = refine_pose(obs.lines, camera, runway, corners_px=obs.corners_ideal_px,
+                           corner_sigma_px=0.5)
+        err_lines.append(lines_only.pose.position_w - p)
+        err_both.append(both.pose.position_w - p)
+        e = np.concatenate([-rotation_error(both.pose.R_cw, R), both.pose.position_w - p])
+        nees.append(e @ np.linalg.solve(both.covariance, e))
+    assert np.std(np.array(err_both)[:, 1]) < np.std(np.array(err_lines)[:, 1])
+    assert abs(np.mean(nees) - 6.0) < 3.3 * np.sqrt(12.0 / n)

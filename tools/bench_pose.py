@@ -75,6 +75,9 @@ def accuracy(frames: int, seed: int, sigmas: tuple[float, ...] = (0.5, 1.0)) -> 
     methods = {
         "closed form (exact)": lambda obs: solve_pose(obs.lines, camera, runway).position_w,
         "refined (4 lines)": lambda obs: refine_pose(obs.lines, camera, runway).pose.position_w,
+        "refined (4 lines + 4 corners)": lambda obs: refine_pose(
+            obs.lines, camera, runway, corners_px=obs.corners_ideal_px,
+            corner_sigma_px=obs_sigma[0]).pose.position_w,
         "IPPE (4 corners)": lambda obs: _pnp(cv2.SOLVEPNP_IPPE)(camera, runway, obs.corners_ideal_px),
         "SQPNP (4 corners)": lambda obs: _pnp(cv2.SOLVEPNP_SQPNP)(camera, runway, obs.corners_ideal_px),
         "P3P (3+1 corners)": lambda obs: _p3p(camera, runway, obs.corners_ideal_px),
@@ -82,7 +85,9 @@ def accuracy(frames: int, seed: int, sigmas: tuple[float, ...] = (0.5, 1.0)) -> 
     rows = ["| σ px | range m | method | median \\|e_x\\| m | median \\|e_y\\| m | median \\|e_z\\| m "
             "| failures |", "|---|---|---|---|---|---|---|"]
     verdicts = []
+    obs_sigma = [sigmas[0]]
     for sigma in sigmas:
+        obs_sigma[0] = sigma
         for lo, hi in BUCKETS:
             rng = np.random.default_rng([seed, int(lo), int(sigma * 10)])
             env = replace(ApproachEnvelope(), range_m=(lo, hi))

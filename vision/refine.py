@@ -1,8 +1,9 @@
 """Nonlinear least-squares polish of the runway pose over every visible line.
 
 The closed form (:mod:`vision.pose`) uses exactly three lines of the best-fit rectangle. The
-refinement minimises the whitened line residuals of all observed lines, the far end included when
-it is seen, against the *surveyed* corners (not the rectangle), with
+refinement minimises the whitened residuals of all observed lines, the far end included when it
+is seen, and of detected corners if there are any, against the *surveyed* corners (not the
+rectangle), with
 ``scipy.optimize.least_squares``. It is the maximum-likelihood pose under the lines' Gaussian
 (theta, rho) errors, and its covariance is ``(J^T J)^-1`` of the whitened problem.
 
@@ -43,11 +44,17 @@ class RefinedPose:
 
 
 def refine_pose(lines: RunwayLines, camera: Camera, runway: Runway,
-                initial: CameraPose | None = None, max_evaluations: int = 50) -> RefinedPose:
-    """Maximum-likelihood pose from all observed lines with covariances.
+                initial: CameraPose | None = None, max_evaluations: int = 50,
+                corners_px: ArrayLike | None = None, corner_sigma_px: float = 1.0
+                ) -> RefinedPose:
+    """Maximum-likelihood pose from all observed lines with covariances, and corners if given.
 
-    ``initial`` defaults to the closed-form solution. Poses are ``R_cw = C_w^c`` with the camera
-    centre in ``w``.
+    ``corners_px`` (4, 2) are undistorted pixel corners in the order of
+    :data:`vision.runway.CORNER_NAMES` (NaN rows: not seen), with isotropic noise
+    ``corner_sigma_px``; each adds its two whitened reprojection residuals. Corner and line errors
+    are taken as independent (they are when the corners come from a corner detector, not from
+    intersecting the same lines). ``initial`` defaults to the closed-form solution. Poses are
+    ``R_cw = C_w^c`` with the camera centre in ``w``.
     """
     observed = lines.items()
     if not lines.has_covariance:
@@ -64,12 +71,24 @@ def refine_pose(lines: RunwayLines, camera: Camera, runway: Runway,
     ref_points = np.array([np.append(point, 1.0) for point, _, _ in local])
     sigmas = np.array([[s_angle, s_offset] for _, s_angle, s_offset in local])
 
+    seen = np.zeros(4, bool)
+    corners = np.zeros((0, 2))
+    if corners_px is not None:
+        corners = np.asarray(corners_px, float).reshape(4, 2)
+        seen = np.all(np.isfinite(corners), axis=1)
+        corners = corners[seen]
+        if not corner_sigma_px > 0:
+            raise InvalidInputError("corner_sigma_px must be positive")
+    corners_w = runway.corners_w[seen]
+    n_res = 2 * len(names) + 2 * len(corners)
+
     def residuals(x: NDArray) -> NDArray:
         C = Rotation.from_rotvec(x[:3]) * C0
         Xc = C.inv().apply((ends - x[3:]).reshape(-1, 3)).reshape(-1, 2, 3)
-        if np.any(Xc[:, :, 2] <= 0):
+        Xk = C.inv().apply(corners_w - x[3:]) if len(corners) else np.zeros((0, 3))
+        if np.any(Xc[:, :, 2] <= 0) or np.any(Xk[:, 2] <= 0):
             # a segment end behind the camera: no image line; a large finite residual steers away
-            return np.full(2 * len(names), 1e6)
+            return np.full(n_res, 1e6)
         h = Xc @ K.T
         l = np.cross(h[:, 0], h[:, 1])
         l = l / np.linalg.norm(l[:, :2], axis=1, keepdims=True)
@@ -77,7 +96,11 @@ def refine_pose(lines: RunwayLines, camera: Camera, runway: Runway,
         l = l * flip[:, None]
         d_angle = np.angle(np.exp(1j * (np.arctan2(l[:, 1], l[:, 0]) - obs_theta)))
         d_offset = np.sum(l * ref_points, axis=1)
-        return (np.column_stack([d_angle, d_offset]) / sigmas).ravel()
+        r_lines = (np.column_stack([d_angle, d_offset]) / sigmas).ravel()
+        if not len(corners):
+            return r_lines
+        proj = Xk[:, :2] / Xk[:, 2:] * [camera.fx, camera.fy] + [camera.cx, camera.cy]
+        return np.concatenate([r_lines, ((proj - corners) / corner_sigma_px).ravel()])
 
     x0 = np.concatenate([np.zeros(3), initial.position_w])
     scale = np.concatenate([np.full(3, 1e-3), np.full(3, 1.0)])

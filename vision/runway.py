@@ -123,13 +123,15 @@ class Runway:
         return self.corners_w[[i, j]]
 
     def to_rectangle_frame(self, R_cw: ArrayLike, position_w: ArrayLike) -> tuple[NDArray, NDArray]:
-        """Express a camera pose given in ``w`` in the rectangle frame ``r``."""
+        """Express a camera pose given in ``w`` (``R_cw = C_w^c``, camera centre in ``w``) in the
+        rectangle frame ``r``: returns ``(C_r^c, camera centre in r)``."""
         R_cr = np.asarray(R_cw, float) @ self.R_wr
         p_r = (np.asarray(position_w, float) - self.origin_w) @ self.R_wr
         return R_cr, p_r
 
     def from_rectangle_frame(self, R_cr: ArrayLike, position_r: ArrayLike) -> tuple[NDArray, NDArray]:
-        """Express a camera pose given in the rectangle frame ``r`` in ``w`` (batch aware)."""
+        """Inverse of :meth:`to_rectangle_frame`: ``(C_r^c, centre in r)`` to ``(C_w^c, centre
+        in w)``, for single poses or stacks."""
         R_cw = np.asarray(R_cr, float) @ self.R_wr.T
         p_w = np.asarray(position_r, float) @ self.R_wr.T + self.origin_w
         return R_cw, p_w
