@@ -74,3 +74,14 @@ def test_inspect_reports_streams_and_damage(tmp_path, capsys):
     assert "Traceback" not in captured.err
     assert main(["inspect", str(path), "--topic", "imu=/nope"]) == 2
     assert "no topic '/nope'" in capsys.readouterr().err
+
+
+def test_unwritable_output_is_a_clear_error(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    scenario = tmp_path / "s.toml"
+    scenario.write_text("[approach]\nduration_s = 0.5\n")
+    assert main(["simulate", "--scenario", str(scenario), "--images", "none",
+                 "-o", str(blocker / "sim.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert "runway-nav: error:" in err and "Traceback" not in err

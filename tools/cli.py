@@ -126,6 +126,10 @@ def main(argv: list[str] | None = None) -> int:
     except (VisionError, FusionError, ConfigError, LogError) as exc:
         print(f"runway-nav: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # unreadable input, unwritable output, full disk
+        name = f" {exc.filename}" if exc.filename else ""
+        print(f"runway-nav: error:{name}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     parser.error(f"unknown command {args.command!r}")
     return 2
 
