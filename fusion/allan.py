@@ -1,8 +1,9 @@
 """Allan deviation of IMU data and the noise parameters read off it (IEEE Std 952).
 
-The overlapping Allan deviation itself is allantools' ``oadev``; this module adds the readings an
-IMU engineer takes from the curve: the random-walk coefficient on the τ^-1/2 slope and the
-bias-instability floor.
+The overlapping Allan deviation itself is allantools' ``oadev``; this module adds the reading the
+simulator's noise is checked with: the random-walk coefficient on the τ^-1/2 slope. (The presets'
+bias instability is modelled as a Gauss-Markov process, whose curve has no flicker floor to read;
+``tests/test_imu_model.py`` checks it against its closed-form Allan variance instead.)
 """
 
 from __future__ import annotations
@@ -14,9 +15,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fusion.errors import FusionError
-
-#: Allan deviation of flicker (bias-instability) noise is 0.664 B at its floor (IEEE 952).
-FLICKER_FLOOR = 0.664
 
 
 @dataclass(frozen=True)
@@ -31,10 +29,6 @@ class AllanResult:
         if not np.any(m):
             raise FusionError(f"no averaging times in {tau_range}")
         return float(np.mean(self.adev[m] * np.sqrt(self.taus[m])))
-
-    def bias_instability(self) -> float:
-        """Bias instability B from the curve's minimum (floor / 0.664)."""
-        return float(np.min(self.adev) / FLICKER_FLOOR)
 
 
 def allan_deviation(data: ArrayLike, rate: float, taus: ArrayLike | str = "octave") -> AllanResult:

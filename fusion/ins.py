@@ -71,9 +71,6 @@ class ImuSamples:
     def __len__(self) -> int:
         return len(self.t)
 
-    def slice(self, start: int, stop: int) -> ImuSamples:
-        return ImuSamples(self.t[start:stop], self.gyro[start:stop], self.accel[start:stop])
-
 
 @dataclass(frozen=True)
 class NavState:

@@ -118,11 +118,3 @@ def refine_pose(lines: RunwayLines, camera: Camera, runway: Runway,
     pose = CameraPose(C.inv().as_matrix(), result.x[3:].copy())
     return RefinedPose(pose, cov, float(result.cost), len(result.fun), int(result.nfev),
                        bool(result.success))
-
-
-def reprojection_rms(camera: Camera, runway: Runway, pose: CameraPose,
-                     corners_px: ArrayLike) -> float:
-    """RMS pixel distance between observed undistorted corners and the projected surveyed ones."""
-    proj = camera.project(runway.corners_w, pose.R_cw, pose.position_w, distort=False)
-    d = proj - np.asarray(corners_px, float).reshape(4, 2)
-    return float(np.sqrt(np.nanmean(np.sum(d * d, axis=1))))
