@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from data.decoders import normalize_ros_type
 from data.events import (
     CameraInfoEvent,
     ImageEvent,
@@ -176,6 +177,4 @@ KINDS = ("imu", "image", "camera_info", "transform", "pose", "runway_lines")
 
 
 def adapter_for(schema_name: str) -> tuple[str, Adapter] | None:
-    from data.decoders import normalize_ros_type
-
     return ADAPTERS.get(schema_name) or ADAPTERS.get(normalize_ros_type(schema_name))

@@ -25,6 +25,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.signal import lfilter
 
 from fusion.errors import FusionError
 from fusion.ins import ImuSamples
@@ -129,7 +130,6 @@ def _bias_process(dt: NDArray, sigma: float, tau: float, model: str,
                   rng: np.random.Generator) -> NDArray:
     n = len(dt)
     w = rng.standard_normal((n, 3))
-    out = np.empty((n, 3))
     if model == "random_walk":
         # σ after τ equals the bias-instability figure
         steps = w * (sigma * np.sqrt(dt / tau))[:, None]
@@ -138,13 +138,10 @@ def _bias_process(dt: NDArray, sigma: float, tau: float, model: str,
     phi = np.exp(-dt / tau)
     q = sigma * np.sqrt(1.0 - phi**2)
     if np.allclose(dt, dt[0], rtol=1e-9, atol=0.0):
-        from scipy.signal import lfilter
-
         x = w * q[0]
         x[0] = w[0] * sigma  # stationary start
-        zi = np.zeros((1, 3))
-        out, _ = lfilter([1.0], [1.0, -phi[0]], x, axis=0, zi=zi)
-        return out
+        return lfilter([1.0], [1.0, -phi[0]], x, axis=0)
+    out = np.empty((n, 3))
     out[0] = w[0] * sigma
     for k in range(1, n):
         out[k] = phi[k] * out[k - 1] + q[k] * w[k]

@@ -111,6 +111,22 @@ def test_earth_rotation_consistency():
     assert np.linalg.norm(tr.final.position_w - sim.truth.final.position_w) > 1.0
 
 
+def test_spherical_gravity_matches_between_simulator_and_ins():
+    """Gravity is written twice, numpy (EarthModel.gravity, the simulator's truth) and compiled
+    (the INS loop); with spherical gravity and Earth rotation the ideal IMU must still integrate
+    back to the truth, and a flat-gravity INS must not."""
+    scenario = Scenario().replace(earth={"latitude_deg": 52.0, "height_m": 300.0,
+                                         "earth_rotation": True, "spherical": True,
+                                         "runway_heading_deg": 250.0})
+    sim = simulate(scenario, observe_frames=False)
+    pos, att = _final_errors(sim, sim.imu_ideal)
+    assert pos < 0.05 and att < 1e-4
+    flat = EarthModel(latitude_deg=52.0, height_m=300.0, runway_heading_deg=250.0,
+                      earth_rotation=True)
+    tr = Strapdown(flat).integrate(sim.initial_state, sim.imu_ideal)
+    assert np.linalg.norm(tr.final.position_w - sim.truth.final.position_w) > 1.0
+
+
 @pytest.mark.parametrize(("field", "index", "match"), [("gyro", 5, "non-finite"),
                                                        ("accel", 7, "non-finite")])
 def test_nan_samples_are_rejected(field, index, match):

@@ -11,7 +11,7 @@ from data.errors import LogError, LogFormatError, TopicError
 from data.events import CameraInfoEvent, ImageEvent, ImuEvent, PoseEvent, RunwayLinesEvent
 from data.mcap_reader import LogReader, LogWarning, inspect_log
 from data.mcap_writer import LogWriter
-from data.ros_types import msg_class
+from data.ros_types import msg_class, msgdef
 from tools.scenario import Scenario
 from tools.sim_log import DEFAULT_EPOCH, write_simulation
 from tools.simulator import simulate
@@ -298,8 +298,7 @@ def test_undecodable_schema_skips_the_channel(tmp_path):
         w = Writer(fh)
         w.start("ros2", "test")
         good = w.register_schema("sensor_msgs/msg/Imu", "ros2msg",
-                                 __import__("data.ros_types", fromlist=["msgdef"]).msgdef(
-                                     "sensor_msgs/msg/Imu").encode())
+                                 msgdef("sensor_msgs/msg/Imu").encode())
         bad = w.register_schema("sensor_msgs/msg/CameraInfo", "ros2msg", b"%% not a message %%")
         c1 = w.register_channel("/imu", "cdr", good)
         c2 = w.register_channel("/camera_info", "cdr", bad)

@@ -200,12 +200,12 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
         if not isinstance(value, list | tuple):
             raise ConfigError(f"{key}: expected a list, got {type(value).__name__}")
         args = typing.get_args(hint)
-        inner = args[0] if len(args) == 2 and args[1] is Ellipsis else None
-        if inner is None and len(args) != len(value):
+        if len(args) == 2 and args[1] is Ellipsis:  # tuple[T, ...]
+            args = (args[0],) * len(value)
+        elif len(args) != len(value):
             raise ConfigError(f"{key}: expected {len(args)} values, got {len(value)}")
-        return tuple(_coerce(v, inner if inner is not None else a, f"{key}[{i}]")
-                     for i, (v, a) in enumerate(zip(value, args if inner is None
-                                                    else [inner] * len(value), strict=True)))
+        return tuple(_coerce(v, a, f"{key}[{i}]")
+                     for i, (v, a) in enumerate(zip(value, args, strict=True)))
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{key}: expected a number, got {value!r}")

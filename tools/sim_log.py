@@ -48,7 +48,6 @@ def write_simulation(sim: Simulation, path: str | os.PathLike,
                      epoch: float = DEFAULT_EPOCH, jpeg_quality: int = 90) -> None:
     """Write ``sim`` to ``path`` (atomically)."""
     rng = np.random.default_rng([sim.scenario.seed, 7])
-    cam = sim.camera
     C_cb = Rotation.from_matrix(sim.R_cb.T)  # camera in body
     with LogWriter(path) as log:
         log.transforms("/tf_static", epoch, [
@@ -60,30 +59,33 @@ def write_simulation(sim: Simulation, path: str | os.PathLike,
         ])
         frames = iter(sim.frames)
         frame = next(frames, None)
-        truth_rot = sim.truth.rotation
+        # ground truth at about 50 Hz; body-frame twist as nav_msgs/Odometry defines it
         truth_every = max(1, round(len(sim.truth.t) / max(sim.truth.t[-1], 1e-9) / 50.0))
+        to_body = sim.truth.rotation.inv()
+        v_body = to_body.apply(sim.truth.velocity_w)
+        w_body = sim.imu_ideal.gyro - to_body.apply(np.tile(sim.earth.omega_ie_w,
+                                                            (len(sim.truth.t), 1)))
         for i, t in enumerate(sim.imu.t):
             # camera frames whose stamp has come, in stamp order with the IMU
             while frame is not None and frame.stamp <= t:
-                _write_frame(log, sim, frame, epoch, images, jpeg_quality, rng, cam)
+                _write_frame(log, sim, frame, epoch, images, jpeg_quality, rng)
                 frame = next(frames, None)
             stamp = epoch + t
             log.imu("/imu", stamp, IMU_FRAME, sim.imu.gyro[i], sim.imu.accel[i])
             if i % truth_every == 0:
-                q = truth_rot[i].as_quat()
-                v_body = truth_rot[i].inv().apply(sim.truth.velocity_w[i])
-                w_body = sim.imu_ideal.gyro[i] - truth_rot[i].inv().apply(sim.earth.omega_ie_w)
+                q = sim.truth.quaternion[i]
                 log.odometry("/ground_truth/odometry", stamp, RUNWAY_FRAME, IMU_FRAME,
-                             sim.truth.position_w[i], q, v_body, w_body)
+                             sim.truth.position_w[i], q, v_body[i], w_body[i])
                 log.pose_stamped("/ground_truth/pose", stamp, RUNWAY_FRAME,
                                  sim.truth.position_w[i], q)
         while frame is not None:
-            _write_frame(log, sim, frame, epoch, images, jpeg_quality, rng, cam)
+            _write_frame(log, sim, frame, epoch, images, jpeg_quality, rng)
             frame = next(frames, None)
 
 
 def _write_frame(log: LogWriter, sim: Simulation, frame, epoch: float, images: str,
-                 jpeg_quality: int, rng: np.random.Generator, cam) -> None:
+                 jpeg_quality: int, rng: np.random.Generator) -> None:
+    cam = sim.camera
     stamp = epoch + frame.stamp
     log.camera_info("/camera/camera_info", stamp, CAMERA_FRAME, cam.K, cam.dist, cam.width,
                     cam.height)

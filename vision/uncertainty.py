@@ -82,10 +82,15 @@ def _steps_lines() -> NDArray:
 
 
 def pose_jacobian(lines: RunwayLines, camera: Camera, runway: Runway,
-                  method: AttitudeMethod = "exact", anchor: Anchor = "threshold") -> NDArray:
-    """6x6 Jacobian of ``[δθ_w, p_w]`` with respect to the (theta, rho) of left, right, threshold."""
+                  method: AttitudeMethod = "exact", anchor: Anchor = "threshold",
+                  nominal: CameraPose | None = None) -> NDArray:
+    """6x6 Jacobian of ``[δθ_w, p_w]`` with respect to the (theta, rho) of left, right, threshold.
+
+    ``nominal`` is the solution at ``lines`` if the caller already has it.
+    """
     _, perturbed = _perturbed_lines(lines)
-    nominal = solve_pose(lines, camera, runway, method, anchor)
+    if nominal is None:
+        nominal = solve_pose(lines, camera, runway, method, anchor)
     R_cr, status = solve_attitude_batch(perturbed, camera, method)
     p_r, pstatus = position_batch(perturbed, camera, runway, R_cr, anchor)
     status = np.where(status == Status.OK, pstatus, status)
@@ -100,7 +105,7 @@ def estimate_pose(lines: RunwayLines, camera: Camera, runway: Runway,
                   method: AttitudeMethod = "exact", anchor: Anchor = "threshold") -> PoseEstimate:
     """:func:`vision.pose.solve_pose` with the first-order covariance from the line covariances."""
     pose = solve_pose(lines, camera, runway, method, anchor)
-    J = pose_jacobian(lines, camera, runway, method, anchor)
+    J = pose_jacobian(lines, camera, runway, method, anchor, nominal=pose)
     return PoseEstimate(pose, J @ lines.line_covariance() @ J.T)
 
 
