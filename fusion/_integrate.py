@@ -3,6 +3,10 @@
 Kept apart, as pyins keeps ``_numba_integrate.py``, so that everything else stays readable numpy.
 The algorithm is documented in :mod:`fusion.ins`; quaternions are Hamilton, scalar last
 ``(x, y, z, w)`` like scipy's, and represent ``C_b^w``.
+
+One mechanization step (:func:`_step`) serves two loops: :func:`integrate` (the free INS) and
+:func:`propagate` (the error-state filter's prediction, which also carries the error covariance
+on the transition matrix of ``docs/conventions.md`` § "Error-state filter").
 """
 
 from __future__ import annotations
@@ -44,79 +48,197 @@ def _gravity(px, py, pz, earth):
     return k * rx, k * ry, k * rz
 
 
+@njit(cache=True, inline="always")
+def _step(dt, g0, g1, a0, a1, p, v, q, earth, w_ie):
+    """One step from sample ``g0, a0`` to ``g1, a1`` (3-tuples); returns (p, v, q, f_w).
+
+    ``f_w`` is the mean specific force of the step in ``w`` (for the error model's ``F``).
+    """
+    px, py, pz = p
+    vx, vy, vz = v
+    q0_, q1_, q2_, q3_ = q
+    wx, wy, wz = w_ie
+    # linear model of rate and specific force over the step: f(τ) = a + b τ/dt
+    agx, agy, agz = g0
+    bgx, bgy, bgz = g1[0] - agx, g1[1] - agy, g1[2] - agz
+    aax, aay, aaz = a0
+    bax, bay, baz = a1[0] - aax, a1[1] - aay, a1[2] - aaz
+    dt2 = dt * dt / 12.0
+    # rotation vector with coning, exact for a constant rate
+    gix, giy, giz = (agx + 0.5 * bgx) * dt, (agy + 0.5 * bgy) * dt, (agz + 0.5 * bgz) * dt
+    thx = gix + (agy * bgz - agz * bgy) * dt2
+    thy = giy + (agz * bgx - agx * bgz) * dt2
+    thz = giz + (agx * bgy - agy * bgx) * dt2
+    # velocity increment in b(k-1) with rotation and sculling terms
+    aix, aiy, aiz = (aax + 0.5 * bax) * dt, (aay + 0.5 * bay) * dt, (aaz + 0.5 * baz) * dt
+    dvx = (aix + (agy * baz - agz * bay + aay * bgz - aaz * bgy) * dt2
+           + 0.5 * (giy * aiz - giz * aiy))
+    dvy = (aiy + (agz * bax - agx * baz + aaz * bgx - aax * bgz) * dt2
+           + 0.5 * (giz * aix - gix * aiz))
+    dvz = (aiz + (agx * bay - agy * bax + aax * bgy - aay * bgx) * dt2
+           + 0.5 * (gix * aiy - giy * aix))
+    # to the navigation frame with C_b^w(k-1)
+    xx, yy, zz = q0_ * q0_, q1_ * q1_, q2_ * q2_
+    xy, xz, yz = q0_ * q1_, q0_ * q2_, q1_ * q2_
+    wx_, wy_, wz_ = q3_ * q0_, q3_ * q1_, q3_ * q2_
+    ux = (1 - 2 * (yy + zz)) * dvx + 2 * (xy - wz_) * dvy + 2 * (xz + wy_) * dvz
+    uy = 2 * (xy + wz_) * dvx + (1 - 2 * (xx + zz)) * dvy + 2 * (yz - wx_) * dvz
+    uz = 2 * (xz - wy_) * dvx + 2 * (yz + wx_) * dvy + (1 - 2 * (xx + yy)) * dvz
+    # the navigation frame turns by ω_ie dt during the step: half of it applies on average
+    ex, ey, ez = wx * dt, wy * dt, wz * dt
+    ux, uy, uz = (ux - 0.5 * (ey * uz - ez * uy), uy - 0.5 * (ez * ux - ex * uz),
+                  uz - 0.5 * (ex * uy - ey * ux))
+    # gravity and Coriolis at the predicted mid-step state
+    mx, my, mz = px + 0.5 * vx * dt, py + 0.5 * vy * dt, pz + 0.5 * vz * dt
+    gx, gy, gz = _gravity(mx, my, mz, earth)
+    hx, hy, hz = vx + 0.5 * (ux + gx * dt), vy + 0.5 * (uy + gy * dt), vz + 0.5 * (uz + gz * dt)
+    ccx = 2.0 * (wy * hz - wz * hy)
+    ccy = 2.0 * (wz * hx - wx * hz)
+    ccz = 2.0 * (wx * hy - wy * hx)
+    nvx, nvy, nvz = vx + ux + (gx - ccx) * dt, vy + uy + (gy - ccy) * dt, vz + uz + (gz - ccz) * dt
+    # trapezoidal position
+    px += 0.5 * (vx + nvx) * dt
+    py += 0.5 * (vy + nvy) * dt
+    pz += 0.5 * (vz + nvz) * dt
+    # attitude: q_k = q(-ω_ie dt) ⊗ q_(k-1) ⊗ q(θ)
+    b0, b1, b2, b3 = _rotvec_quat(thx, thy, thz)
+    q0_, q1_, q2_, q3_ = _quat_mul(q0_, q1_, q2_, q3_, b0, b1, b2, b3)
+    if wx != 0.0 or wy != 0.0 or wz != 0.0:
+        e0, e1, e2, e3 = _rotvec_quat(-ex, -ey, -ez)
+        q0_, q1_, q2_, q3_ = _quat_mul(e0, e1, e2, e3, q0_, q1_, q2_, q3_)
+    norm = 1.0 / math.sqrt(q0_ * q0_ + q1_ * q1_ + q2_ * q2_ + q3_ * q3_)
+    inv_dt = 1.0 / dt
+    return ((px, py, pz), (nvx, nvy, nvz),
+            (q0_ * norm, q1_ * norm, q2_ * norm, q3_ * norm),
+            (ux * inv_dt, uy * inv_dt, uz * inv_dt))
+
+
 @njit(cache=True)
 def integrate(t, gyro, accel, p0, v0, q0, earth, w_ie, pos, vel, quat):
     """Integrate rate-type IMU samples from the state at ``t[0]``; fills ``pos, vel, quat``."""
     n = t.shape[0]
-    px, py, pz = p0[0], p0[1], p0[2]
-    vx, vy, vz = v0[0], v0[1], v0[2]
-    q0_, q1_, q2_, q3_ = q0[0], q0[1], q0[2], q0[3]
-    wx, wy, wz = w_ie[0], w_ie[1], w_ie[2]
-    pos[0, 0], pos[0, 1], pos[0, 2] = px, py, pz
-    vel[0, 0], vel[0, 1], vel[0, 2] = vx, vy, vz
-    quat[0, 0], quat[0, 1], quat[0, 2], quat[0, 3] = q0_, q1_, q2_, q3_
+    p = (p0[0], p0[1], p0[2])
+    v = (v0[0], v0[1], v0[2])
+    q = (q0[0], q0[1], q0[2], q0[3])
+    w = (w_ie[0], w_ie[1], w_ie[2])
+    pos[0, 0], pos[0, 1], pos[0, 2] = p
+    vel[0, 0], vel[0, 1], vel[0, 2] = v
+    quat[0, 0], quat[0, 1], quat[0, 2], quat[0, 3] = q
+    for k in range(1, n):
+        p, v, q, _ = _step(t[k] - t[k - 1], (gyro[k - 1, 0], gyro[k - 1, 1], gyro[k - 1, 2]),
+                           (gyro[k, 0], gyro[k, 1], gyro[k, 2]),
+                           (accel[k - 1, 0], accel[k - 1, 1], accel[k - 1, 2]),
+                           (accel[k, 0], accel[k, 1], accel[k, 2]), p, v, q, earth, w)
+        pos[k, 0], pos[k, 1], pos[k, 2] = p
+        vel[k, 0], vel[k, 1], vel[k, 2] = v
+        quat[k, 0], quat[k, 1], quat[k, 2], quat[k, 3] = q
+
+
+@njit(cache=True, inline="always")
+def _apply_F(C, f_w, grav_jac, w, X, out):
+    """``out = F X`` for the error state [δp, δv, δθ, δb_a, δb_g, ...] (docs/conventions.md).
+
+    F is sparse: the products are written block by block (about 1/4 of a dense product).
+    """
+    n = X.shape[1]
+    out[:] = 0.0
+    for j in range(n):
+        # δp' = δv
+        out[0, j] = X[3, j]
+        out[1, j] = X[4, j]
+        out[2, j] = X[5, j]
+        t0, t1, t2 = X[6, j], X[7, j], X[8, j]
+        # δv' = -[f_w]x δθ - C δb_a + (∂g/∂p) δp - 2 [ω_ie]x δv
+        out[3, j] = -(f_w[1] * t2 - f_w[2] * t1)
+        out[4, j] = -(f_w[2] * t0 - f_w[0] * t2)
+        out[5, j] = -(f_w[0] * t1 - f_w[1] * t0)
+        for r in range(3):
+            s = 0.0
+            for c in range(3):
+                s -= C[r, c] * X[9 + c, j]
+                s += grav_jac[r, c] * X[c, j]
+            out[3 + r, j] += s
+        v0, v1, v2 = X[3, j], X[4, j], X[5, j]
+        out[3, j] -= 2.0 * (w[1] * v2 - w[2] * v1)
+        out[4, j] -= 2.0 * (w[2] * v0 - w[0] * v2)
+        out[5, j] -= 2.0 * (w[0] * v1 - w[1] * v0)
+        # δθ' = -[ω_ie]x δθ - C δb_g
+        out[6, j] = -(w[1] * t2 - w[2] * t1)
+        out[7, j] = -(w[2] * t0 - w[0] * t2)
+        out[8, j] = -(w[0] * t1 - w[1] * t0)
+        for r in range(3):
+            s = 0.0
+            for c in range(3):
+                s -= C[r, c] * X[12 + c, j]
+            out[6 + r, j] += s
+
+
+@njit(cache=True)
+def propagate(t, gyro, accel, p0, v0, q0, earth, w_ie, grav_jac, q_psd, P, Phi,
+              pos, vel, quat, p_diag):
+    """Nominal state and error covariance over ``t`` (bias-corrected samples).
+
+    Per step ``Φ = I + F dt`` and ``Q = diag(q_psd) dt`` (white noise densities and bias random
+    walks, docs/conventions.md); ``P`` and the accumulated ``Phi`` are updated in place
+    (``P ← Φ P Φᵀ + Q``, ``Phi ← Φ Phi``). ``pos, vel, quat`` and ``p_diag`` (diagonal of P) receive
+    every sample's values, row 0 being the start.
+    """
+    n = t.shape[0]
+    m = P.shape[0]
+    p = (p0[0], p0[1], p0[2])
+    v = (v0[0], v0[1], v0[2])
+    q = (q0[0], q0[1], q0[2], q0[3])
+    w = (w_ie[0], w_ie[1], w_ie[2])
+    C = np.empty((3, 3))
+    A = np.empty((m, m))
+    B = np.empty((m, m))
+    At = np.empty((m, m))
+    pos[0, 0], pos[0, 1], pos[0, 2] = p
+    vel[0, 0], vel[0, 1], vel[0, 2] = v
+    quat[0, 0], quat[0, 1], quat[0, 2], quat[0, 3] = q
+    for i in range(m):
+        p_diag[0, i] = P[i, i]
     for k in range(1, n):
         dt = t[k] - t[k - 1]
-        # linear model of rate and specific force over the step: f(τ) = a + b τ/dt
-        agx, agy, agz = gyro[k - 1, 0], gyro[k - 1, 1], gyro[k - 1, 2]
-        bgx, bgy, bgz = gyro[k, 0] - agx, gyro[k, 1] - agy, gyro[k, 2] - agz
-        aax, aay, aaz = accel[k - 1, 0], accel[k - 1, 1], accel[k - 1, 2]
-        bax, bay, baz = accel[k, 0] - aax, accel[k, 1] - aay, accel[k, 2] - aaz
-        dt2 = dt * dt / 12.0
-        # rotation vector with coning, exact for a constant rate
-        gix, giy, giz = (agx + 0.5 * bgx) * dt, (agy + 0.5 * bgy) * dt, (agz + 0.5 * bgz) * dt
-        thx = gix + (agy * bgz - agz * bgy) * dt2
-        thy = giy + (agz * bgx - agx * bgz) * dt2
-        thz = giz + (agx * bgy - agy * bgx) * dt2
-        # velocity increment in b(k-1) with rotation and sculling terms
-        aix, aiy, aiz = (aax + 0.5 * bax) * dt, (aay + 0.5 * bay) * dt, (aaz + 0.5 * baz) * dt
-        dvx = (aix + (agy * baz - agz * bay + aay * bgz - aaz * bgy) * dt2
-               + 0.5 * (giy * aiz - giz * aiy))
-        dvy = (aiy + (agz * bax - agx * baz + aaz * bgx - aax * bgz) * dt2
-               + 0.5 * (giz * aix - gix * aiz))
-        dvz = (aiz + (agx * bay - agy * bax + aax * bgy - aay * bgx) * dt2
-               + 0.5 * (gix * aiy - giy * aix))
-        # to the navigation frame with C_b^w(k-1)
-        xx, yy, zz = q0_ * q0_, q1_ * q1_, q2_ * q2_
-        xy, xz, yz = q0_ * q1_, q0_ * q2_, q1_ * q2_
-        wx_, wy_, wz_ = q3_ * q0_, q3_ * q1_, q3_ * q2_
-        ux = (1 - 2 * (yy + zz)) * dvx + 2 * (xy - wz_) * dvy + 2 * (xz + wy_) * dvz
-        uy = 2 * (xy + wz_) * dvx + (1 - 2 * (xx + zz)) * dvy + 2 * (yz - wx_) * dvz
-        uz = 2 * (xz - wy_) * dvx + 2 * (yz + wx_) * dvy + (1 - 2 * (xx + yy)) * dvz
-        # the navigation frame turns by ω_ie dt during the step: half of it applies on average
-        ex, ey, ez = wx * dt, wy * dt, wz * dt
-        ux, uy, uz = (ux - 0.5 * (ey * uz - ez * uy), uy - 0.5 * (ez * ux - ex * uz),
-                      uz - 0.5 * (ex * uy - ey * ux))
-        # gravity and Coriolis at the predicted mid-step state
-        mx, my, mz = px + 0.5 * vx * dt, py + 0.5 * vy * dt, pz + 0.5 * vz * dt
-        gx, gy, gz = _gravity(mx, my, mz, earth)
-        hx, hy, hz = vx + 0.5 * (ux + gx * dt), vy + 0.5 * (uy + gy * dt), vz + 0.5 * (uz + gz * dt)
-        cx = 2.0 * (wy * hz - wz * hy)
-        cy = 2.0 * (wz * hx - wx * hz)
-        cz = 2.0 * (wx * hy - wy * hx)
-        nvx, nvy, nvz = vx + ux + (gx - cx) * dt, vy + uy + (gy - cy) * dt, vz + uz + (gz - cz) * dt
-        # trapezoidal position
-        px += 0.5 * (vx + nvx) * dt
-        py += 0.5 * (vy + nvy) * dt
-        pz += 0.5 * (vz + nvz) * dt
-        vx, vy, vz = nvx, nvy, nvz
-        # attitude: q_k = q(-ω_ie dt) ⊗ q_(k-1) ⊗ q(θ)
-        b0, b1, b2, b3 = _rotvec_quat(thx, thy, thz)
-        q0_, q1_, q2_, q3_ = _quat_mul(q0_, q1_, q2_, q3_, b0, b1, b2, b3)
-        if wx != 0.0 or wy != 0.0 or wz != 0.0:
-            e0, e1, e2, e3 = _rotvec_quat(-ex, -ey, -ez)
-            q0_, q1_, q2_, q3_ = _quat_mul(e0, e1, e2, e3, q0_, q1_, q2_, q3_)
-        norm = 1.0 / math.sqrt(q0_ * q0_ + q1_ * q1_ + q2_ * q2_ + q3_ * q3_)
-        q0_, q1_, q2_, q3_ = q0_ * norm, q1_ * norm, q2_ * norm, q3_ * norm
-        pos[k, 0], pos[k, 1], pos[k, 2] = px, py, pz
-        vel[k, 0], vel[k, 1], vel[k, 2] = vx, vy, vz
-        quat[k, 0], quat[k, 1], quat[k, 2], quat[k, 3] = q0_, q1_, q2_, q3_
+        # C_b^w at the start of the step, with the step's mean specific force
+        x, y, z, s = q
+        C[0, 0], C[0, 1], C[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - s * z), 2 * (x * z + s * y)
+        C[1, 0], C[1, 1], C[1, 2] = 2 * (x * y + s * z), 1 - 2 * (x * x + z * z), 2 * (y * z - s * x)
+        C[2, 0], C[2, 1], C[2, 2] = 2 * (x * z - s * y), 2 * (y * z + s * x), 1 - 2 * (x * x + y * y)
+        p, v, q, f_w = _step(dt, (gyro[k - 1, 0], gyro[k - 1, 1], gyro[k - 1, 2]),
+                             (gyro[k, 0], gyro[k, 1], gyro[k, 2]),
+                             (accel[k - 1, 0], accel[k - 1, 1], accel[k - 1, 2]),
+                             (accel[k, 0], accel[k, 1], accel[k, 2]), p, v, q, earth, w)
+        # P ← (I + F dt) P (I + F dt)ᵀ + Q dt = P + dt (A + Aᵀ) + dt² F Aᵀ + Q dt, A = F P
+        _apply_F(C, f_w, grav_jac, w, P, A)
+        for i in range(m):
+            for j in range(m):
+                At[i, j] = A[j, i]
+        _apply_F(C, f_w, grav_jac, w, At, B)
+        for i in range(m):
+            for j in range(m):
+                P[i, j] += dt * (A[i, j] + A[j, i]) + dt * dt * B[i, j]
+            P[i, i] += q_psd[i] * dt
+        # Phi ← (I + F dt) Phi
+        _apply_F(C, f_w, grav_jac, w, Phi, A)
+        for i in range(m):
+            for j in range(m):
+                Phi[i, j] += dt * A[i, j]
+        pos[k, 0], pos[k, 1], pos[k, 2] = p
+        vel[k, 0], vel[k, 1], vel[k, 2] = v
+        quat[k, 0], quat[k, 1], quat[k, 2], quat[k, 3] = q
+        for i in range(m):
+            p_diag[k, i] = P[i, i]
 
 
 def warm_up() -> None:
     """Compile (or load from the cache) once, outside any timing."""
     t = np.array([0.0, 0.005])
     z3 = np.zeros((2, 3))
-    integrate(t, z3, z3, np.zeros(3), np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]),
-              np.array([9.8, 0.0, 0.0, 6.4e6]), np.zeros(3), np.zeros((2, 3)), np.zeros((2, 3)),
-              np.zeros((2, 4)))
+    earth = np.array([9.8, 0.0, 0.0, 6.4e6])
+    q0 = np.array([0.0, 0.0, 0.0, 1.0])
+    integrate(t, z3, z3, np.zeros(3), np.zeros(3), q0, earth, np.zeros(3), np.zeros((2, 3)),
+              np.zeros((2, 3)), np.zeros((2, 4)))
+    propagate(t, z3, z3, np.zeros(3), np.zeros(3), q0, earth, np.zeros(3), np.zeros((3, 3)),
+              np.zeros(15), np.eye(15), np.eye(15), np.zeros((2, 3)), np.zeros((2, 3)),
+              np.zeros((2, 4)), np.zeros((2, 15)))

@@ -71,6 +71,39 @@ class ImuSamples:
     def __len__(self) -> int:
         return len(self.t)
 
+    def with_times(self, times: ArrayLike, atol: float = 1e-9
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                              NDArray[np.int64]]:
+        """The samples with ``times`` inserted (rate and specific force linear in between, the
+        mechanization's own model), and the index of each requested time in the merged grid.
+
+        A time within ``atol`` of a sample reuses that sample. Every time must lie within the
+        samples' span.
+        """
+        times = np.asarray(times, float).reshape(-1)
+        if len(times) and (times.min() < self.t[0] - atol or times.max() > self.t[-1] + atol):
+            raise InvalidImuError(
+                f"times {times.min():.6f}..{times.max():.6f} s reach outside the IMU samples "
+                f"({self.t[0]:.6f}..{self.t[-1]:.6f} s)")
+        nearest = np.clip(np.searchsorted(self.t, times), 1, len(self.t) - 1)
+        nearest = np.where(np.abs(self.t[nearest - 1] - times) < np.abs(self.t[nearest] - times),
+                           nearest - 1, nearest)
+        new = np.unique(times[np.abs(self.t[nearest] - times) > atol])
+        t = np.concatenate([self.t, new])
+        order = np.argsort(t, kind="stable")
+        t = t[order]
+        gyro = np.empty((len(t), 3))
+        accel = np.empty((len(t), 3))
+        for axis in range(3):
+            gyro[:, axis] = np.interp(t, self.t, self.gyro[:, axis])
+            accel[:, axis] = np.interp(t, self.t, self.accel[:, axis])
+        # keep the original samples bit for bit
+        original = order < len(self.t)
+        gyro[original] = self.gyro[order[original]]
+        accel[original] = self.accel[order[original]]
+        index = np.clip(np.searchsorted(t, times - atol), 0, len(t) - 1)
+        return t, gyro, accel, index
+
 
 @dataclass(frozen=True)
 class NavState:

@@ -30,6 +30,7 @@ from vision.pose import (
     raise_for_status,
     solve_attitude_batch,
     solve_pose,
+    solve_position,
 )
 from vision.runway import Runway
 
@@ -111,25 +112,64 @@ def estimate_pose(lines: RunwayLines, camera: Camera, runway: Runway,
 
 def position_jacobians(lines: RunwayLines, camera: Camera, runway: Runway, R_cw: ArrayLike,
                        anchor: Anchor = "threshold") -> tuple[NDArray, NDArray]:
-    """Jacobians of the position (eqs. 19-21) given an external attitude ``R_cw = C_w^c``.
+    """Jacobians of the position solved with an external attitude ``R_cw = C_w^c`` (eqs. 19-21).
 
-    Returns ``(J_lines, J_att)``: 3x6 with respect to the lines' (theta, rho) and 3x3 with respect
-    to the world-frame attitude error ``δθ`` of ``R_cw``.
+    Returns ``(J_lines, J_att)``, both mapping *input* errors to the solved position ``p`` in ``w``:
+
+    * ``J_lines`` (3x6): ``∂p/∂(θ, ρ)`` of left, right, threshold;
+    * ``J_att`` (3x3): ``∂p/∂ε`` for the attitude input perturbed as ``C_c^w -> exp([ε]x) C_c^w``.
+      If the attitude given is off by ``δθ`` (``C_true = exp([δθ]x) C_given``, the convention of
+      ``docs/conventions.md``), the solve is off by ``p_true - p_solved = J_att δθ``; a filter whose
+      state carries ``δθ`` therefore has ``-J_att`` in its measurement matrix
+      (:class:`fusion.measurements.LinePosition`).
+
+    Closed form: each line ``i`` gives ``g_i = n_i · (p - X0_i) = 0`` with ``n_i`` its plane normal
+    in the rectangle frame and ``X0_i`` its anchor; so ``dp = -A⁻¹ [dn_i · (p - X0_i)]_i`` with
+    ``A`` the rows ``n_i``. A line parameter moves ``n_c = Kᵀ l``; the attitude moves
+    ``n_w = R_cwᵀ n_c`` by ``ε x n_w``, giving the rows ``((p - X0_i) x n_w,i)ᵀ`` of ``A J_att``.
+    The paper anchoring drops the same components from ``dn`` as from ``n``.
     """
     R_cw = np.asarray(R_cw, float)
     if R_cw.shape != (3, 3) or not np.all(np.isfinite(R_cw)):
         raise InvalidInputError("R_cw must be a finite 3x3 rotation matrix")
-    nominal, perturbed = _perturbed_lines(lines)
-    # attitude perturbations: C_c^w -> exp([±h e_k]x) C_c^w, i.e. R_cw -> R_cw exp(∓h e_k)
-    deltas = np.repeat(np.eye(3), 2, axis=0) * np.tile([_STEP_ATT, -_STEP_ATT], 3)[:, None]
-    R_att = R_cw @ Rotation.from_rotvec(-deltas).as_matrix()
-    all_lines = np.concatenate([perturbed, np.repeat(nominal[None], 6, axis=0)])
-    all_R = np.concatenate([np.repeat(R_cw[None], 12, axis=0), R_att]) @ runway.R_wr
-    p_r, status = position_batch(all_lines, camera, runway, all_R, anchor)
-    for s in status:
-        raise_for_status(s)
-    p_w = p_r @ runway.R_wr.T
-    return _central(p_w[:12], _steps_lines()), _central(p_w[12:], np.full(3, _STEP_ATT))
+    p_w = solve_position(lines, camera, runway, R_cw, anchor)
+    R_wr = runway.R_wr
+    p_r = R_wr.T @ (p_w - runway.origin_w)
+    L, l = runway.half_length, runway.half_width
+    anchors = np.array([[-l, L, 0.0], [l, L, 0.0], [0.0, L, 0.0]])
+    # the components eqs. (19)-(20) keep: all (threshold anchoring) or not n_y of the edges and
+    # n_x of the threshold (paper)
+    keep = np.ones((3, 3))
+    if anchor == "paper":
+        keep[0, 1] = keep[1, 1] = keep[2, 0] = 0.0
+    K = camera.K
+    R_cr = R_cw @ R_wr
+    A = np.empty((3, 3))
+    lever_r = np.empty((3, 3))  # masked (p - X0_i) in the rectangle frame
+    dn_dline = np.zeros((3, 6))  # row i: dn_r,i . (p - X0_i) per (θ, ρ) of line i
+    M_att = np.empty((3, 3))
+    for i, line in enumerate((lines.left, lines.right, lines.threshold)):
+        n_c = K.T @ line.coeffs
+        n_r = R_cr.T @ n_c
+        A[i] = keep[i] * n_r
+        lever_r[i] = keep[i] * (p_r - anchors[i])
+        theta = line.theta
+        dn_theta = R_cr.T @ (K.T @ np.array([-np.sin(theta), np.cos(theta), 0.0]))
+        dn_rho = R_cr.T @ (K.T @ np.array([0.0, 0.0, -1.0]))
+        dn_dline[i, 2 * i] = dn_theta @ lever_r[i]
+        dn_dline[i, 2 * i + 1] = dn_rho @ lever_r[i]
+        # dn_w = ε x n_w  ->  dn_r . d_r = (ε x n_w) . d_w = ε . (n_w x d_w)
+        n_w, d_w = R_cw.T @ n_c, R_wr @ lever_r[i]
+        M_att[i] = (n_w[1] * d_w[2] - n_w[2] * d_w[1], n_w[2] * d_w[0] - n_w[0] * d_w[2],
+                    n_w[0] * d_w[1] - n_w[1] * d_w[0])
+    try:
+        A_inv = np.linalg.inv(A)
+    except np.linalg.LinAlgError as exc:
+        raise_for_status(Status.SINGULAR_POSITION)
+        raise exc
+    J_lines = -R_wr @ A_inv @ dn_dline
+    J_att = -R_wr @ A_inv @ M_att
+    return J_lines, J_att
 
 
 def position_covariance(lines: RunwayLines, camera: Camera, runway: Runway, R_cw: ArrayLike,

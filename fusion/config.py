@@ -1,0 +1,101 @@
+"""Filter configuration: one validated dataclass that tuning scripts change field by field."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from typing import Any, Literal
+
+from fusion.error_state import ImuNoise
+from fusion.errors import FusionError
+from fusion.imu_model import PRESETS, preset
+
+Mode = Literal["line-position", "lines", "ins-attitude"]
+MODES = ("line-position", "lines", "ins-attitude")
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Everything the filter needs besides its data. Angles SI (radians), times seconds.
+
+    mode
+        ``"line-position"`` (the paper's design: INS attitude, line-based position),
+        ``"lines"`` (tightly coupled line residuals), ``"ins-attitude"`` (line-position plus an
+        external attitude with covariance, where the data carry one).
+    imu_grade
+        Preset of :mod:`fusion.imu_model` giving the noise densities and bias σ, unless
+        ``imu_noise`` is given explicitly.
+    noise_scale, bias_scale
+        Multipliers of the white-noise densities and of the bias terms (tuning knobs).
+    line_noise_scale
+        Multiplier of the lines' σ (their covariance times its square).
+    gate_probability
+        χ² probability of the NIS gate; 1 disables gating.
+    latency_s
+        Known camera latency: the exposure is ``latency_s`` before the frame's stamp.
+    init_window_s
+        Vision initialisation: frames over this window give the velocity; the filter starts at
+        the first frame after it.
+    init_covariance_scale
+        Multiplier of the initial pose covariance from the lines (1: their first-order
+        covariance). The whole 6x6 is scaled: scaling only its attitude block would change the
+        attitude-position regression it encodes.
+    smooth
+        Run the RTS smoother after the filter.
+    gap_s, gap_rate_sigma, gap_accel_sigma
+        An IMU interval longer than ``gap_s`` is a gap: the motion in it was not measured, so the
+        covariance grows by the unknown angular rate (rad/s, 1σ) and acceleration (m/s², 1σ)
+        over the gap's length.
+    """
+
+    mode: Mode = "line-position"
+    imu_grade: str = "tactical"
+    imu_noise: ImuNoise | None = None
+    noise_scale: float = 1.0
+    bias_scale: float = 1.0
+    line_noise_scale: float = 1.0
+    gate_probability: float = 0.9999
+    latency_s: float = 0.0
+    init_window_s: float = 1.0
+    init_covariance_scale: float = 1.0
+    smooth: bool = True
+    gap_s: float = 0.05
+    gap_rate_sigma: float = 0.1
+    gap_accel_sigma: float = 3.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise FusionError(f"mode: unknown {self.mode!r}; use one of {', '.join(MODES)}")
+        if self.imu_noise is None and self.imu_grade not in PRESETS:
+            raise FusionError(f"imu_grade: unknown {self.imu_grade!r}; presets: "
+                              f"{', '.join(PRESETS)}")
+        for name in ("noise_scale", "bias_scale", "line_noise_scale", "init_window_s",
+                     "init_covariance_scale", "gap_s", "gap_rate_sigma", "gap_accel_sigma"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise FusionError(f"{name}: must be a positive number, got {value!r}")
+        if not (0.0 < self.gate_probability <= 1.0):
+            raise FusionError(f"gate_probability: must be in (0, 1], got {self.gate_probability!r}")
+        if not (math.isfinite(self.latency_s) and abs(self.latency_s) < 1.0):
+            raise FusionError(f"latency_s: must be finite and under 1 s, got {self.latency_s!r}")
+
+    def noise(self) -> ImuNoise:
+        """The error model's noise densities (explicit, or from the grade), scaled."""
+        if self.imu_noise is not None:
+            n = self.imu_noise
+            return replace(n, gyro_arw=n.gyro_arw * self.noise_scale,
+                           accel_vrw=n.accel_vrw * self.noise_scale,
+                           gyro_bias_rw=n.gyro_bias_rw * self.bias_scale,
+                           accel_bias_rw=n.accel_bias_rw * self.bias_scale,
+                           gyro_bias_sigma=n.gyro_bias_sigma * self.bias_scale,
+                           accel_bias_sigma=n.accel_bias_sigma * self.bias_scale)
+        return ImuNoise.from_grade(preset(self.imu_grade), self.noise_scale, self.bias_scale)
+
+    def replace(self, **changes: Any) -> FilterConfig:
+        """A copy with some fields changed (validated again); unknown names are an error."""
+        known = {f.name for f in fields(self)}
+        unknown = sorted(set(changes) - known)
+        if unknown:
+            raise FusionError(f"unknown FilterConfig field(s) {', '.join(unknown)}; known: "
+                              f"{', '.join(sorted(known))}")
+        return replace(self, **changes)

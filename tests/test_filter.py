@@ -1,0 +1,145 @@
+"""The filter on simulated approaches: accuracy against truth, robustness, consistency.
+
+One simulation of the default approach (tactical IMU, 0.5 px line noise) is shared by the
+accuracy and robustness tests; the Monte Carlo runs a shorter approach (CI-sized).
+"""
+
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from fusion.config import FilterConfig
+from fusion.ins import ImuSamples
+from fusion.measurements import CameraRig
+from fusion.metrics import errors, summarize, truth_at
+from fusion.pipeline import run_filter, vision_fixes
+from tools.scenario import Scenario
+from tools.simulator import simulate
+from vision.lines import RunwayLines
+
+
+def _inputs(sim):
+    rig = CameraRig(sim.camera, sim.R_cb, sim.lever_arm_b)
+    lines = [f.observation.lines if f.observation is not None else None for f in sim.frames]
+    return rig, np.array([f.stamp for f in sim.frames]), lines
+
+
+@pytest.fixture(scope="module")
+def approach():
+    sim = simulate(Scenario(seed=0))
+    return sim, *_inputs(sim)
+
+
+@pytest.fixture(scope="module")
+def runs(approach):
+    sim, rig, stamps, lines = approach
+    return {mode: run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth,
+                             FilterConfig(mode=mode)) for mode in ("line-position", "lines")}
+
+
+def _final(sim, seconds=30.0):
+    return (sim.truth.t[-1] - seconds, sim.truth.t[-1])
+
+
+def test_tightly_coupled_meets_the_accuracy_targets(approach, runs):
+    sim = approach[0]
+    result = runs["lines"]
+    m = summarize(result.epochs, sim.truth, result.updates, _final(sim))
+    s = summarize(result.smoothed, sim.truth, window=_final(sim))
+    # issue targets 0.3 / 2.5 / 0.35 m; measured 0.029 / 0.78 / 0.075 m (filter)
+    assert m.rmse_position[0] <= 0.06 and m.rmse_position[1] <= 1.2 and m.rmse_position[2] <= 0.12
+    assert np.all(s.rmse_position < m.rmse_position)
+    assert 0.9 <= m.nis / m.nis_dof <= 1.1
+    for history in (result.filtered, result.epochs, result.smoothed):
+        assert np.all(np.isfinite(history.position_w)) and np.all(np.isfinite(history.std))
+
+
+def test_line_position_beats_vision_only_along_track_and_height(approach, runs):
+    sim, rig, stamps, lines = approach
+    fixes = vision_fixes(stamps, lines, rig, sim.runway)
+    lo, hi = _final(sim)
+    sel = (fixes.times >= lo) & (fixes.times <= hi)
+    truth_p, _, _ = truth_at(sim.truth, fixes.times[sel])
+    vision_rmse = np.sqrt(np.mean((truth_p - fixes.position_w[sel]) ** 2, axis=0))
+    result = runs["line-position"]
+    filt = summarize(result.epochs, sim.truth, window=(lo, hi)).rmse_position
+    smooth = summarize(result.smoothed, sim.truth, window=(lo, hi)).rmse_position
+    # measured: vision-only 10.9 m along-track / 1.46 m height, the filter 2.07 / 1.30 m
+    assert filt[1] < 0.3 * vision_rmse[1] and filt[2] < 0.95 * vision_rmse[2]
+    assert np.all(smooth < filt)
+
+
+def _damaged(sim, lines, rng):
+    """10 % of frames with a threshold 25 px off, a 2 s dropout, two degenerate frames."""
+    out = list(lines)
+    n = len(out)
+    wrong = rng.choice(np.arange(60, n), size=n // 10, replace=False)
+    for k in wrong:
+        if out[k] is not None:
+            th = out[k].threshold
+            out[k] = RunwayLines(out[k].left, out[k].right,
+                                 type(th)(th.coeffs - [0.0, 0.0, 25.0], th.cov), out[k].far_end)
+    for k in range(400, 440):
+        out[k] = None
+    for k in (500, 700):
+        if out[k] is not None:
+            out[k] = RunwayLines(out[k].left, out[k].left, out[k].threshold)
+    return out, wrong
+
+
+@pytest.mark.parametrize("mode", ["line-position", "lines"])
+def test_wrong_lines_dropouts_and_an_imu_gap_are_survived(approach, mode):
+    sim, rig, stamps, lines = approach
+    rng = np.random.default_rng(7)
+    bad_lines, wrong = _damaged(sim, lines, rng)
+    keep = (sim.imu.t < 30.0) | (sim.imu.t >= 30.5)
+    imu = ImuSamples(sim.imu.t[keep], sim.imu.gyro[keep], sim.imu.accel[keep])
+    result = run_filter(imu, stamps, bad_lines, rig, sim.runway, sim.earth,
+                        FilterConfig(mode=mode))
+    for history in (result.filtered, result.epochs, result.smoothed):
+        assert np.all(np.isfinite(history.position_w)) and np.all(np.isfinite(history.std))
+    log = result.updates
+    status = dict(zip(np.round(log.time, 6), log.status, strict=True))
+    exposure = np.round(stamps[wrong], 6)
+    gated = np.mean([status.get(t) == "gated" for t in exposure if t in status])
+    assert gated >= 0.9  # the 25 px threshold errors are caught by the NIS gate
+    assert sum(r.startswith("no runway lines") for r in log.reason) >= 40
+    # the degenerate frames (left edge given twice) are never used: unavailable with the
+    # solver's reason (line-position) or gated on their NIS (lines)
+    assert all(status[t] in ("unavailable", "gated") for t in np.round(stamps[[500, 700]], 6))
+    m = summarize(result.epochs, sim.truth, window=_final(sim))
+    # clean run, final 30 s: line-position 1.85 / 2.07 / 1.30 m, lines 0.03 / 0.78 / 0.08 m
+    clean = {"line-position": (2.5, 3.0, 1.5), "lines": (0.1, 1.5, 0.2)}[mode]
+    assert np.all(m.rmse_position <= clean)
+
+
+def _monte_carlo_run(seed):
+    scenario = Scenario(seed=seed).replace(approach={"start_distance_m": 2000.0},
+                                           camera={"rate_hz": 10.0})
+    sim = simulate(scenario)
+    rig, stamps, lines = _inputs(sim)
+    result = run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth,
+                        FilterConfig(mode="lines", smooth=False))
+    e = errors(result.epochs, sim.truth)
+    n = 250  # epochs every run has (10 Hz, 2 km at 70 m/s less the initialisation)
+    nees = np.array([e.nees_position[:n], e.nees_velocity[:n], e.nees_attitude[:n]])
+    return nees, np.nansum(result.updates.nis), np.sum(result.updates.dof)
+
+
+def test_tightly_coupled_filter_is_consistent_over_20_runs():
+    """Average NEES of position, velocity and attitude inside the two-sided 95 % χ² interval of
+    20 runs at ≥ 85 % of the epochs (nominal 95 %; the epochs are correlated), and the run- and
+    time-averaged NEES and NIS within 15 % of their dof."""
+    runs = 20
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        out = list(pool.map(_monte_carlo_run, range(runs)))
+    nees = np.array([o[0] for o in out])  # (runs, 3, epochs)
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * runs) / runs
+    average = nees.mean(axis=0)
+    inside = ((average >= lo) & (average <= hi)).mean(axis=1)
+    assert np.all(inside >= 0.85), inside
+    assert np.all(np.abs(nees.mean(axis=(0, 2)) / 3.0 - 1.0) <= 0.15), nees.mean(axis=(0, 2))
+    nis = sum(o[1] for o in out) / sum(o[2] for o in out)
+    assert 0.93 <= nis <= 1.07

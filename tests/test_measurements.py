@@ -1,0 +1,117 @@
+"""Measurement matrices against numerical differentiation, and the sign of the position
+Jacobians (issue: hardening B1) against finite perturbations of the solver itself."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from fusion.error_state import NominalState, difference, inject
+from fusion.measurements import AttitudeFixes, CameraRig, LinePosition, RunwayLineResiduals
+from vision.camera import Camera
+from vision.lines import RunwayLines, fit_line
+from vision.pose import lines_from_pose, solve_position
+from vision.runway import LINE_CORNERS, Runway
+from vision.uncertainty import position_jacobians
+
+#: a ROS imu_link is forward-left-up: camera x right = -y_b, y down = -z_b, z forward = x_b
+R_CB_FLU = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+#: a surveyed runway that is a rectangle moved off w (0.3° turned, 2 m right, 0.4 m low): the
+#: closed form is exact on it and works in its rectangle frame. A survey that is not a rectangle
+#: costs the closed form a model error (metres along-track); the tightly coupled model has none.
+_RECTANGLE = np.array([[-22.5, 1500.0, 0.0], [22.5, 1500.0, 0.0], [22.5, -1500.0, 0.0],
+                       [-22.5, -1500.0, 0.0]])
+SURVEYED = Rotation.from_euler("zx", [0.3, 0.01], degrees=True).apply(_RECTANGLE) + \
+    np.array([2.0, 0.0, 0.4])
+
+
+@pytest.fixture(scope="module")
+def geometry():
+    """A camera 1,200 m out on a surveyed runway, mounted on an FLU IMU with a lever arm."""
+    camera = Camera.from_fov(1280, 720, 60.0)
+    runway = Runway.from_corners(SURVEYED)
+    rig = CameraRig(camera, R_CB_FLU @ Rotation.from_euler("y", 4.0, degrees=True).as_matrix(),
+                    np.array([2.0, 0.3, -0.5]))
+    # aircraft: nose toward -y_w, 2° right roll, 3° down, 1° right of the runway heading
+    C_bw = (Rotation.from_euler("ZYX", [-90.0 + 1.0, -3.0, 2.0], degrees=True)
+            * Rotation.from_matrix(np.diag([1.0, -1.0, -1.0]))).as_matrix()  # FRD -> FLU axes
+    p = np.array([8.0, 1500.0 + 1200.0, -65.0])
+    R_cw, p_cam = rig.R_cb @ C_bw.T, p + C_bw @ rig.lever_arm_b
+    ideal = lines_from_pose(camera, runway, R_cw, p_cam)
+    # covariances of a fit to points along each segment with σ = 0.5 px (the lines themselves
+    # stay exact)
+    fitted = {}
+    for name, line in ideal.items():
+        i, j = LINE_CORNERS[name]
+        s = np.linspace(0.0, 1.0, 60)[:, None]
+        pts = camera.project(runway.corners_w[i] + s * (runway.corners_w[j] - runway.corners_w[i]),
+                             R_cw, p_cam, distort=False)
+        fitted[name] = type(line)(line.coeffs, fit_line(pts, 0.5).cov)
+    x = np.concatenate([p, [0.0, -70.0, 3.6], Rotation.from_matrix(C_bw).as_quat(), np.zeros(6)])
+    return camera, runway, rig, RunwayLines(**fitted), x
+
+
+def _numerical_H(measurement, x, steps):
+    """∂y/∂δx with y = z - h(x ⊞ -δ)... i.e. the innovation's response to the *predicted* state's
+    error: y(x_true ⊞ -δ) ≈ H (x_true ⊟ (x_true ⊞ -δ))."""
+    cols = []
+    for k, h in enumerate(steps):
+        d = np.zeros(15)
+        d[k] = h
+        yp = measurement.compute_matrices(0, NominalState.from_vector(0.0, inject(x, -d))).innovation
+        ym = measurement.compute_matrices(0, NominalState.from_vector(0.0, inject(x, d))).innovation
+        dp = difference(x, inject(x, -d))[k]
+        cols.append((yp - ym) / (2.0 * dp))
+    return np.column_stack(cols)
+
+
+STEPS = [1e-3] * 6 + [1e-6] * 3 + [1e-3] * 6
+
+
+@pytest.mark.parametrize("model", [LinePosition, RunwayLineResiduals])
+def test_line_models_H_against_numerical_differentiation(geometry, model):
+    _camera, runway, rig, lines, x = geometry
+    m = model([0.0], [lines], rig, runway)
+    at_truth = m.compute_matrices(0, NominalState.from_vector(0.0, x))
+    assert np.abs(at_truth.innovation).max() < 1e-6  # exact lines: zero innovation at the truth
+    numerical = _numerical_H(m, x, STEPS)
+    np.testing.assert_allclose(at_truth.H, numerical, rtol=1e-4,
+                               atol=1e-6 * np.abs(numerical).max())
+    assert np.abs(at_truth.H[:, 6:9]).max() > 0.1  # the attitude block is there and not tiny
+
+
+def test_attitude_fix_H_against_numerical_differentiation(geometry):
+    *_, x = geometry
+    m = AttitudeFixes([0.0], [x[6:10]], [np.eye(3) * 1e-6])
+    np.testing.assert_allclose(m.compute_matrices(0, NominalState.from_vector(0.0, x)).H,
+                               _numerical_H(m, x, STEPS), atol=1e-6)
+
+
+@pytest.mark.parametrize("anchor", ["threshold", "paper"])
+def test_position_jacobian_signs_against_perturbed_solves(geometry, anchor):
+    """``J_att`` maps the attitude error of the input to ``p_true - p_solved`` (docs/conventions.md):
+    perturb the *given* attitude by ε (C -> exp(ε) C) and re-solve; ``J_lines`` likewise."""
+    camera, runway, rig, lines, x = geometry
+    C_bw = Rotation.from_quat(x[6:10]).as_matrix()
+    R_cw = rig.R_cb @ C_bw.T @ Rotation.from_rotvec([2e-3, -1e-3, 3e-3]).as_matrix().T
+    J_lines, J_att = position_jacobians(lines, camera, runway, R_cw, anchor)
+    h = 1e-6
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = h
+        plus = solve_position(lines, camera, runway, R_cw @ Rotation.from_rotvec(-e).as_matrix(),
+                              anchor)
+        minus = solve_position(lines, camera, runway, R_cw @ Rotation.from_rotvec(e).as_matrix(),
+                               anchor)
+        np.testing.assert_allclose(J_att[:, k], (plus - minus) / (2 * h), rtol=1e-5,
+                                   atol=1e-6 * np.abs(J_att).max())
+    for k, name in enumerate(("left", "right", "threshold")):
+        for param, step in ((0, 1e-7), (1, 1e-4)):
+            out = []
+            for sign in (1.0, -1.0):
+                line = getattr(lines, name)
+                theta, rho = line.theta + sign * step * (param == 0), line.rho + sign * step * param
+                moved = RunwayLines(**{**dict(lines.items()),
+                                       name: type(line).from_polar(theta, rho)})
+                out.append(solve_position(moved, camera, runway, R_cw, anchor))
+            np.testing.assert_allclose(J_lines[:, 2 * k + param], (out[0] - out[1]) / (2 * step),
+                                       rtol=1e-5, atol=1e-7 * np.abs(J_lines).max())
