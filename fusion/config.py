@@ -11,6 +11,7 @@ from fusion.errors import FusionError
 from fusion.imu_model import PRESETS, preset
 
 Mode = Literal["line-position", "lines", "ins-attitude"]
+PositionSolve = Literal["linearized", "closed-form"]
 MODES = ("line-position", "lines", "ins-attitude")
 
 
@@ -29,6 +30,10 @@ class FilterConfig:
         Multipliers of the white-noise densities and of the bias terms (tuning knobs).
     line_noise_scale
         Multiplier of the lines' σ (their covariance times its square).
+    position_solve
+        Line-position modes: ``"linearized"`` (eqs. 19-21 linearised about the predicted lines,
+        unbiased) or ``"closed-form"`` (the paper's solve on the measured lines as printed,
+        biased at long range); see :class:`fusion.measurements.LinePosition`.
     gate_probability
         χ² probability of the NIS gate; 1 disables gating.
     latency_s
@@ -54,6 +59,7 @@ class FilterConfig:
     noise_scale: float = 1.0
     bias_scale: float = 1.0
     line_noise_scale: float = 1.0
+    position_solve: PositionSolve = "linearized"
     gate_probability: float = 0.9999
     latency_s: float = 0.0
     init_window_s: float = 1.0
@@ -66,6 +72,9 @@ class FilterConfig:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise FusionError(f"mode: unknown {self.mode!r}; use one of {', '.join(MODES)}")
+        if self.position_solve not in ("linearized", "closed-form"):
+            raise FusionError(f"position_solve: unknown {self.position_solve!r}; use 'linearized' "
+                              "or 'closed-form'")
         if self.imu_noise is None and self.imu_grade not in PRESETS:
             raise FusionError(f"imu_grade: unknown {self.imu_grade!r}; presets: "
                               f"{', '.join(PRESETS)}")

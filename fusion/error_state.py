@@ -95,11 +95,33 @@ class NominalState:
         return quaternion_matrix(self.quaternion)
 
 
+def _rotvec_quaternion(v: NDArray) -> NDArray[np.float64]:
+    angle = math.sqrt(float(v @ v))
+    if angle < 1e-8:
+        return np.array([*(0.5 * v), 1.0 - angle * angle / 8.0])
+    return np.array([*(math.sin(0.5 * angle) / angle * v), math.cos(0.5 * angle)])
+
+
+def _quaternion_product(a: NDArray, b: NDArray) -> NDArray[np.float64]:
+    """Hamilton product ``a ⊗ b``, scalar last (the rotation ``a`` after ``b``)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+
+
 def inject(x: NDArray[np.float64], dx: NDArray[np.float64]) -> NDArray[np.float64]:
     """``x ⊞ δx``: the nominal vector(s) corrected by error state(s) (``C ← exp([δθ]x) C``)."""
     x = np.asarray(x, float)
     dx = np.asarray(dx, float)
     out = x.copy()
+    if x.ndim == 1 and dx.ndim == 1:
+        # one state (every filter update): the same operation without building Rotations
+        out[0:6] += dx[0:6]
+        out[10:16] += dx[9:15]
+        q = _quaternion_product(_rotvec_quaternion(dx[6:9]), x[6:10])
+        out[6:10] = q / math.sqrt(float(q @ q))
+        return out
     out[..., 0:6] += dx[..., 0:6]
     out[..., 10:16] += dx[..., 9:15]
     q = (Rotation.from_rotvec(dx[..., 6:9]) * Rotation.from_quat(x[..., 6:10])).as_quat()

@@ -101,15 +101,17 @@ class ErrorStateKalmanFilter:
         """Gate on the NIS, then the Joseph-form update, injection and reset."""
         y, H, R = m.innovation, m.H, m.R
         P = self.P
-        S = H @ P @ H.T + R
+        HP = H @ P
+        S = HP @ H.T + R
         try:
-            S_inv_y = np.linalg.solve(S, y)
+            # one solve for both S⁻¹ y and S⁻¹ H P
+            solved = np.linalg.solve(S, np.column_stack([y, HP]))
         except np.linalg.LinAlgError:
             return UpdateOutcome(math.inf, len(y), False, np.zeros(N_ERROR), False)
-        nis = float(y @ S_inv_y)
+        nis = float(y @ solved[:, 0])
         if not (math.isfinite(nis) and nis <= gate_threshold(gate_probability, len(y))):
             return UpdateOutcome(nis, len(y), False, np.zeros(N_ERROR), False)
-        K = np.linalg.solve(S, H @ P).T  # P Hᵀ S⁻¹ (S symmetric)
+        K = solved[:, 1:].T  # P Hᵀ S⁻¹ (S symmetric)
         dx = K @ y
         I_KH = np.eye(N_ERROR) - K @ H
         P = I_KH @ P @ I_KH.T + K @ R @ K.T

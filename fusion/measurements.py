@@ -114,6 +114,7 @@ def _lever_block(C_bw: NDArray, lever_b: NDArray) -> NDArray:
 
 
 Linearization = Literal["predicted", "measured"]
+PositionSolve = Literal["linearized", "closed-form"]
 
 
 class LinePosition(Measurement):
@@ -131,15 +132,26 @@ class LinePosition(Measurement):
     predicted pose (carrying the measured lines' covariances); ``"measured"`` on the noisy lines
     themselves, which invents attitude observability at long range (kept for the test that shows
     it). ``noise_scale`` multiplies the lines' σ.
+
+    ``solve="closed-form"`` takes ``z`` from eqs. 19-21 on the measured lines as printed. Beyond
+    ~2 km that solve is biased (its second-order term in the line errors) and a filter that
+    averages hundreds of fixes ends below the bias (``docs/paper-notes.md``). ``"linearized"``
+    (default) is the same solve linearised about the predicted lines, its Gauss-Newton step:
+    ``y = J_lines (l_meas - l_pred)`` with ``(θ, ρ)`` differences, which has no such bias and,
+    as the predicted lines come from the surveyed corners, none of the closed form's rectangle
+    model error on a surveyed runway either.
     """
 
     kind = "line-position"
 
     def __init__(self, times: ArrayLike, lines: Sequence[RunwayLines | None], rig: CameraRig,
                  runway: Runway, linearize: Linearization = "predicted",
-                 noise_scale: float = 1.0) -> None:
+                 noise_scale: float = 1.0, solve: PositionSolve = "linearized") -> None:
         if linearize not in ("predicted", "measured"):
             raise FusionError(f"linearize must be 'predicted' or 'measured', got {linearize!r}")
+        if solve not in ("linearized", "closed-form"):
+            raise FusionError(f"solve must be 'linearized' or 'closed-form', got {solve!r}")
+        self.solve = solve
         self.times = _times(times, len(lines), "line-position")
         self.lines = list(lines)
         self.rig, self.runway = rig, runway
@@ -153,19 +165,46 @@ class LinePosition(Measurement):
         camera, runway = self.rig.camera, self.runway
         R_cw, p_cam = self.rig.camera_pose(state)
         C_bw = state.C_bw
+        predicted = _predicted_lines(lines, camera, runway, R_cw, p_cam)
         try:
-            z = solve_position(lines, camera, runway, R_cw)
-            at = lines if self.linearize == "measured" else _predicted_lines(lines, camera,
-                                                                             runway, R_cw, p_cam)
-            J_lines, J_att = position_jacobians(at, camera, runway, R_cw)
+            J_lines, J_att = position_jacobians(
+                lines if self.linearize == "measured" else predicted, camera, runway, R_cw)
+            if self.solve == "closed-form":
+                y = solve_position(lines, camera, runway, R_cw) - p_cam
+                R = J_lines @ lines.line_covariance() @ J_lines.T
+            else:
+                y, R = _linearized_fix(lines, predicted, J_lines)
         except VisionError as exc:
             raise MeasurementUnavailable(str(exc)) from exc
         H = np.zeros((3, N_ERROR))
         H[:, POS] = np.eye(3)
         H[:, ATT] = -(_lever_block(C_bw, self.rig.lever_arm_b) + J_att)
-        R = (self.noise_scale**2) * (J_lines @ lines.line_covariance() @ J_lines.T)
-        y = z - C_bw @ self.rig.lever_arm_b - state.position_w
-        return MeasurementMatrices(y, H, R)
+        return MeasurementMatrices(y, H, (self.noise_scale**2) * R)
+
+
+def _linearized_fix(measured: RunwayLines, predicted: RunwayLines, J_lines: NDArray
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``y = Σ_i J_i Δ_i`` and its covariance, line by line in the decoupled parameters.
+
+    Each measured line is described about its reference point ``c`` (where its angle and offset
+    errors are independent, :meth:`vision.lines.ImageLine.local_uncertainty`) by its angle and its
+    offset there. ``(θ, ρ)`` from the image origin would not do: for a short segment far from the
+    origin ``ρ`` is second order in the angle error (``|c| Δθ²/2``, about a pixel for the threshold
+    at 4 km), which biases the fix exactly as the closed form is biased. With
+    ``ρ = n(θ)·c + s``, ``∂(θ, ρ)/∂(θ, s) = [[1, 0], [t·c, 1]]`` (``t`` the line's direction), so
+    ``J_i = J_lines[:, i] [[1, 0], [t·c, 1]]``; ``Δ_i = (θ_m - θ_p, n_p·c - ρ_p)``.
+    """
+    y = np.zeros(3)
+    R = np.zeros((3, 3))
+    for i, name in enumerate(("left", "right", "threshold")):
+        m, p = getattr(measured, name), getattr(predicted, name)
+        c, s_angle, s_offset = m.local_uncertainty()
+        n_p = p.coeffs[:2]
+        tangent_c = float(np.array([-math.sin(p.theta), math.cos(p.theta)]) @ c)
+        J = J_lines[:, 2 * i: 2 * i + 2] @ np.array([[1.0, 0.0], [tangent_c, 1.0]])
+        y += J @ np.array([math.remainder(m.theta - p.theta, 2.0 * math.pi), n_p @ c - p.rho])
+        R += (J * np.array([s_angle**2, s_offset**2])) @ J.T
+    return y, R
 
 
 def _predicted_lines(measured: RunwayLines, camera: Camera, runway: Runway, R_cw: NDArray,
@@ -215,51 +254,64 @@ class RunwayLineResiduals(Measurement):
         lines = self.lines[index]
         if lines is None:
             raise MeasurementUnavailable("no runway lines in this frame")
-        R_cw, p_cam = self.rig.camera_pose(state)
-        C_bw = state.C_bw
-        lever = _lever_block(C_bw, self.rig.lever_arm_b)
         observed = lines.items()
+        if any(line.cov is None for _, line in observed):
+            raise MeasurementUnavailable("a runway line carries no covariance")
+        R_cw, p_cam = self.rig.camera_pose(state)
+        lever = _lever_block(state.C_bw, self.rig.lever_arm_b)
+        local = [line.local_uncertainty() for _, line in observed]
+        ends = np.array([LINE_CORNERS[name] for name, _ in observed])
+        h, dh_dtheta, dh_dp = _line_predictions(
+            self._K_inv_T @ R_cw, p_cam, self.runway.corners_w[ends[:, 0]],
+            self.runway.corners_w[ends[:, 1]], np.array([line.coeffs[:2] for _, line in observed]),
+            np.array([[*point, 1.0] for point, _, _ in local]))
         m = 2 * len(observed)
-        y, H, sigma = np.empty(m), np.zeros((m, N_ERROR)), np.empty(m)
-        for k, (name, line) in enumerate(observed):
-            if line.cov is None:
-                raise MeasurementUnavailable(f"the {name} line carries no covariance")
-            point, s_angle, s_offset = line.local_uncertainty()
-            i, j = LINE_CORNERS[name]
-            h, dh_dtheta, dh_dp = _line_prediction(
-                self._K_inv_T, R_cw, p_cam, self.runway.corners_w[i], self.runway.corners_w[j],
-                line.coeffs[:2], np.append(point, 1.0))
-            y[2 * k] = math.remainder(line.theta - h[0], 2.0 * math.pi)
-            y[2 * k + 1] = -h[1]
-            H[2 * k: 2 * k + 2, POS] = dh_dp
-            H[2 * k: 2 * k + 2, ATT] = dh_dtheta - dh_dp @ lever
-            sigma[2 * k: 2 * k + 2] = (s_angle, s_offset)
-        R = np.diag((self.noise_scale * sigma) ** 2)
-        return MeasurementMatrices(y, H, R)
+        theta_obs = np.array([line.theta for _, line in observed])
+        y = np.column_stack([np.remainder(theta_obs - h[:, 0] + np.pi, 2.0 * np.pi) - np.pi,
+                             -h[:, 1]]).reshape(m)
+        H = np.zeros((m, N_ERROR))
+        H[:, POS] = dh_dp.reshape(m, 3)
+        H[:, ATT] = (dh_dtheta - dh_dp @ lever).reshape(m, 3)
+        sigma = np.array([(s_angle, s_offset) for _, s_angle, s_offset in local]).reshape(m)
+        return MeasurementMatrices(y, H, np.diag((self.noise_scale * sigma) ** 2))
 
 
-def _line_prediction(K_inv_T: NDArray, R_cw: NDArray, p_cam: NDArray, X1: NDArray, X2: NDArray,
-                     observed_normal: NDArray, ref_point: NDArray
-                     ) -> tuple[NDArray, NDArray, NDArray]:
-    """``h = [θ, dist(ref_point)]`` of the predicted image of segment ``X1 X2`` and its Jacobians
-    with respect to the world attitude error and the camera position error (each 2x3)."""
-    m_w = cross(X1 - p_cam, X2 - p_cam)
-    l = K_inv_T @ (R_cw @ m_w)
-    # the predicted line's orientation follows the observed one (θ then compares directly)
-    flip = 1.0 if l[:2] @ observed_normal >= 0 else -1.0
-    l = flip * l
-    dl_dtheta = flip * (K_inv_T @ R_cw @ skew(m_w))
-    dl_dp = flip * (K_inv_T @ R_cw @ skew(X2 - X1))
-    s2 = l[0] ** 2 + l[1] ** 2
-    s = math.sqrt(s2)
-    if s < 1e-12:
+def _skew_stack(v: NDArray) -> NDArray[np.float64]:
+    """``[v_i]x`` for rows ``v_i`` of an (m, 3) array: (m, 3, 3)."""
+    out = np.zeros((len(v), 3, 3))
+    out[:, 0, 1], out[:, 0, 2], out[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    return out
+
+
+def _line_predictions(to_image: NDArray, p_cam: NDArray, X1: NDArray, X2: NDArray,
+                      observed_normals: NDArray, ref_points: NDArray
+                      ) -> tuple[NDArray, NDArray, NDArray]:
+    """``h_i = [θ_i, dist(c_i)]`` (m, 2) of the predicted images of segments ``X1_i X2_i`` and the
+    Jacobians (m, 2, 3) with respect to the world attitude error and the camera position error.
+
+    ``to_image = K^-T R_cw``; the predicted line is ``l = to_image m`` with
+    ``m = (X1 - p) x (X2 - p)`` and ``δl = to_image ([m]x δθ + [X2 - X1]x δp_c)``.
+    """
+    m_w = np.cross(X1 - p_cam, X2 - p_cam)
+    l = m_w @ to_image.T
+    # each predicted line's orientation follows the observed one (θ then compares directly)
+    flip = np.where(np.sum(l[:, :2] * observed_normals, axis=1) >= 0, 1.0, -1.0)
+    l = l * flip[:, None]
+    dl_dtheta = flip[:, None, None] * (to_image @ _skew_stack(m_w))
+    dl_dp = flip[:, None, None] * (to_image @ _skew_stack(X2 - X1))
+    s2 = l[:, 0] ** 2 + l[:, 1] ** 2
+    if np.any(s2 < 1e-24):
         raise MeasurementUnavailable("a runway segment is seen end-on (its image is a point)")
-    theta = math.atan2(l[1], l[0])
-    lc = float(l @ ref_point)
-    dtheta = np.array([-l[1], l[0], 0.0]) / s2
-    ddist = ref_point / s - lc * np.array([l[0], l[1], 0.0]) / (s2 * s)
-    J = np.vstack([dtheta, ddist])
-    return np.array([theta, lc / s]), J @ dl_dtheta, J @ dl_dp
+    s = np.sqrt(s2)
+    lc = np.sum(l * ref_points, axis=1)
+    zeros = np.zeros(len(l))
+    d_theta = np.column_stack([-l[:, 1], l[:, 0], zeros]) / s2[:, None]
+    d_dist = (ref_points / s[:, None]
+              - (lc / (s2 * s))[:, None] * np.column_stack([l[:, 0], l[:, 1], zeros]))
+    J = np.stack([d_theta, d_dist], axis=1)  # (m, 2, 3): ∂h/∂l
+    h = np.column_stack([np.arctan2(l[:, 1], l[:, 0]), lc / s])
+    return h, J @ dl_dtheta, J @ dl_dp
 
 
 class AttitudeFixes(Measurement):

@@ -62,7 +62,8 @@ def build_measurements(config: FilterConfig, times: NDArray, lines: Sequence[Run
     if config.mode == "lines":
         return [RunwayLineResiduals(times, lines, rig, runway, config.line_noise_scale)]
     models: list[Measurement] = [LinePosition(times, lines, rig, runway,
-                                              noise_scale=config.line_noise_scale)]
+                                              noise_scale=config.line_noise_scale,
+                                              solve=config.position_solve)]
     if config.mode == "ins-attitude":
         if attitude is None:
             raise FusionError("mode 'ins-attitude' needs an external attitude series (none given)")
