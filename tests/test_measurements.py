@@ -1,6 +1,8 @@
 """Measurement matrices against numerical differentiation, and the sign of the position
 Jacobians (issue: hardening B1) against finite perturbations of the solver itself."""
 
+from functools import partial
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -67,7 +69,9 @@ def _numerical_H(measurement, x, steps):
 STEPS = [1e-3] * 6 + [1e-6] * 3 + [1e-3] * 6
 
 
-@pytest.mark.parametrize("model", [LinePosition, RunwayLineResiduals])
+@pytest.mark.parametrize("model", [LinePosition,
+                                   partial(LinePosition, solve="closed-form"),
+                                   RunwayLineResiduals])
 def test_line_models_H_against_numerical_differentiation(geometry, model):
     _camera, runway, rig, lines, x = geometry
     m = model([0.0], [lines], rig, runway)
