@@ -54,8 +54,20 @@ def _imu(m: Any, topic: str) -> ImuEvent:
     gx, gy, gz, ax, ay, az = w.x, w.y, w.z, f.x, f.y, f.z
     if not math.isfinite(gx + gy + gz + ax + ay + az):  # NaN and Inf propagate through a sum
         raise NonFiniteSample(stamp)
+    orientation = orientation_cov = None
+    cov = m.orientation_covariance
+    if cov[0] != -1.0:
+        q = m.orientation
+        orientation = np.array((q.x, q.y, q.z, q.w))
+        orientation_cov = np.asarray(cov, float).reshape(3, 3)
+        norm = float(np.linalg.norm(orientation))
+        if not (np.all(np.isfinite(orientation_cov)) and math.isfinite(norm) and norm > 0.5):
+            # an attitude that cannot be used: keep the rates, drop the attitude
+            orientation = orientation_cov = None
+        else:
+            orientation = orientation / norm
     return ImuEvent(stamp, topic, m.header.frame_id, np.array((gx, gy, gz)),
-                    np.array((ax, ay, az)))
+                    np.array((ax, ay, az)), orientation, orientation_cov)
 
 
 def _finite_pose(adapter: Callable[[Any, str], PoseEvent]) -> Callable[[Any, str], PoseEvent]:

@@ -18,13 +18,20 @@ from data.errors import LogError
 
 @dataclass(frozen=True, slots=True)
 class ImuEvent:
-    """``sensor_msgs/Imu``: angular rate (rad/s) and specific force (m/s²) in ``frame_id``."""
+    """``sensor_msgs/Imu``: angular rate (rad/s) and specific force (m/s²) in ``frame_id``.
+
+    ``orientation`` (x, y, z, w) and its 3x3 ``orientation_cov`` (rad², about the fixed frame's
+    axes) are set only where the message carries an attitude: ``orientation_covariance[0] != -1``
+    (REP-145), as an aircraft INS/AHRS does; the fixed frame is the publisher's (often ENU).
+    """
 
     stamp: float
     topic: str
     frame_id: str
     gyro: NDArray[np.float64]
     accel: NDArray[np.float64]
+    orientation: NDArray[np.float64] | None = None
+    orientation_cov: NDArray[np.float64] | None = None
 
 
 #: Encodings of raw images we decode, with their numpy dtype and channel count.

@@ -155,12 +155,21 @@ class LogWriter:
     # --- sensor messages ----------------------------------------------------------------------
 
     def imu(self, topic: str, stamp: float, frame_id: str, gyro: ArrayLike, accel: ArrayLike,
-            gyro_cov: ArrayLike | None = None, accel_cov: ArrayLike | None = None) -> None:
-        """``sensor_msgs/Imu`` with no orientation (covariance[0] = -1, as REP-145 asks)."""
-        orientation_cov = _ZERO9.copy()
-        orientation_cov[0] = -1.0
+            gyro_cov: ArrayLike | None = None, accel_cov: ArrayLike | None = None,
+            orientation: ArrayLike | None = None, orientation_cov: ArrayLike | None = None
+            ) -> None:
+        """``sensor_msgs/Imu``; without ``orientation`` (x, y, z, w) its covariance[0] is -1, as
+        REP-145 asks, else ``orientation_cov`` (3x3) is written with it."""
+        if orientation is None:
+            orientation_cov = _ZERO9.copy()
+            orientation_cov[0] = -1.0
+            orientation = [0.0, 0.0, 0.0, 1.0]
+        else:
+            if orientation_cov is None:
+                raise LogError("an IMU orientation needs its covariance (orientation_cov)")
+            orientation_cov = _cov(orientation_cov, 3)
         msg = msg_class("sensor_msgs/msg/Imu")(
-            header=header(stamp, frame_id), orientation=quaternion([0, 0, 0, 1]),
+            header=header(stamp, frame_id), orientation=quaternion(orientation),
             orientation_covariance=orientation_cov, angular_velocity=vector3(gyro),
             angular_velocity_covariance=_cov(gyro_cov, 3), linear_acceleration=vector3(accel),
             linear_acceleration_covariance=_cov(accel_cov, 3))

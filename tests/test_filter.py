@@ -11,12 +11,13 @@ import pytest
 from scipy.stats import chi2
 
 from fusion.config import FilterConfig
+from fusion.errors import FusionError
 from fusion.ins import ImuSamples
 from fusion.measurements import CameraRig
 from fusion.metrics import errors, summarize, truth_at
 from fusion.pipeline import run_filter, vision_fixes
 from tools.scenario import Scenario
-from tools.simulator import simulate
+from tools.simulator import attitude_fixes, simulate
 from vision.lines import RunwayLines
 
 
@@ -151,3 +152,27 @@ def test_tightly_coupled_filter_is_consistent_over_20_runs():
     assert np.all(np.abs(nees.mean(axis=(0, 2)) / 3.0 - 1.0) <= 0.15), nees.mean(axis=(0, 2))
     nis = sum(o[1] for o in out) / sum(o[2] for o in out)
     assert 0.93 <= nis <= 1.07
+
+
+def test_external_attitude_mode_is_consistent_and_pins_the_attitude(approach, runs):
+    """``ins-attitude``: line-position plus a 10 Hz, 0.2 mrad attitude (an aircraft INS)."""
+    sim, rig, stamps, lines = approach
+    result = run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth,
+                        FilterConfig(mode="ins-attitude"), attitude=attitude_fixes(sim))
+    counts = result.updates.counts()
+    assert counts["attitude"]["accepted"] >= 0.99 * sum(counts["attitude"].values())
+    m = summarize(result.epochs, sim.truth, window=_final(sim))
+    loose = summarize(runs["line-position"].epochs, sim.truth, window=_final(sim))
+    # measured: attitude RMSE 0.040 / 0.035 / 0.028 mrad against line-position's 0.31 / 1.9 / 2.2,
+    # cross-track 0.025 m against 2.1 m; NEES 2.8 / 2.8 / 2.5 (position, velocity, attitude)
+    assert np.all(m.rmse_attitude < 0.06e-3) and np.all(m.rmse_attitude < 0.2 * loose.rmse_attitude)
+    assert np.all(m.rmse_position <= 1.01 * loose.rmse_position) and m.rmse_position[0] < 0.05
+    whole = summarize(result.epochs, sim.truth)
+    assert max(whole.nees_position, whole.nees_velocity, whole.nees_attitude) < 3.6
+
+
+def test_ins_attitude_mode_without_an_attitude_series_says_so(approach):
+    sim, rig, stamps, lines = approach
+    with pytest.raises(FusionError, match="needs an external attitude"):
+        run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth,
+                   FilterConfig(mode="ins-attitude"))

@@ -463,3 +463,23 @@ def test_rational_polynomial_calibration_gives_the_camera(tmp_path):
     cam = Camera.from_calibration(info.K, info.width, info.height, info.D, info.distortion_model)
     np.testing.assert_array_equal(cam.K, K)
     np.testing.assert_array_equal(cam.dist, D)
+
+
+def test_imu_orientation_with_covariance_round_trips(tmp_path):
+    """An INS/AHRS attitude in sensor_msgs/Imu reaches ImuEvent; without one (REP-145's -1) the
+    event says None."""
+    from data.events import ImuEvent
+    from data.mcap_reader import LogReader
+    from data.mcap_writer import LogWriter
+
+    path = tmp_path / "att.mcap"
+    q = np.array([0.1, -0.2, 0.3, 0.9])
+    q = q / np.linalg.norm(q)
+    cov = np.diag([1e-6, 2e-6, 3e-6])
+    with LogWriter(path) as log:
+        log.imu("/ins", 1.0, "imu_link", [0, 0, 0], [0, 0, -9.8], orientation=q, orientation_cov=cov)
+        log.imu("/ins", 1.005, "imu_link", [0, 0, 0], [0, 0, -9.8])
+    events = [e for e in LogReader(path, required=()) if isinstance(e, ImuEvent)]
+    np.testing.assert_allclose(events[0].orientation, q)
+    np.testing.assert_allclose(events[0].orientation_cov, cov)
+    assert events[1].orientation is None and events[1].orientation_cov is None

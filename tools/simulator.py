@@ -22,11 +22,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from fusion.earth import EarthModel
 from fusion.imu_model import ImuErrors, corrupt, preset
 from fusion.ins import ImuSamples, NavState, Trajectory
+from fusion.pipeline import AttitudeSeries
 from tools.scenario import Scenario
 from tools.trajectory import ApproachTrajectory, TruthSample
 from vision.camera import Camera
@@ -163,3 +164,19 @@ def simulate(scenario: Scenario | None = None, observe_frames: bool = True) -> S
                                   lines, obs, visible))
     return Simulation(scenario, camera, runway, earth, R_cb, lever, traj, errors.gyro_bias,
                       errors.accel_bias, imu_true, imu_meas, errors, frames)
+
+
+def attitude_fixes(sim: Simulation, rate_hz: float = 10.0, sigma_rad: float = 2e-4,
+                   rng: np.random.Generator | None = None) -> AttitudeSeries:
+    """An external INS/AHRS attitude ``C_b^w`` at ``rate_hz``: the truth turned by white,
+    isotropic errors of ``sigma_rad`` (world frame), with that covariance.
+
+    A real AHRS error is time-correlated; white errors are what a filter that takes its
+    covariance at face value assumes, so this is the consistent case.
+    """
+    rng = rng if rng is not None else np.random.default_rng([sim.scenario.seed, 7])
+    t = np.arange(sim.truth.t[0], sim.truth.t[-1], 1.0 / rate_hz)
+    truth = Slerp(sim.truth.t, sim.truth.rotation)(t)
+    errors = Rotation.from_rotvec(rng.normal(0.0, sigma_rad, (len(t), 3)))
+    return AttitudeSeries(t, (errors * truth).as_quat(),
+                          np.repeat(np.eye(3)[None] * sigma_rad**2, len(t), axis=0))
