@@ -5,7 +5,7 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench bench-ins clean
+.PHONY: demo test lint bench bench-ins bench-filter clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,11 +28,14 @@ BENCH_VENV := .venv-bench
 $(BENCH_VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(BENCH_VENV)
 	$(BENCH_VENV)/bin/python -m pip install --quiet --upgrade pip
-	$(BENCH_VENV)/bin/python -m pip install --quiet -e . python-ins
+	$(BENCH_VENV)/bin/python -m pip install --quiet -e . python-ins smsfusion
 	touch $@
 
 bench-ins: $(BENCH_VENV)/.installed
 	$(BENCH_VENV)/bin/python -m tools.bench_ins
+
+bench-filter: $(BENCH_VENV)/.installed
+	$(BENCH_VENV)/bin/python -m tools.bench_filter speed
 
 bench: $(STAMP)
 	$(VENV)/bin/python -m tools.bench_pose speed

@@ -2,11 +2,12 @@
 
 From vision (:func:`initialise_from_lines`): the paper's full solve of the frames in the first
 ``window`` seconds (``vision.uncertainty.estimate_pose``, attitude and position with their 6x6
-covariance). The filter starts at the last frame of the window, with that frame's attitude and
-position; the velocity comes from a generalised least-squares fit of the earlier frames' positions,
-with the motion the IMU measured over the window removed first (a free INS from rest), so that
-turbulence does not bias the fit. The earlier frames are not used again as updates: the initial
-velocity is independent of the measurements that follow. Biases start at zero with the IMU
+covariance). The filter starts at the last frame of the window with attitude, position and
+velocity from a generalised least-squares fit over *all* the window's fixes, the motion the IMU
+measured over the window (a free INS from rest) carrying each fix to that epoch, so that
+turbulence does not bias the fit and the attitude's σ shrinks with the number of frames (one frame
+at 4 km knows the roll only to ~2°). The window's frames are not used again as updates: the
+initial state is independent of the measurements that follow. Biases start at zero with the IMU
 model's σ.
 """
 
@@ -85,44 +86,68 @@ def initialise_from_lines(times: NDArray, lines: Sequence[RunwayLines | None], i
         raise FusionError(
             f"vision initialisation needs at least 3 solvable frames over {window_s:g} s within "
             f"the IMU data; found {len(fixes)}")
-    first, last = fixes[:-1], fixes[-1]
-    velocity, velocity_cov = _velocity_fit(first, last, imu, earth)
-    k_last, t_last, C_bw, p_imu, cov6 = last
-    state = NominalState(t_last, p_imu, velocity, Rotation.from_matrix(C_bw).as_quat(),
+    C_bw, position, velocity, cov9 = _window_fit(fixes, imu, earth)
+    k_last, t_last = fixes[-1][0], fixes[-1][1]
+    state = NominalState(t_last, position, velocity, Rotation.from_matrix(C_bw).as_quat(),
                          np.zeros(3), np.zeros(3))
     P = bias_covariance(noise)
-    cov6 = covariance_scale * cov6
-    P[ATT, ATT] = cov6[0:3, 0:3]
-    P[ATT, POS] = cov6[0:3, 3:6]
-    P[POS, ATT] = cov6[3:6, 0:3]
-    P[POS, POS] = cov6[3:6, 3:6]
-    P[VEL, VEL] = velocity_cov
+    blocks = (ATT, POS, VEL)
+    for i, a in enumerate(blocks):
+        for j, b in enumerate(blocks):
+            P[a, b] = covariance_scale * cov9[3 * i: 3 * i + 3, 3 * j: 3 * j + 3]
     return Initialisation(state, P, k_last + 1)
 
 
-def _velocity_fit(first: list, last: tuple, imu: ImuSamples, earth: EarthModel
-                  ) -> tuple[NDArray, NDArray]:
-    """Velocity at the last fix and its covariance from the earlier fixes (module docstring)."""
-    t0 = first[0][1]
-    times = np.array([f[1] for f in first] + [last[1]])
+def _window_fit(fixes: list, imu: ImuSamples, earth: EarthModel, iterations: int = 2
+                ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Attitude, position and velocity at the last fix, and their 9x9 covariance
+    ``[δθ, δp, δv]``, from every fix of the window (generalised least squares).
+
+    The IMU over the window, integrated from rest (``D(t)``, ``D'(t)``, ``Δ_i = C(t_e)ᵀ C(t_i)``),
+    carries each fix ``i`` to the last epoch ``e``: its attitude observes
+    ``log(C_i (C_e Δ_i)ᵀ) = δθ_e`` and its position ``p_i = p_e - τ_i v_e + D'_e τ_i - D_e + D_i``
+    (``τ_i = t_e - t_i``), with the fix's attitude and position covariances (not their cross
+    term: see the comment below). The integration from rest uses the current attitude estimate; a
+    second pass removes its tilt's effect on ``D``.
+    """
+    times = np.array([f[1] for f in fixes])
     t, gyro, accel, index = imu.with_times(times)
     span = slice(index[0], index[-1] + 1)
-    # the motion the IMU measured from rest at t0, with the first fix's attitude
-    rest = NavState.from_rotation(t0, np.zeros(3), np.zeros(3), Rotation.from_matrix(first[0][2]))
-    track = Strapdown(earth).integrate(rest, ImuSamples(t[span], gyro[span], accel[span]))
+    samples = ImuSamples(t[span], gyro[span], accel[span])
     at = index - index[0]
-    motion_p, motion_v = track.position_w[at], track.velocity_w[at]
-    # p_i - motion_i = p0 + v0 (t_i - t0): generalised least squares, each fix's own covariance
-    info = np.zeros((6, 6))
-    rhs = np.zeros(6)
-    for i, (_, ti, _, p_i, cov6) in enumerate(first):
-        A = np.hstack([np.eye(3), (ti - t0) * np.eye(3)])
-        W = np.linalg.inv(cov6[3:6, 3:6])
-        info += A.T @ W @ A
-        rhs += A.T @ W @ (p_i - motion_p[i])
-    try:
-        cov = np.linalg.inv(info)
-    except np.linalg.LinAlgError as exc:
-        raise FusionError("vision initialisation: the velocity fit is singular") from exc
-    v0 = (cov @ rhs)[3:6]
-    return v0 + motion_v[-1], cov[3:6, 3:6]
+    C_e = fixes[-1][2]
+    C_start = fixes[0][2]
+    for _ in range(iterations):
+        rest = NavState.from_rotation(times[0], np.zeros(3), np.zeros(3),
+                                      Rotation.from_matrix(C_start))
+        track = Strapdown(earth).integrate(rest, samples)
+        C_ins = track.rotation[at].as_matrix()
+        D, Dv = track.position_w[at], track.velocity_w[at]
+        info = np.zeros((9, 9))
+        rhs = np.zeros(9)
+        for i, (_, t_i, C_i, p_i, cov6) in enumerate(fixes):
+            tau = times[-1] - t_i
+            delta = C_ins[-1].T @ C_ins[i]
+            A = np.zeros((6, 9))
+            A[0:3, 0:3] = np.eye(3)
+            A[3:6, 3:6] = np.eye(3)
+            A[3:6, 6:9] = -tau * np.eye(3)
+            z = np.concatenate([Rotation.from_matrix(C_i @ (C_e @ delta).T).as_rotvec(),
+                                p_i - (Dv[-1] * tau - D[-1] + D[i])])
+            # attitude and position weighed apart: at long range a fix's pitch and along-track
+            # errors correlate near -1 in the first-order covariance while the true relation is
+            # already curved at the errors' size, and a joint fit amplifies that (docs/paper-notes.md)
+            W = np.zeros((6, 6))
+            W[0:3, 0:3] = np.linalg.inv(cov6[0:3, 0:3])
+            W[3:6, 3:6] = np.linalg.inv(cov6[3:6, 3:6])
+            info += A.T @ W @ A
+            rhs += A.T @ W @ z
+        try:
+            cov = np.linalg.inv(info)
+        except np.linalg.LinAlgError as exc:
+            raise FusionError("vision initialisation: the window fit is singular") from exc
+        u = cov @ rhs
+        C_e = Rotation.from_rotvec(u[0:3]).as_matrix() @ C_e
+        # the attitude at the window's start, for the next pass's integration from rest
+        C_start = C_e @ C_ins[-1].T @ C_ins[0]
+    return C_e, u[3:6], u[6:9], cov

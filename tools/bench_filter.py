@@ -1,27 +1,42 @@
 """Filter benchmark: accuracy, consistency and throughput on simulated default approaches.
 
-``python -m tools.bench_filter [--seeds N] [--grade tactical]`` prints, per method (vision-only,
-each filter mode, each smoothed), the RMSE over the final 30 s (cross-track, along-track, height)
-and the mean NEES of position / velocity / attitude over the whole run, averaged over seeds, and
-the filter's throughput in IMU samples per second (propagation, all updates and the smoother).
+* ``python -m tools.bench_filter accuracy [--seeds N] [--grade tactical]``: per method
+  (vision-only, each filter mode, each smoothed) the RMSE over the final 30 s (cross-track,
+  along-track, height) and the mean NEES of position / velocity / attitude over the run, averaged
+  over seeds, and the filter's throughput in IMU samples per second (propagation, every update
+  and the smoother).
+* ``python -m tools.bench_filter diagnose [--seeds N]``: the line-position mode's NEES under
+  ablations that isolate where its covariance goes wrong (the IMU's error terms, the initial
+  attitude prior).
+* ``python -m tools.bench_filter speed``: IMU samples per second of the filter on the default
+  approach, in one run with two peers fed the same IMU samples and the same 20 Hz vision
+  position fixes: a straightforward filterpy-hosted loop (``KalmanFilter.predict`` per sample on
+  the same error model, the same measurement code at the frames) and smsfusion's ``AidedINS``
+  (its per-sample ``update`` with position aiding, warm start, bias estimation on) where it is
+  installed (``make bench-filter`` installs it in the benchmark environment, never in the
+  product's).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
 from fusion.config import FilterConfig
+from fusion.error_state import ImuNoise, NominalState, inject
+from fusion.imu_model import corrupt, preset
+from fusion.initialisation import Initialisation, bias_covariance
 from fusion.measurements import CameraRig
-from fusion.metrics import summarize, truth_at
+from fusion.metrics import errors, summarize, truth_at
 from fusion.pipeline import run_filter, vision_fixes
 from tools.scenario import Scenario
-from tools.simulator import simulate
+from tools.simulator import attitude_fixes, simulate
 
-MODES = ("line-position", "lines")
+MODES = ("line-position", "lines", "ins-attitude")
 
 
 def _one(args: tuple[int, str]) -> dict[str, tuple]:
@@ -31,6 +46,7 @@ def _one(args: tuple[int, str]) -> dict[str, tuple]:
     stamps = np.array([f.stamp for f in sim.frames])
     lines = [f.observation.lines if f.observation is not None else None for f in sim.frames]
     final = (sim.truth.t[-1] - 30.0, sim.truth.t[-1])
+    attitude = attitude_fixes(sim)  # 10 Hz, 0.2 mrad: an aircraft INS
     out: dict[str, tuple] = {}
     fixes = vision_fixes(stamps, lines, rig, sim.runway)
     sel = fixes.times >= final[0]
@@ -40,7 +56,7 @@ def _one(args: tuple[int, str]) -> dict[str, tuple]:
     for mode in MODES:
         started = time.perf_counter()
         result = run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth,
-                            FilterConfig(mode=mode, imu_grade=grade))
+                            FilterConfig(mode=mode, imu_grade=grade), attitude=attitude)
         rate = len(result.filtered) / (time.perf_counter() - started)
         for name, history in ((mode, result.epochs), (f"{mode} smoothed", result.smoothed)):
             whole = summarize(history, sim.truth)
@@ -49,14 +65,72 @@ def _one(args: tuple[int, str]) -> dict[str, tuple]:
     return out
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=10)
-    parser.add_argument("--grade", default="tactical")
-    args = parser.parse_args()
+#: ablations of the line-position diagnosis: IMU error terms switched off, initial attitude σ
+ABLATIONS = {
+    "tactical IMU, vision initialisation": ({}, None),
+    "tactical IMU, prior 1 mrad": ({}, 1e-3),
+    "tactical IMU, prior 0.1 mrad": ({}, 1e-4),
+    "no accelerometer bias, prior 1 mrad": ({"accel_turn_on_bias": 0.0,
+                                             "accel_bias_instability": 0.0}, 1e-3),
+    "accelerometer turn-on bias only, prior 1 mrad": (
+        {"gyro_arw": 0.0, "gyro_bias_instability": 0.0, "gyro_turn_on_bias": 0.0,
+         "accel_vrw": 0.0, "accel_bias_instability": 0.0}, 1e-3),
+    "ideal IMU (filter told so), prior 1 mrad": (
+        {name: 0.0 for name in ("gyro_arw", "gyro_bias_instability", "gyro_turn_on_bias",
+                                "accel_vrw", "accel_bias_instability", "accel_turn_on_bias")},
+        1e-3),
+}
+
+
+def _diagnose_one(args: tuple[int, str]) -> tuple[float, float, float]:
+    seed, name = args
+    changes, attitude_sigma = ABLATIONS[name]
+    sim = simulate(Scenario(seed=seed))
+    grade = dataclasses.replace(preset("tactical"), **changes)
+    imu, _ = corrupt(sim.imu_ideal, grade, np.random.default_rng([seed, 11]))
+    noise = ImuNoise.from_grade(grade)
+    # a filter told that a term is absent still needs a positive variance
+    noise = dataclasses.replace(noise, **{k: max(v, 1e-12) for k, v in
+                                          dataclasses.asdict(noise).items()})
+    rig = CameraRig(sim.camera, sim.R_cb, sim.lever_arm_b)
+    stamps = np.array([f.stamp for f in sim.frames])
+    lines = [f.observation.lines if f.observation is not None else None for f in sim.frames]
+    initial = None
+    if attitude_sigma is not None:
+        # start at frame 20 from the truth moved by a draw of the prior (a consistent start)
+        k = 20
+        i = int(np.argmin(np.abs(sim.truth.t - sim.frames[k].exposure_time)))
+        P = bias_covariance(noise)
+        P[:9, :9] = np.diag([10.0**2, 50.0**2, 10.0**2] + [2.0**2] * 3 + [attitude_sigma**2] * 3)
+        error = np.random.default_rng([seed, 12]).multivariate_normal(np.zeros(15), P)
+        error[9:] = 0.0  # the biases' errors are the IMU's own draw
+        truth = np.concatenate([sim.truth.position_w[i], sim.truth.velocity_w[i],
+                                sim.truth.quaternion[i], np.zeros(6)])
+        initial = Initialisation(NominalState.from_vector(sim.truth.t[i], inject(truth, -error)),
+                                 P, k + 1)
+    result = run_filter(imu, stamps, lines, rig, sim.runway, sim.earth,
+                        FilterConfig(imu_noise=noise, smooth=False), initial=initial)
+    e = errors(result.epochs, sim.truth)
+    return (float(np.mean(e.nees_position)), float(np.mean(e.nees_velocity)),
+            float(np.mean(e.nees_attitude)))
+
+
+def diagnose(seeds: int) -> None:
+    print(f"line-position mode, {seeds} seeds of the default approach; mean NEES (3 when "
+          "consistent)\n")
+    print("| case | NEES pos | NEES vel | NEES att |")
+    print("|---|---|---|---|")
     with ProcessPoolExecutor(max_workers=2) as pool:
-        runs = list(pool.map(_one, [(s, args.grade) for s in range(args.seeds)]))
-    print(f"{args.grade} IMU, {args.seeds} seeds; RMSE over the final 30 s, NEES over the run "
+        for name in ABLATIONS:
+            nees = np.mean(list(pool.map(_diagnose_one, [(s, name) for s in range(seeds)])),
+                           axis=0)
+            print(f"| {name} | " + " | ".join(f"{v:.2f}" for v in nees) + " |")
+
+
+def accuracy(seeds: int, grade: str) -> None:
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        runs = list(pool.map(_one, [(s, grade) for s in range(seeds)]))
+    print(f"{grade} IMU, {seeds} seeds; RMSE over the final 30 s, NEES over the run "
           "(3 when consistent)\n")
     print("| method | cross-track m | along-track m | height m | NEES pos | NEES vel | NEES att "
           "| IMU samples/s |")
@@ -68,6 +142,138 @@ def main() -> None:
         cells = [f"{v:.3g}" for v in rmse] + [("-" if np.isnan(v) else f"{v:.2f}") for v in nees]
         speed = "-" if np.isnan(rate) else f"{rate:,.0f}"
         print(f"| {name} | " + " | ".join(cells) + f" | {speed} |")
+
+
+def _speed_inputs():
+    sim = simulate(Scenario(seed=0))
+    rig = CameraRig(sim.camera, sim.R_cb, sim.lever_arm_b)
+    stamps = np.array([f.stamp for f in sim.frames])
+    lines = [f.observation.lines if f.observation is not None else None for f in sim.frames]
+    return sim, rig, stamps, lines
+
+
+def _time_ours(sim, rig, stamps, lines) -> tuple[float, int]:
+    config = FilterConfig(smooth=False)
+    run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth, config)  # compile, warm up
+    result = run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth, config)
+    return result.timings["filter_s"], len(result.filtered)
+
+
+def _time_filterpy(sim, rig, stamps, lines, start) -> tuple[float, int]:
+    """The same error model and measurement hosted by filterpy, one predict per IMU sample."""
+    from filterpy.kalman import KalmanFilter
+
+    from fusion import _integrate
+    from fusion.error_state import ATT, error_dynamics, reset_jacobian
+    from fusion.measurements import LinePosition, MeasurementUnavailable
+
+    noise = FilterConfig().noise()
+    kf = KalmanFilter(dim_x=15, dim_z=3)
+    kf.P = start.covariance.copy()
+    q_psd = noise.psd()
+    x = start.state.vector()
+    measurement = LinePosition(stamps, lines, rig, sim.runway)
+    frame_at = {int(np.argmin(np.abs(sim.imu.t - t))): k for k, t in enumerate(stamps)}
+    earth_params, w_ie = sim.earth.parameters(), sim.earth.omega_ie_w
+    first = int(np.searchsorted(sim.imu.t, start.state.time))
+    t, gyro, accel = sim.imu.t, sim.imu.gyro, sim.imu.accel
+    pos, vel, quat = np.empty((2, 3)), np.empty((2, 3)), np.empty((2, 4))
+    started = time.perf_counter()
+    for k in range(first + 1, len(t)):
+        dt = t[k] - t[k - 1]
+        f_b = 0.5 * (accel[k - 1] + accel[k]) - x[10:13]
+        kf.F = np.eye(15) + error_dynamics(x[6:10], f_b, sim.earth, x[0:3]) * dt
+        kf.Q = np.diag(q_psd * dt)
+        kf.predict()
+        _integrate.integrate(t[k - 1:k + 1], gyro[k - 1:k + 1] - x[13:16],
+                             accel[k - 1:k + 1] - x[10:13], x[0:3], x[3:6], x[6:10],
+                             earth_params, w_ie, pos, vel, quat)
+        x[0:3], x[3:6], x[6:10] = pos[1], vel[1], quat[1]
+        frame = frame_at.get(k)
+        if frame is None or frame <= start.first_frame:
+            continue
+        try:
+            m = measurement.compute_matrices(frame, NominalState.from_vector(t[k], x))
+        except MeasurementUnavailable:  # a frame without a measurement, as in the filter
+            continue
+        kf.x = np.zeros(15)
+        kf.update(m.innovation, R=m.R, H=m.H)
+        x = inject(x, kf.x)
+        G = reset_jacobian(kf.x[ATT])
+        kf.P = G @ kf.P @ G.T
+    return time.perf_counter() - started, len(t) - first
+
+
+def _time_smsfusion(sim, rig, stamps, lines, start) -> tuple[float, int] | None:
+    try:
+        from smsfusion import AidedINS
+    except ImportError:
+        return None
+    from scipy.spatial.transform import Rotation
+
+    grade = preset("tactical")
+    fixes = vision_fixes(stamps, lines, rig, sim.runway)
+    # the camera position fixes, as smsfusion aids at a lever arm from the IMU
+    camera_p = fixes.position_w + Rotation.from_quat(fixes.quaternion).apply(rig.lever_arm_b)
+    at = {int(np.argmin(np.abs(sim.imu.t - t))): k for k, t in enumerate(fixes.times)}
+    x0 = start.state.vector()
+    P0 = start.covariance.copy()
+    P0[9:12, 9:12], P0[12:15, 12:15] = start.covariance[12:15, 12:15], start.covariance[9:12, 9:12]
+    ains = AidedINS(
+        fs=200.0, x0_prior=np.concatenate([x0[0:6], x0[6:10][[3, 0, 1, 2]], x0[10:16]]),
+        P0_prior=P0,
+        err_acc={"N": grade.accel_vrw, "B": grade.accel_bias_instability,
+                 "tau_cb": grade.bias_correlation_time},
+        err_gyro={"N": grade.gyro_arw, "B": grade.gyro_bias_instability,
+                  "tau_cb": grade.bias_correlation_time},
+        lever_arm=rig.lever_arm_b, ignore_bias_acc=False, cold_start=False)
+    first = int(np.searchsorted(sim.imu.t, start.state.time))
+    started = time.perf_counter()
+    for k in range(first + 1, len(sim.imu.t)):
+        j = at.get(k)
+        if j is None:
+            ains.update(sim.imu.accel[k], sim.imu.gyro[k])
+        else:
+            ains.update(sim.imu.accel[k], sim.imu.gyro[k], pos=camera_p[j],
+                        pos_var=np.diag(fixes.covariance[j][3:6, 3:6]))
+    return time.perf_counter() - started, len(sim.imu.t) - first
+
+
+def speed() -> None:
+    from fusion.initialisation import initialise_from_lines
+
+    sim, rig, stamps, lines = _speed_inputs()
+    start = initialise_from_lines(stamps, lines, sim.imu, rig, sim.runway, sim.earth,
+                                  FilterConfig().noise())
+    rows = [("runway-nav line-position (filter loop)", *_time_ours(sim, rig, stamps, lines)),
+            ("filterpy-hosted loop, same model and measurement",
+             *_time_filterpy(sim, rig, stamps, lines, start))]
+    peer = _time_smsfusion(sim, rig, stamps, lines, start)
+    if peer is not None:
+        rows.append(("smsfusion AidedINS, position aiding", *peer))
+    ours = rows[0][2] / rows[0][1]
+    print("default approach, 200 Hz IMU, 20 Hz frames; one run, same inputs\n")
+    print("| filter | IMU samples | seconds | samples/s | ours / this |")
+    print("|---|---|---|---|---|")
+    for name, seconds, samples in rows:
+        rate = samples / seconds
+        print(f"| {name} | {samples} | {seconds:.3f} | {rate:,.0f} | {ours / rate:.1f}x |")
+    if peer is None:
+        print("\n(smsfusion not installed: `make bench-filter` runs this in .venv-bench with it)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("what", choices=("accuracy", "diagnose", "speed"))
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--grade", default="tactical")
+    args = parser.parse_args()
+    if args.what == "accuracy":
+        accuracy(args.seeds, args.grade)
+    elif args.what == "speed":
+        speed()
+    else:
+        diagnose(args.seeds)
 
 
 if __name__ == "__main__":

@@ -38,9 +38,11 @@ class ImageLine:
             raise InvalidInputError(f"line coefficients {l} have a = b = 0 (the line at infinity)")
         # canonical orientation rho >= 0 (the normal points from the image origin to the line), so
         # that two descriptions of one line share (theta, rho) and their covariance
-        # for a line through the origin (rho = 0), theta in (-pi/2, pi/2] breaks the tie
+        # for a line through the origin (rho = 0), theta in (-pi/2, pi/2] breaks the tie; decided
+        # on the normalised coefficients, where a denormal offset has already become zero
+        l = l / n
         flip = l[2] > 0 or (l[2] == 0 and (l[0] < 0 or (l[0] == 0 and l[1] < 0)))
-        object.__setattr__(self, "coeffs", -l / n if flip else l / n)
+        object.__setattr__(self, "coeffs", -l if flip else l)
         if self.cov is not None:
             cov = np.array(self.cov, float)
             if cov.shape != (2, 2) or not np.all(np.isfinite(cov)):
