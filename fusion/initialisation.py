@@ -125,7 +125,11 @@ def _window_fit(fixes: list, imu: ImuSamples, earth: EarthModel, iterations: int
         D, Dv = track.position_w[at], track.velocity_w[at]
         info = np.zeros((9, 9))
         rhs = np.zeros(9)
-        for i, (_, t_i, C_i, p_i, cov6) in enumerate(fixes):
+        # one weight for all: each fix's covariance is evaluated at its own noisy solution, and a
+        # fix that noise makes look nearer looks more certain, so weighing by it biases the mean
+        # (a 1.4σ pitch bias at 4 km); over the window the geometry barely changes
+        cov6 = np.mean([f[4] for f in fixes], axis=0)
+        for i, (_, t_i, C_i, p_i, _) in enumerate(fixes):
             tau = times[-1] - t_i
             delta = C_ins[-1].T @ C_ins[i]
             A = np.zeros((6, 9))

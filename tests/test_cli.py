@@ -17,20 +17,24 @@ def test_help_without_command(capsys):
     assert "demo" in capsys.readouterr().out
 
 
-def test_demo_runs_and_is_consistent(capsys, tmp_path):
+def test_demo_runs_the_filter_and_reports_against_truth(capsys, tmp_path):
     path = tmp_path / "short.toml"
     path.write_text("[approach]\nstart_distance_m = 1500.0\n")
     assert main(["demo", "--scenario", str(path), "--seed", "2"]) == 0
     out = capsys.readouterr().out
-    nees = float(out.split("mean NEES ")[1].split()[0])
-    assert 4.0 < nees < 8.0  # 6 expected; ~500 fixes
+    row = next(line for line in out.splitlines() if line.startswith("tightly coupled lines"))
+    cross, along, height, *nees = (float(v) for v in row.split()[3:])
+    # an honest filter on a short approach: metres and decimetres, NEES near 3
+    assert cross < 0.2 and along < 2.0 and height < 0.2
+    assert all(1.5 < v < 5.0 for v in nees)
+    assert "vision only" in out and "smoothed" in out
 
 
 def test_demo_rejects_bad_options(capsys):
     with pytest.raises(SystemExit) as info:
-        main(["demo", "--every", "-1"])
+        main(["demo", "--seed", "many"])
     assert info.value.code == 2
-    assert "--every" in capsys.readouterr().err
+    assert "--seed" in capsys.readouterr().err
 
 
 def test_demo_bad_scenario_is_a_clear_error(capsys, tmp_path):

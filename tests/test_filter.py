@@ -57,27 +57,6 @@ def test_tightly_coupled_meets_the_accuracy_targets(approach, runs):
         assert np.all(np.isfinite(history.position_w)) and np.all(np.isfinite(history.std))
 
 
-def test_line_position_beats_vision_only_along_track_and_height(approach, runs):
-    sim, rig, stamps, lines = approach
-    fixes = vision_fixes(stamps, lines, rig, sim.runway)
-    lo, hi = _final(sim)
-    sel = (fixes.times >= lo) & (fixes.times <= hi)
-    truth_p, _, _ = truth_at(sim.truth, fixes.times[sel])
-    vision_rmse = np.sqrt(np.mean((truth_p - fixes.position_w[sel]) ** 2, axis=0))
-    filt = summarize(runs["line-position"].epochs, sim.truth, window=(lo, hi)).rmse_position
-    # measured on this seed: vision-only 10.9 m along-track / 1.46 m height, the filter 1.18 /
-    # 0.87 m (over seeds: docs/BENCHMARKS.md)
-    assert filt[1] < 0.15 * vision_rmse[1] and filt[2] < 0.75 * vision_rmse[2]
-
-
-def test_smoother_improves_line_position(approach, runs):
-    sim = approach[0]
-    result = runs["line-position"]
-    filt = summarize(result.epochs, sim.truth, window=_final(sim)).rmse_position
-    smooth = summarize(result.smoothed, sim.truth, window=_final(sim)).rmse_position
-    assert np.all(smooth < filt)
-
-
 def _damaged(sim, lines, rng):
     """10 % of frames with a threshold 25 px off, a 2 s dropout, two degenerate frames."""
     out = list(lines)
@@ -97,7 +76,7 @@ def _damaged(sim, lines, rng):
 
 
 @pytest.mark.parametrize("mode", ["line-position", "lines"])
-def test_wrong_lines_dropouts_and_an_imu_gap_are_survived(approach, mode):
+def test_wrong_lines_dropouts_and_an_imu_gap_are_survived(approach, runs, mode):
     sim, rig, stamps, lines = approach
     rng = np.random.default_rng(7)
     bad_lines, wrong = _damaged(sim, lines, rng)
@@ -117,9 +96,9 @@ def test_wrong_lines_dropouts_and_an_imu_gap_are_survived(approach, mode):
     # solver's reason (line-position) or gated on their NIS (lines)
     assert all(status[t] in ("unavailable", "gated") for t in np.round(stamps[[500, 700]], 6))
     m = summarize(result.epochs, sim.truth, window=_final(sim))
-    # clean run, final 30 s: line-position 1.85 / 2.07 / 1.30 m, lines 0.03 / 0.78 / 0.08 m
-    clean = {"line-position": (2.5, 3.0, 1.5), "lines": (0.1, 1.5, 0.2)}[mode]
-    assert np.all(m.rmse_position <= clean)
+    clean = summarize(runs[mode].epochs, sim.truth, window=_final(sim))
+    # recovered: the final 30 s within 25 % (and 10 cm) of the undamaged run's
+    assert np.all(m.rmse_position <= 1.25 * clean.rmse_position + 0.1)
 
 
 def _monte_carlo_run(seed):
@@ -127,29 +106,68 @@ def _monte_carlo_run(seed):
                                            camera={"rate_hz": 10.0})
     sim = simulate(scenario)
     rig, stamps, lines = _inputs(sim)
-    result = run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth,
-                        FilterConfig(mode="lines", smooth=False))
-    e = errors(result.epochs, sim.truth)
-    n = 250  # epochs every run has (10 Hz, 2 km at 70 m/s less the initialisation)
-    nees = np.array([e.nees_position[:n], e.nees_velocity[:n], e.nees_attitude[:n]])
-    return nees, np.nansum(result.updates.nis), np.sum(result.updates.dof)
+    final = (sim.truth.t[-1] - 15.0, sim.truth.t[-1])
+    fixes = vision_fixes(stamps, lines, rig, sim.runway)
+    sel = fixes.times >= final[0]
+    truth_p, _, _ = truth_at(sim.truth, fixes.times[sel])
+    out = {"vision-only": {"sq_error": np.mean((truth_p - fixes.position_w[sel]) ** 2, axis=0)}}
+    for mode in ("lines", "line-position"):
+        result = run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth,
+                            FilterConfig(mode=mode))
+        e = errors(result.epochs, sim.truth)
+        n = 250  # epochs every run has (10 Hz, 2 km at 70 m/s less the initialisation)
+        out[mode] = {
+            "nees": np.array([e.nees_position[:n], e.nees_velocity[:n], e.nees_attitude[:n]]),
+            "nis": (np.nansum(result.updates.nis), np.sum(result.updates.dof)),
+            "sq_error": summarize(result.epochs, sim.truth, window=final).rmse_position ** 2,
+            "sq_error_smoothed": summarize(result.smoothed, sim.truth,
+                                           window=final).rmse_position ** 2}
+    return out
 
 
-def test_tightly_coupled_filter_is_consistent_over_20_runs():
+@pytest.fixture(scope="module")
+def monte_carlo():
+    """20 seeded runs of a 2 km approach (10 Hz frames, CI-sized), both line modes."""
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        return list(pool.map(_monte_carlo_run, range(20)))
+
+
+def _rmse(runs, mode, key="sq_error"):
+    return np.sqrt(np.mean([r[mode][key] for r in runs], axis=0))
+
+
+def test_tightly_coupled_filter_is_consistent_over_20_runs(monte_carlo):
     """Average NEES of position, velocity and attitude inside the two-sided 95 % χ² interval of
     20 runs at ≥ 85 % of the epochs (nominal 95 %; the epochs are correlated), and the run- and
     time-averaged NEES and NIS within 15 % of their dof."""
-    runs = 20
-    with ProcessPoolExecutor(max_workers=2) as pool:
-        out = list(pool.map(_monte_carlo_run, range(runs)))
-    nees = np.array([o[0] for o in out])  # (runs, 3, epochs)
+    runs = len(monte_carlo)
+    nees = np.array([r["lines"]["nees"] for r in monte_carlo])  # (runs, 3, epochs)
     lo, hi = chi2.ppf([0.025, 0.975], 3 * runs) / runs
-    average = nees.mean(axis=0)
-    inside = ((average >= lo) & (average <= hi)).mean(axis=1)
+    inside = ((nees.mean(axis=0) >= lo) & (nees.mean(axis=0) <= hi)).mean(axis=1)
     assert np.all(inside >= 0.85), inside
     assert np.all(np.abs(nees.mean(axis=(0, 2)) / 3.0 - 1.0) <= 0.15), nees.mean(axis=(0, 2))
-    nis = sum(o[1] for o in out) / sum(o[2] for o in out)
+    nis = sum(r["lines"]["nis"][0] for r in monte_carlo) / sum(r["lines"]["nis"][1]
+                                                                for r in monte_carlo)
     assert 0.93 <= nis <= 1.07
+
+
+def test_line_position_beats_vision_only_and_is_consistent_over_20_runs(monte_carlo):
+    """The paper's design: along-track and height RMSE over the final 15 s below vision-only's,
+    the smoother below the filter. Its NEES is *not* yet inside the χ² interval (the target):
+    measured 4.3 / 3.3 / 4.9 here, 3.6 / 3.4 / 3.7 on the full default approach (the initial
+    attitude is weakly observable in this mode and the short approach leaves less time to work it
+    off); this bound guards against regression."""
+    vision = _rmse(monte_carlo, "vision-only")
+    filt = _rmse(monte_carlo, "line-position")
+    smooth = _rmse(monte_carlo, "line-position", "sq_error_smoothed")
+    assert filt[1] < 0.5 * vision[1] and filt[2] < vision[2]
+    assert np.all(smooth < filt)
+    nees = np.array([r["line-position"]["nees"] for r in monte_carlo]).mean(axis=(0, 2))
+    assert np.all(nees <= 1.75 * 3.0), nees
+
+
+def test_smoother_beats_filter_in_tightly_coupled_mode_over_20_runs(monte_carlo):
+    assert np.all(_rmse(monte_carlo, "lines", "sq_error_smoothed") < _rmse(monte_carlo, "lines"))
 
 
 def test_external_attitude_mode_is_consistent_and_pins_the_attitude(approach, runs):

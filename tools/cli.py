@@ -34,8 +34,6 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="run the main job on the built-in default scenario")
     demo.add_argument("--scenario", metavar="TOML", help="scenario file (default: built-in)")
     demo.add_argument("--seed", type=int, help="override the scenario's seed")
-    demo.add_argument("--every", type=float, default=4.0, metavar="S",
-                      help="print a row every S seconds (default 4)")
     simulate = sub.add_parser("simulate", help="simulate an approach and write it as an MCAP log")
     simulate.add_argument("--scenario", metavar="TOML", help="scenario file (default: built-in)")
     simulate.add_argument("--seed", type=int, help="override the scenario's seed")
@@ -104,9 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "demo":
             from tools.demo import run
 
-            if not args.every > 0:
-                parser.error("--every must be positive")
-            print(run(_scenario(args), args.every))
+            print(run(_scenario(args)))
             return 0
         if args.command == "inspect":
             return _inspect(args)
