@@ -119,3 +119,26 @@ def test_position_jacobian_signs_against_perturbed_solves(geometry, anchor):
                 out.append(solve_position(moved, camera, runway, R_cw, anchor))
             np.testing.assert_allclose(J_lines[:, 2 * k + param], (out[0] - out[1]) / (2 * step),
                                        rtol=1e-5, atol=1e-7 * np.abs(J_lines).max())
+
+
+def test_a_survey_that_is_not_a_rectangle_costs_only_the_closed_form(geometry):
+    """Corners about 1 m off a rectangle: with exact lines at 1,200 m the closed form (which works
+    on the best-fit rectangle) is metres off along-track, the linearised line-position and the
+    tightly coupled residuals, built on the surveyed corners, are exact."""
+    camera, _, rig, _, x = geometry
+    irregular = Runway.from_corners([[-22.4, 1500.0, 0.3], [23.1, 1501.2, 0.0],
+                                     [22.0, -1499.5, -0.6], [-22.6, -1499.0, 0.4]])
+    C_bw = Rotation.from_quat(x[6:10]).as_matrix()
+    R_cw, p_cam = rig.R_cb @ C_bw.T, x[0:3] + C_bw @ rig.lever_arm_b
+    ideal = lines_from_pose(camera, irregular, R_cw, p_cam)
+    lines = RunwayLines(*(type(line)(line.coeffs, np.diag([1e-6, 0.01]))
+                          for _, line in ideal.items()))
+    state = NominalState.from_vector(0.0, x)
+
+    def innovation(model):
+        return model([0.0], [lines], rig, irregular).compute_matrices(0, state).innovation
+
+    closed = innovation(partial(LinePosition, solve="closed-form"))
+    assert 10.0 < abs(closed[1]) < 16.0  # measured 12.9 m along-track
+    assert np.abs(innovation(LinePosition)).max() < 1e-6
+    assert np.abs(innovation(RunwayLineResiduals)).max() < 1e-9

@@ -219,15 +219,24 @@ def _time_smsfusion(sim, rig, stamps, lines, start) -> tuple[float, int] | None:
     x0 = start.state.vector()
     P0 = start.covariance.copy()
     P0[9:12, 9:12], P0[12:15, 12:15] = start.covariance[12:15, 12:15], start.covariance[9:12, 9:12]
-    ains = AidedINS(
-        fs=200.0, x0_prior=np.concatenate([x0[0:6], x0[6:10][[3, 0, 1, 2]], x0[10:16]]),
-        P0_prior=P0,
-        err_acc={"N": grade.accel_vrw, "B": grade.accel_bias_instability,
-                 "tau_cb": grade.bias_correlation_time},
-        err_gyro={"N": grade.gyro_arw, "B": grade.gyro_bias_instability,
-                  "tau_cb": grade.bias_correlation_time},
-        lever_arm=rig.lever_arm_b, ignore_bias_acc=False, cold_start=False)
+    def make() -> AidedINS:
+        return AidedINS(
+            fs=200.0, x0_prior=np.concatenate([x0[0:6], x0[6:10][[3, 0, 1, 2]], x0[10:16]]),
+            P0_prior=P0,
+            err_acc={"N": grade.accel_vrw, "B": grade.accel_bias_instability,
+                     "tau_cb": grade.bias_correlation_time},
+            err_gyro={"N": grade.gyro_arw, "B": grade.gyro_bias_instability,
+                      "tau_cb": grade.bias_correlation_time},
+            lever_arm=rig.lever_arm_b, ignore_bias_acc=False, cold_start=False)
+
     first = int(np.searchsorted(sim.imu.t, start.state.time))
+    # its compiled kernels are built on first use: warm up on a throwaway instance, as ours is
+    warm = make()
+    for k in range(first + 1, first + 50):
+        warm.update(sim.imu.accel[k], sim.imu.gyro[k], pos=camera_p[0],
+                    pos_var=np.diag(fixes.covariance[0][3:6, 3:6]))
+        warm.update(sim.imu.accel[k], sim.imu.gyro[k])
+    ains = make()
     started = time.perf_counter()
     for k in range(first + 1, len(sim.imu.t)):
         j = at.get(k)
