@@ -67,6 +67,9 @@ class ImageEvent:
                 raise LogError(f"{self.topic} at t = {self.stamp:.6f}: {self.encoding} image does "
                                "not decode")
             return img
+        if self.encoding not in RAW_ENCODINGS:
+            raise LogError(f"{self.topic} at t = {self.stamp:.6f}: raw encoding {self.encoding!r} "
+                           f"is not one we decode ({', '.join(RAW_ENCODINGS)}; or jpeg, png)")
         dtype, channels = RAW_ENCODINGS[self.encoding]
         itemsize = np.dtype(dtype).itemsize
         row = self.width * channels * itemsize

@@ -76,14 +76,10 @@ def inspect_log(path: str | os.PathLike) -> LogSummary:
     Uses the MCAP summary when present and valid; otherwise scans the file (salvaging what is
     readable) and counts.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise LogFormatError(f"{path}: no such file")
-    with path.open("rb") as f:
-        try:
-            summary = make_reader(f).get_summary()
-        except (McapError, EndOfFile, struct.error, ValueError, InvalidMagic):
-            summary = None
+    path = resolve_log_path(path)
+    with path.open("rb") as raw:
+        f = BoundedFile(raw)
+        summary = _summary(f) if _summary_is_sane(raw) else None
         if summary is not None and summary.statistics is not None:
             counts = summary.statistics.channel_message_counts
             topics = []
@@ -115,6 +111,86 @@ def inspect_log(path: str | os.PathLike) -> LogSummary:
         topics.append(TopicInfo(ch.topic, name, ch.message_encoding, counts.get(cid, 0),
                                 _channel_kind(name)))
     return LogSummary(path, tuple(topics), False)
+
+
+MAGIC = b"\x89MCAP0\r\n"
+#: footer record: opcode, length, summary start, summary offset start, summary CRC
+_FOOTER = struct.Struct("<BQQQI")
+
+
+def resolve_log_path(path: str | os.PathLike) -> Path:
+    """The MCAP file to read: ``path`` itself, or the one ``.mcap`` in a rosbag2 bag folder.
+
+    A missing path, an empty or too-short file, or one without the MCAP magic is a
+    :class:`LogFormatError` that says which.
+    """
+    path = Path(path)
+    if path.is_dir():
+        files = sorted(path.glob("*.mcap"))
+        if len(files) == 1:
+            path = files[0]
+        elif not files:
+            raise LogFormatError(f"{path}: a folder with no .mcap file in it")
+        else:
+            raise LogFormatError(f"{path}: a bag folder with {len(files)} .mcap files "
+                                 f"({', '.join(f.name for f in files)}); give them one at a time")
+    if not path.is_file():
+        raise LogFormatError(f"{path}: no such file")
+    with path.open("rb") as f:
+        head = f.read(len(MAGIC))
+    if len(head) < len(MAGIC) or head[:5] != MAGIC[:5]:
+        what = "empty" if not head else ("shorter than the MCAP magic" if len(head) < len(MAGIC)
+                                         else "without the MCAP magic")
+        raise LogFormatError(f"{path}: not an MCAP file ({what})")
+    return path
+
+
+class BoundedFile:
+    """A binary file whose reads never ask for more than what remains of it.
+
+    The mcap readers trust the length fields they read: a damaged one (up to 2^64) makes them
+    request that many bytes, and Python allocates before it reads. Clamped, such a read comes
+    back short and the library reports the end of the file, which the salvage handles.
+    """
+
+    def __init__(self, f: BinaryIO) -> None:
+        self._f = f
+        self._size = os.fstat(f.fileno()).st_size
+
+    def read(self, n: int | None = -1) -> bytes:
+        remaining = max(self._size - self._f.tell(), 0)
+        return self._f.read(remaining if n is None or n < 0 or n > remaining else n)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._f, name)
+
+
+def _summary_is_sane(f: BinaryIO) -> bool:
+    """Whether the footer points at a summary section that lies inside the file.
+
+    The library seeks and allocates by the footer's offsets; a truncated file's garbage "footer"
+    or a damaged length would make it read before the start or allocate gigabytes.
+    """
+    size = os.fstat(f.fileno()).st_size
+    if size < 2 * len(MAGIC) + _FOOTER.size:
+        return False
+    f.seek(size - len(MAGIC) - _FOOTER.size)
+    tail = f.read(_FOOTER.size + len(MAGIC))
+    f.seek(0)
+    if tail[-len(MAGIC):] != MAGIC:
+        return False
+    opcode, length, start, offset_start, _ = _FOOTER.unpack(tail[:_FOOTER.size])
+    footer_at = size - len(MAGIC) - _FOOTER.size
+    return (opcode == 0x02 and length == 20 and len(MAGIC) <= start <= footer_at
+            and (offset_start == 0 or start <= offset_start <= footer_at))
+
+
+def _summary(f: BinaryIO) -> Any:
+    try:
+        return make_reader(f).get_summary()
+    except (McapError, EndOfFile, struct.error, ValueError, InvalidMagic, OverflowError,
+            MemoryError, OSError):
+        return None
 
 
 def select_topics(summary: LogSummary, requested: Mapping[str, str | None] | None = None,
@@ -250,6 +326,7 @@ def _salvage_records(f: BinaryIO, path: Path, validate_crcs: bool,
         else:
             warnings.warn(msg, LogWarning, stacklevel=3)
 
+    f = f if isinstance(f, BoundedFile) else BoundedFile(f)
     reader = StreamReader(f, emit_chunks=True, validate_crcs=validate_crcs)
     records = reader.records
     size = os.fstat(f.fileno()).st_size
@@ -269,7 +346,7 @@ def _salvage_records(f: BinaryIO, path: Path, validate_crcs: bool,
         except CRCValidationError as exc:
             warn(f"{path}: {exc}; the data read so far may be damaged")
             return
-        except (EndOfFile, struct.error, McapError, ValueError, MemoryError) as exc:
+        except (EndOfFile, struct.error, McapError, ValueError, MemoryError, OverflowError) as exc:
             warn(f"{path}: log truncated or damaged at byte {f.tell()} of {size} "
                  f"({type(exc).__name__}: {exc}); the records before it were read, anything "
                  "after it is lost")
@@ -318,7 +395,7 @@ class LogReader:
     def __init__(self, path: str | os.PathLike, topics: Mapping[str, str | None] | None = None,
                  required: Iterable[str] = ("imu",), reorder_window: float = 1.0,
                  validate_crcs: bool = True) -> None:
-        self.path = Path(path)
+        self.path = resolve_log_path(path)
         if not reorder_window >= 0:
             raise ValueError("reorder_window must be >= 0")
         self.summary = inspect_log(self.path)

@@ -27,8 +27,16 @@ class TransformTree:
             self.add(event)
 
     def add(self, event: TransformEvent) -> None:
-        R = Rotation.from_quat(event.rotation)
+        """Add (or replace) the edge ``parent <- child``; a transform that is not a rigid motion
+        (zero or non-finite quaternion, non-finite translation) is a :class:`LogError`."""
+        q = np.asarray(event.rotation, float)
         t = np.asarray(event.translation, float)
+        where = f"transform {event.parent!r} <- {event.child!r} on {event.topic}"
+        if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-6:
+            raise LogError(f"{where}: the rotation {q.tolist()} is not a unit quaternion")
+        if t.shape != (3,) or not np.all(np.isfinite(t)):
+            raise LogError(f"{where}: the translation {t.tolist()} is not finite")
+        R = Rotation.from_quat(q)
         # parent <- child, and child <- parent
         self._edges.setdefault(event.parent, {})[event.child] = (R, t)
         self._edges.setdefault(event.child, {})[event.parent] = (R.inv(), -R.inv().apply(t))
