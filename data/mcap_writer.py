@@ -12,8 +12,10 @@ instead of being written as a silent default. Frame ids and the runway frame are
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -96,7 +98,7 @@ class LogWriter:
                              "none": CompressionType.NONE}[compression]
         self._chunk_size = chunk_size
         self._profile = profile
-        self._atomic = None
+        self._stack: contextlib.ExitStack | None = None
         self._file = None
         self._writer: Writer | None = None
         self._schemas: dict[str, int] = {}
@@ -104,21 +106,26 @@ class LogWriter:
         self._store = typestore()
 
     def __enter__(self) -> LogWriter:
-        self._atomic = atomic_path(self.path)
-        tmp = self._atomic.__enter__()
-        self._file = tmp.open("wb")
-        self._writer = Writer(self._file, chunk_size=self._chunk_size,
-                              compression=self._compression)
-        self._writer.start(profile=self._profile, library="runway-nav")
+        # the file closes before the atomic rename, which happens only if everything succeeded
+        with contextlib.ExitStack() as stack:
+            tmp = stack.enter_context(atomic_path(self.path))
+            self._file = stack.enter_context(tmp.open("wb"))
+            self._writer = Writer(self._file, chunk_size=self._chunk_size,
+                                  compression=self._compression)
+            self._writer.start(profile=self._profile, library="runway-nav")
+            self._stack = stack.pop_all()
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        try:
-            if exc_type is None:
-                self._writer.finish()
-            self._file.close()
-        finally:
-            self._atomic.__exit__(exc_type, exc, tb)
+        if exc_type is None:
+            try:
+                self._writer.finish()  # the summary and footer: a full disk fails here
+            except BaseException:
+                # close the handle, delete the partial file, keep any previous one
+                if not self._stack.__exit__(*sys.exc_info()):
+                    raise
+                return
+        self._stack.__exit__(exc_type, exc, tb)
 
     # --- channels -----------------------------------------------------------------------------
 

@@ -132,3 +132,31 @@ def test_transforms_that_are_not_rigid_motions_are_errors(rotation, translation,
                            np.array(rotation), True)
     with pytest.raises(LogError, match=f"'base_link' <- 'camera'.*{what}"):
         TransformTree([event])
+
+
+def test_a_writer_that_fails_at_finish_leaves_the_previous_file(tmp_path, monkeypatch):
+    """A full disk at the summary: no half-written log under the name, no handle left open."""
+    import os
+
+    from mcap.writer import Writer
+
+    path = _imu_log(tmp_path / "log.mcap", n=5)
+    before = path.read_bytes()
+    opened = []
+    real_open = type(path).open
+
+    def tracking_open(self, *args, **kwargs):
+        handle = real_open(self, *args, **kwargs)
+        opened.append(handle)
+        return handle
+
+    def full_disk(self):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(type(path), "open", tracking_open)
+    monkeypatch.setattr(Writer, "finish", full_disk)
+    with pytest.raises(OSError, match="No space left"), LogWriter(path) as log:
+        log.imu("/imu", 1.0, "imu_link", [0, 0, 0], [0, 0, -9.8])
+    assert path.read_bytes() == before
+    assert os.listdir(tmp_path) == ["log.mcap"]  # the partial file is gone
+    assert opened and all(handle.closed for handle in opened)
