@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from fusion.ins import Strapdown
-from tools.scenario import Scenario
+from tools.scenario import Scenario, TurbulenceConfig
 from tools.simulator import simulate
 from vision.frames import relative_angles
 from vision.pose import rotation_error, solve_pose
@@ -94,3 +94,32 @@ def test_latency_and_distortion():
 def test_turbulence_moves_attitude(sim):
     angles = np.degrees(relative_angles(np.stack([f.R_cw for f in sim.frames])))
     assert 0.1 < np.std(angles[:, 0]) < 2.0  # roll varies with turbulence
+
+
+def test_a_surveyed_runway_places_the_approach():
+    """A surveyed 2,000 m runway, turned 0.5° and moved: the approach starts start_distance_m
+    before *its* threshold on *its* centreline and aims reference_point_m past it."""
+    from scipy.spatial.transform import Rotation
+
+    from tools.trajectory import ApproachTrajectory
+
+    turn = Rotation.from_euler("z", 0.5, degrees=True)
+    rectangle = np.array([[-22.5, 1000.0, 0.0], [22.5, 1000.0, 0.0], [22.5, -1000.0, 0.0],
+                          [-22.5, -1000.0, 0.0]])
+    corners = turn.apply(rectangle) + np.array([30.0, -200.0, 0.0])
+    scenario = Scenario(turbulence=TurbulenceConfig(path_sigma_m=0.0, attitude_sigma_deg=0.0)
+                        ).replace(runway={"corners_m": tuple(map(tuple, corners))})
+    truth = ApproachTrajectory(scenario).evaluate(np.array([0.0]))
+    threshold = corners[:2].mean(axis=0)
+    back = turn.apply([0.0, 1.0, 0.0])  # toward the approach, along the surveyed centreline
+    offset = truth.position_w[0] - threshold
+    along = offset @ back
+    assert abs(along - scenario.approach.start_distance_m) < 1e-6
+    assert abs(offset @ turn.apply([1.0, 0.0, 0.0])) < 1e-6  # on the centreline
+    # the glide path aims reference_point_m past the threshold
+    a = scenario.approach
+    height = -offset[2]
+    assert abs(height - np.tan(np.radians(a.glide_slope_deg)) * (along + a.reference_point_m)) < 1e-6
+    # and the nose points down the surveyed runway
+    nose = truth.rotation.apply([1.0, 0.0, 0.0])[0]
+    assert abs(np.degrees(np.arctan2(nose[0], -nose[1])) - 0.5) < 1e-6

@@ -30,7 +30,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from fusion.imu_model import PRESETS
+from vision.runway import Runway
 
 
 class ConfigError(ValueError):
@@ -49,6 +52,12 @@ class RunwayConfig:
     #: optional surveyed corners [[x, y, z] x4] in w (threshold-left, threshold-right, far-right,
     #: far-left); overrides length and width
     corners_m: tuple[tuple[float, float, float], ...] | None = None
+
+    def build(self) -> Runway:
+        """The runway model: the surveyed corners when given, else the rectangle."""
+        if self.corners_m is not None:
+            return Runway.from_corners(np.asarray(self.corners_m, float))
+        return Runway.from_dimensions(self.length_m, self.width_m)
 
     def validate(self, key: str) -> None:
         _check(self.length_m > 0 and self.width_m > 0, key, "length_m and width_m must be positive")

@@ -94,10 +94,7 @@ def build_camera(scenario: Scenario) -> Camera:
 
 
 def build_runway(scenario: Scenario) -> Runway:
-    r = scenario.runway
-    if r.corners_m is not None:
-        return Runway.from_corners(np.asarray(r.corners_m, float))
-    return Runway.from_dimensions(r.length_m, r.width_m)
+    return scenario.runway.build()
 
 
 def build_earth(scenario: Scenario) -> EarthModel:

@@ -5,7 +5,9 @@ derivatives, so that the ideal IMU samples (angular rate and specific force in t
 exactly consistent with the truth and a strapdown integration of them reproduces it to within
 the integrator's own truncation error.
 
-* Along track the aircraft flies toward -y_w at constant ground speed.
+* Along track the aircraft flies toward -y at constant ground speed, in the runway's best-fit
+  rectangle frame (``w`` itself for a runway given by its size; a surveyed runway's threshold and
+  direction otherwise).
 * Height above the runway follows the glide path through the aim point (``reference_point_m``
   past the threshold), ``h(s) = tan γ · λ · softplus(s / λ)`` with ``s`` the distance before the
   aim point: the linear glide path far out, a smooth flare of scale ``λ`` near the aim point
@@ -80,7 +82,11 @@ class ApproachTrajectory:
     def __init__(self, scenario: Scenario) -> None:
         a, turb = scenario.approach, scenario.turbulence
         self.scenario = scenario
-        self.half_length = scenario.runway.length_m / 2.0
+        # the approach is flown in the runway's (best-fit rectangle) frame, then placed in w: a
+        # surveyed runway's threshold and direction, not the nominal length, fix the path
+        runway = scenario.runway.build()
+        self.R_wr, self.origin_w = runway.R_wr, runway.origin_w
+        self.half_length = runway.half_length
         self.y0 = self.half_length + a.start_distance_m
         self.speed = a.ground_speed_mps
         self.tan_gamma = math.tan(math.radians(a.glide_slope_deg))
@@ -130,7 +136,9 @@ class ApproachTrajectory:
         yaw_d = course_rate + n["yaw"](t, 1)
         pitch_d = gamma_rate + n["pitch"](t, 1)
         roll_d = n["roll"](t, 1)
-        rot = Rotation.from_euler("ZYX", np.column_stack([yaw - np.pi / 2, pitch, roll]))
+        rot = Rotation.from_matrix(self.R_wr) * Rotation.from_euler(
+            "ZYX", np.column_stack([yaw - np.pi / 2, pitch, roll]))
+        p, v, acc = p @ self.R_wr.T + self.origin_w, v @ self.R_wr.T, acc @ self.R_wr.T
         # ZYX Euler rates to body rates
         sp, cp = np.sin(pitch), np.cos(pitch)
         sr, cr = np.sin(roll), np.cos(roll)
