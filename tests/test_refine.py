@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
+from vision.errors import DegenerateGeometryError, InvalidInputError
 from vision.frames import world_to_camera_matrix
+from vision.lines import ImageLine, RunwayLines
 from vision.pose import rotation_error, solve_pose
 from vision.refine import refine_pose
 from vision.synthetic import ApproachEnvelope, observe
@@ -59,3 +61,35 @@ def test_corners_add_information_and_stay_consistent(camera, runway, rng):
         nees.append(e @ np.linalg.solve(both.covariance, e))
     assert np.std(np.array(err_both)[:, 1]) < np.std(np.array(err_lines)[:, 1])
     assert abs(np.mean(nees) - 6.0) < 3.3 * np.sqrt(12.0 / n)
+
+
+def test_refinement_that_does_not_converge_says_so(camera, runway, rng, monkeypatch):
+    """LM converges in one Gauss-Newton step on these lines (nearly linear), so the solver is
+    made to report failure: the refinement must not hand back its pose as if it had converged."""
+    import vision.refine
+
+    R, p = world_to_camera_matrix(0.05, -0.03, -0.06), np.array([10.0, 2500.0, -80.0])
+    lines = observe(camera, runway, R, p, 0.5, rng).lines
+    real = vision.refine.least_squares
+
+    def stalled(*args, **kwargs):
+        result = real(*args, **kwargs)
+        result.success, result.message = False, "maximum number of evaluations exceeded"
+        return result
+
+    monkeypatch.setattr(vision.refine, "least_squares", stalled)
+    with pytest.raises(DegenerateGeometryError, match="did not converge in 3 iterations"):
+        refine_pose(lines, camera, runway, max_iterations=3)
+    with pytest.raises(InvalidInputError, match="max_iterations"):
+        refine_pose(lines, camera, runway, max_iterations=0)
+
+
+def test_lines_that_do_not_fix_the_pose_are_unobservable(camera, runway, rng):
+    """A threshold whose σ is astronomically large carries no information: 4 constraints (the two
+    edges) for 6 unknowns; the covariance must not be an inverse of a singular matrix."""
+    R, p = world_to_camera_matrix(0.05, -0.03, -0.06), np.array([10.0, 1500.0, -80.0])
+    lines = observe(camera, runway, R, p, 0.5, rng).lines
+    blind = RunwayLines(lines.left, lines.right,
+                        ImageLine(lines.threshold.coeffs, lines.threshold.cov * 1e24))
+    with pytest.raises(DegenerateGeometryError, match="unobservable"):
+        refine_pose(blind, camera, runway)

@@ -44,7 +44,7 @@ class RefinedPose:
 
 
 def refine_pose(lines: RunwayLines, camera: Camera, runway: Runway,
-                initial: CameraPose | None = None, max_evaluations: int = 50,
+                initial: CameraPose | None = None, max_iterations: int = 50,
                 corners_px: ArrayLike | None = None, corner_sigma_px: float = 1.0
                 ) -> RefinedPose:
     """Maximum-likelihood pose from all observed lines with covariances, and corners if given.
@@ -104,17 +104,28 @@ def refine_pose(lines: RunwayLines, camera: Camera, runway: Runway,
 
     x0 = np.concatenate([np.zeros(3), initial.position_w])
     scale = np.concatenate([np.full(3, 1e-3), np.full(3, 1.0)])
-    result = least_squares(residuals, x0, method="lm", x_scale=scale, max_nfev=max_evaluations * 7)
+    if not (isinstance(max_iterations, int) and max_iterations >= 1):
+        raise InvalidInputError(f"max_iterations must be a positive integer, got {max_iterations!r}")
+    # 'lm' counts the 6 evaluations of each finite-difference Jacobian in max_nfev
+    result = least_squares(residuals, x0, method="lm", x_scale=scale,
+                           max_nfev=max_iterations * (len(x0) + 1))
     if not np.all(np.isfinite(result.x)) or result.cost >= 1e11:
         raise DegenerateGeometryError("refinement diverged: a runway line left the camera's view",
                                       "refinement_diverged")
+    if not result.success:
+        raise DegenerateGeometryError(
+            f"refinement did not converge in {max_iterations} iterations ({result.message})",
+            "not_converged")
     C = Rotation.from_rotvec(result.x[:3]) * C0
+    # the covariance needs the information matrix well conditioned in the scaled variables
+    # (mrad and m): otherwise some combination of the pose is not determined by these lines
     J = result.jac
-    try:
-        cov = np.linalg.inv(J.T @ J)
-    except np.linalg.LinAlgError as exc:
-        raise DegenerateGeometryError("refined pose is unobservable from these lines",
-                                      "unobservable") from exc
+    information = J.T @ J
+    scaled = information * np.outer(scale, scale)
+    if not np.all(np.isfinite(scaled)) or np.linalg.cond(scaled) > 1e12:
+        raise DegenerateGeometryError("refined pose is unobservable from these lines (their "
+                                      "information matrix is singular)", "unobservable")
+    cov = np.linalg.inv(information)
     pose = CameraPose(C.inv().as_matrix(), result.x[3:].copy())
     return RefinedPose(pose, cov, float(result.cost), len(result.fun), int(result.nfev),
                        bool(result.success))
