@@ -34,6 +34,10 @@ class FilterConfig:
         Line-position modes: ``"linearized"`` (eqs. 19-21 linearised about the predicted lines,
         unbiased) or ``"closed-form"`` (the paper's solve on the measured lines as printed,
         biased at long range); see :class:`fusion.measurements.LinePosition`.
+    linearization
+        Line-position modes: Jacobians on the runway projected with the ``"predicted"`` pose (the
+        default), or on the ``"measured"`` lines, a diagnostic that shows why not: it invents
+        attitude observability and the filter becomes overconfident.
     gate_probability
         χ² probability of the NIS gate; 1 disables gating.
     latency_s
@@ -60,6 +64,7 @@ class FilterConfig:
     bias_scale: float = 1.0
     line_noise_scale: float = 1.0
     position_solve: PositionSolve = "linearized"
+    linearization: Literal["predicted", "measured"] = "predicted"
     gate_probability: float = 0.9999
     latency_s: float = 0.0
     init_window_s: float = 1.0
@@ -75,6 +80,9 @@ class FilterConfig:
         if self.position_solve not in ("linearized", "closed-form"):
             raise FusionError(f"position_solve: unknown {self.position_solve!r}; use 'linearized' "
                               "or 'closed-form'")
+        if self.linearization not in ("predicted", "measured"):
+            raise FusionError(f"linearization: unknown {self.linearization!r}; use 'predicted' or "
+                              "'measured'")
         if self.imu_noise is None and self.imu_grade not in PRESETS:
             raise FusionError(f"imu_grade: unknown {self.imu_grade!r}; presets: "
                               f"{', '.join(PRESETS)}")

@@ -62,6 +62,7 @@ def build_measurements(config: FilterConfig, times: NDArray, lines: Sequence[Run
     if config.mode == "lines":
         return [RunwayLineResiduals(times, lines, rig, runway, config.line_noise_scale)]
     models: list[Measurement] = [LinePosition(times, lines, rig, runway,
+                                              linearize=config.linearization,
                                               noise_scale=config.line_noise_scale,
                                               solve=config.position_solve)]
     if config.mode == "ins-attitude":

@@ -111,17 +111,21 @@ def _monte_carlo_run(seed):
     sel = fixes.times >= final[0]
     truth_p, _, _ = truth_at(sim.truth, fixes.times[sel])
     out = {"vision-only": {"sq_error": np.mean((truth_p - fixes.position_w[sel]) ** 2, axis=0)}}
-    for mode in ("lines", "line-position"):
-        result = run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth,
-                            FilterConfig(mode=mode))
+    variants = {"lines": FilterConfig(mode="lines"),
+                "line-position": FilterConfig(mode="line-position"),
+                "line-position measured": FilterConfig(mode="line-position",
+                                                       linearization="measured", smooth=False)}
+    for mode, config in variants.items():
+        result = run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth, config)
         e = errors(result.epochs, sim.truth)
         n = 250  # epochs every run has (10 Hz, 2 km at 70 m/s less the initialisation)
         out[mode] = {
             "nees": np.array([e.nees_position[:n], e.nees_velocity[:n], e.nees_attitude[:n]]),
             "nis": (np.nansum(result.updates.nis), np.sum(result.updates.dof)),
-            "sq_error": summarize(result.epochs, sim.truth, window=final).rmse_position ** 2,
-            "sq_error_smoothed": summarize(result.smoothed, sim.truth,
-                                           window=final).rmse_position ** 2}
+            "sq_error": summarize(result.epochs, sim.truth, window=final).rmse_position ** 2}
+        if result.smoothed is not None:
+            out[mode]["sq_error_smoothed"] = summarize(result.smoothed, sim.truth,
+                                                       window=final).rmse_position ** 2
     return out
 
 
@@ -164,6 +168,18 @@ def test_line_position_beats_vision_only_and_is_consistent_over_20_runs(monte_ca
     assert np.all(smooth < filt)
     nees = np.array([r["line-position"]["nees"] for r in monte_carlo]).mean(axis=(0, 2))
     assert np.all(nees <= 1.75 * 3.0), nees
+
+
+def test_measured_line_linearisation_is_overconfident(monte_carlo):
+    """Jacobians on the noisy lines instead of the predicted ones: the run-averaged NEES of every
+    block is above the two-sided 95 % χ² interval of 20 runs and above the predicted
+    linearisation's (measured 5.4 / 5.0 / 5.6 against 4.3 / 3.3 / 4.9; the bound is 4.16)."""
+    runs = len(monte_carlo)
+    hi = chi2.ppf(0.975, 3 * runs) / runs
+    measured = np.array([r["line-position measured"]["nees"] for r in monte_carlo]).mean(axis=(0, 2))
+    predicted = np.array([r["line-position"]["nees"] for r in monte_carlo]).mean(axis=(0, 2))
+    assert np.all(measured > hi), measured
+    assert np.all(measured > predicted), (measured, predicted)
 
 
 def test_smoother_beats_filter_in_tightly_coupled_mode_over_20_runs(monte_carlo):
