@@ -69,14 +69,14 @@ def _step(dt, g0, g1, a0, a1, p, v, q, earth, w_ie):
     thx = gix + (agy * bgz - agz * bgy) * dt2
     thy = giy + (agz * bgx - agx * bgz) * dt2
     thz = giz + (agx * bgy - agy * bgx) * dt2
-    # velocity increment in b(k-1) with rotation and sculling terms
+    # velocity increment in b(k-1) with the rotation term ½ θ x Δv of the trapezoidal increments;
+    # the linear model's own dt²/12 sculling cross terms are left out: for instantaneous samples
+    # of smooth signals they are of the order of that model's curvature error and make the
+    # increment worse (docs in fusion.ins; tests/test_ins.py::test_sculling_motion)
     aix, aiy, aiz = (aax + 0.5 * bax) * dt, (aay + 0.5 * bay) * dt, (aaz + 0.5 * baz) * dt
-    dvx = (aix + (agy * baz - agz * bay + aay * bgz - aaz * bgy) * dt2
-           + 0.5 * (giy * aiz - giz * aiy))
-    dvy = (aiy + (agz * bax - agx * baz + aaz * bgx - aax * bgz) * dt2
-           + 0.5 * (giz * aix - gix * aiz))
-    dvz = (aiz + (agx * bay - agy * bax + aax * bgy - aay * bgx) * dt2
-           + 0.5 * (gix * aiy - giy * aix))
+    dvx = aix + 0.5 * (giy * aiz - giz * aiy)
+    dvy = aiy + 0.5 * (giz * aix - gix * aiz)
+    dvz = aiz + 0.5 * (gix * aiy - giy * aix)
     # to the navigation frame with C_b^w(k-1)
     xx, yy, zz = q0_ * q0_, q1_ * q1_, q2_ * q2_
     xy, xz, yz = q0_ * q1_, q0_ * q2_, q1_ * q2_

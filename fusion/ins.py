@@ -11,8 +11,13 @@ rate and specific force taken linear between samples, ``x(τ) = a + b τ/dt``:
 * attitude: rotation vector ``θ = (a_ω + b_ω/2) dt + (a_ω × b_ω) dt²/12`` (the coning term of a
   linear rate) and ``C_k = exp(-[ω_ie dt]×) C_(k-1) exp([θ]×)``: the increment is exact for a
   constant rate;
-* velocity: ``Δv_b = (a_f + b_f/2) dt + (a_ω × b_f + a_f × b_ω) dt²/12 + θ_1 × Δv_1 / 2``
-  (sculling and rotation terms, ``θ_1`` and ``Δv_1`` the first-order increments),
+* velocity: ``Δv_b = Δv_1 + θ_1 × Δv_1 / 2`` with the trapezoidal increments
+  ``θ_1 = (a_ω + b_ω/2) dt`` and ``Δv_1 = (a_f + b_f/2) dt`` (the rotation term). The linear
+  model's exact integral adds ``(a_ω × b_f + a_f × b_ω) dt²/12``, but for *instantaneous*
+  samples of smooth motion (what ``sensor_msgs/Imu`` carries) that term is of the order of the
+  linear model's own curvature error and makes the increment worse: under classic sculling the
+  velocity error is 1,300x larger with it and converges at second order instead of fourth;
+  on the default approach the position error is 11 % larger (``tests/test_ins.py``);
   ``v_k = v_(k-1) + (I - [ω_ie dt]×/2) C_(k-1) Δv_b + (g - 2 ω_ie × v) dt`` with gravity and
   Coriolis evaluated at the predicted mid-step state;
 * position: trapezoidal, ``p_k = p_(k-1) + (v_(k-1) + v_k) dt / 2``.

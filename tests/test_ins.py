@@ -147,3 +147,68 @@ def test_initial_time_must_match():
     with pytest.raises(InvalidImuError, match="initial state"):
         Strapdown().integrate(NavState(1.0, [0, 0, 0], [0, 0, 0]),
                               _samples(3, 0.005, [0, 0, 0], [0, 0, -G]))
+
+
+def _integrate_exact(t, rotation, omega_b, p, v, acc, earth):
+    """The INS on ideal samples of an analytic motion: IMU states against the truth at the end."""
+    w_ie = earth.omega_ie_w
+    to_body = rotation.inv()
+    gyro = omega_b + to_body.apply(np.tile(w_ie, (len(t), 1)))
+    accel = to_body.apply(acc - earth.gravity(p) + 2.0 * np.cross(w_ie, v))
+    track = Strapdown(earth).integrate(NavState.from_rotation(0.0, p[0], v[0], rotation[0]),
+                                       ImuSamples(t, gyro, accel))
+    return (np.linalg.norm(track.position_w[-1] - p[-1]),
+            np.linalg.norm(track.velocity_w[-1] - v[-1]),
+            (rotation[-1] * track.rotation[-1].inv()).magnitude())
+
+
+def test_coning_motion():
+    """Classic coning, C(t) = Rz(Ωt) Rx(β) Rz(-Ωt), 2 Hz, β = 2°, 10 s at 200 Hz: exact rate
+    ω_b = Ω(-sin β sin Ωt, sin β cos Ωt, cos β - 1). Measured 5.0e-5 rad; without the coning term
+    of the rotation vector 1.0e-4."""
+    t = np.arange(2001) * 0.005
+    W, b = 2 * np.pi * 2.0, np.radians(2.0)
+    rot = (Rotation.from_euler("z", (W * t)[:, None]) * Rotation.from_euler("x", b)
+           * Rotation.from_euler("z", (-W * t)[:, None]))
+    omega = W * np.column_stack([-np.sin(b) * np.sin(W * t), np.sin(b) * np.cos(W * t),
+                                 np.full_like(t, np.cos(b) - 1.0)])
+    still = np.tile([0.0, 0.0, -100.0], (len(t), 1))
+    _, _, attitude = _integrate_exact(t, rot, omega, still, 0 * still, 0 * still, EarthModel())
+    assert attitude < 6e-5
+
+
+def test_sculling_motion():
+    """Classic sculling: rotation about x of 3° at 2 Hz and 3 m/s² along y in phase, 10 s at
+    200 Hz. Single-axis rotation is integrated exactly (measured 3e-16 rad), so the velocity error
+    is the specific-force integration alone: measured 3.4e-8 m/s; with the linear model's
+    dt²/12 cross terms 4.4e-5; without the rotation term ½ θ x Δv it fails too."""
+    t = np.arange(2001) * 0.005
+    W, th, A = 2 * np.pi * 2.0, np.radians(3.0), 3.0
+    zero = np.zeros_like(t)
+    rot = Rotation.from_rotvec(np.column_stack([th * np.sin(W * t), zero, zero]))
+    omega = np.column_stack([th * W * np.cos(W * t), zero, zero])
+    p = np.column_stack([zero, -A / W**2 * np.cos(W * t), zero - 100.0])
+    v = np.column_stack([zero, A / W * np.sin(W * t), zero])
+    acc = np.column_stack([zero, A * np.cos(W * t), zero])
+    _, velocity, attitude = _integrate_exact(t, rot, omega, p, v, acc, EarthModel())
+    assert attitude < 1e-12 and velocity < 1e-7
+
+
+def test_mid_step_gravity_and_coriolis():
+    """Constant acceleration on a rotating Earth with spherical gravity, attitude fixed in w: the
+    specific force is then linear in time to first order, so the mechanization is exact but for
+    the gravity and Coriolis it evaluates mid-step. 100 s at 200 Hz, from 70 m/s, diving and
+    slowing: measured 1.4e-5 m; with gravity, or Coriolis, taken at the step's start instead the
+    bound fails."""
+    earth = EarthModel(latitude_deg=50.0, runway_heading_deg=30.0, earth_rotation=True,
+                       spherical=True)
+    t = np.arange(20001) * 0.005
+    a = np.array([0.3, 0.8, 0.6])
+    v0 = np.array([5.0, -70.0, 10.0])
+    p0 = np.array([0.0, 9000.0, -3000.0])
+    p = p0 + np.outer(t, v0) + 0.5 * np.outer(t**2, a)
+    v = v0 + np.outer(t, a)
+    acc = np.tile(a, (len(t), 1))
+    rot = Rotation.from_euler("ZYX", np.tile([0.3, 0.05, -0.02], (len(t), 1)))
+    position, _, _ = _integrate_exact(t, rot, np.zeros((len(t), 3)), p, v, acc, earth)
+    assert position < 2e-4
