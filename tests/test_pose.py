@@ -61,8 +61,9 @@ def test_agrees_with_opencv_on_noise_free_corners(camera, runway, rng):
         R_cv = cv2.Rodrigues(rvec)[0]
         p_cv = -R_cv.T @ tvec.ravel()
         pose = solve_pose(lines_from_pose(camera, runway, Ri, pi), camera, runway)
-        np.testing.assert_allclose(pose.position_w, p_cv, atol=1e-3 * np.linalg.norm(pi))
-        np.testing.assert_allclose(pose.tvec, tvec.ravel(), atol=1e-3 * np.linalg.norm(pi))
+        # both are exact on exact data: measured agreement 4e-13 of the range
+        np.testing.assert_allclose(pose.position_w, p_cv, atol=1e-9 * np.linalg.norm(pi))
+        np.testing.assert_allclose(pose.tvec, tvec.ravel(), atol=1e-9 * np.linalg.norm(pi))
 
 
 def test_paper_eq21_is_not_the_translation(camera, runway):
@@ -70,8 +71,14 @@ def test_paper_eq21_is_not_the_translation(camera, runway):
     R = world_to_camera_matrix(0.05, 0.08, -0.06)
     p = np.array([20.0, runway.half_length + 1200.0, -70.0])
     pose = solve_pose(lines_from_pose(camera, runway, R, p), camera, runway)
-    np.testing.assert_allclose(pose.tvec, R @ pose.T_prime, atol=1e-8)  # eq. (8)
-    assert np.linalg.norm(pose.R_cw.T @ pose.T_prime - pose.tvec) > 1.0  # eq. (21) as printed
+    # the independent truth: OpenCV's translation of the same view
+    px = camera.project(runway.corners_w, R, p, distort=False)
+    ok, _, tvec = cv2.solvePnP(runway.corners_w, px, camera.K, None, flags=cv2.SOLVEPNP_SQPNP)
+    assert ok
+    eq8 = pose.R_cw @ pose.T_prime
+    eq21 = pose.R_cw.T @ pose.T_prime
+    np.testing.assert_allclose(eq8, tvec.ravel(), atol=1e-6)
+    assert np.linalg.norm(eq21 - tvec.ravel()) > 1.0  # eq. (21) as printed
 
 
 def test_left_edge_is_minus_l(camera, runway):
@@ -98,6 +105,8 @@ def test_printed_eq18_has_the_wrong_pitch_sign(camera, runway):
     delta_r = vp[1] / vp[2] - camera.cy
     assert -np.arctan(delta_r / camera.fy) == pytest.approx(-pitch)  # printed: opposite sign
     assert np.arctan(delta_r / camera.fy) == pytest.approx(pitch)  # corrected
+    # and the seed solver implements the corrected sign
+    assert relative_angles(solve_attitude(lines, camera, "seed"))[2] == pytest.approx(pitch)
     heading = np.radians(4.0)
     R = world_to_camera_matrix(0.0, heading, 0.0)
     lines = lines_from_pose(camera, runway, R, np.array([0.0, runway.half_length + 2000.0, -100.0]))
