@@ -117,7 +117,7 @@ def _window_fit(fixes: list, imu: ImuSamples, earth: EarthModel, iterations: int
     at = index - index[0]
     C_e = fixes[-1][2]
     C_start = fixes[0][2]
-    for _ in range(iterations):
+    for _pass in range(iterations):
         rest = NavState.from_rotation(times[0], np.zeros(3), np.zeros(3),
                                       Rotation.from_matrix(C_start))
         track = Strapdown(earth).integrate(rest, samples)
@@ -129,7 +129,7 @@ def _window_fit(fixes: list, imu: ImuSamples, earth: EarthModel, iterations: int
         # fix that noise makes look nearer looks more certain, so weighing by it biases the mean
         # (a 1.4σ pitch bias at 4 km); over the window the geometry barely changes
         cov6 = np.mean([f[4] for f in fixes], axis=0)
-        for i, (_, t_i, C_i, p_i, _) in enumerate(fixes):
+        for i, (_frame, t_i, C_i, p_i, _cov) in enumerate(fixes):
             tau = times[-1] - t_i
             delta = C_ins[-1].T @ C_ins[i]
             A = np.zeros((6, 9))

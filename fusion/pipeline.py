@@ -95,8 +95,7 @@ def run_filter(imu: ImuSamples, frame_stamps: ArrayLike, lines: Sequence[RunwayL
     if initial is None:
         initial = initialise_from_lines(exposure, lines, imu, rig, runway, earth, noise,
                                         config.init_window_s, config.init_covariance_scale)
-    first = initial.first_frame if initial.first_frame is not None else 0
-    keep = np.arange(len(lines)) >= first
+    keep = np.arange(len(lines)) >= initial.first_frame
     measurements = build_measurements(config, exposure, lines, rig, runway, attitude)
     timings = {"initialisation_s": _time.perf_counter() - started}
     started = _time.perf_counter()
