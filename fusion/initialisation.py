@@ -49,17 +49,21 @@ def bias_covariance(noise: ImuNoise) -> NDArray[np.float64]:
     return P
 
 
-def imu_fix(pose_R_cw: NDArray, pose_p: NDArray, cov6: NDArray, rig: CameraRig
-             ) -> tuple[NDArray, NDArray, NDArray]:
-    """IMU attitude ``C_b^w``, position and 6x6 covariance [δθ, δp_imu] of one camera fix."""
-    C_bw = pose_R_cw.T @ rig.R_cb  # C_c^w C_b^c
+def imu_fix(lines: RunwayLines, rig: CameraRig, runway: Runway
+            ) -> tuple[NDArray, NDArray, NDArray] | None:
+    """One frame solved on its own (the paper's P3P solution with its covariance) and moved to
+    the IMU: ``C_b^w``, IMU position and the 6x6 covariance [δθ, δp_imu]; None when the lines do
+    not solve."""
+    try:
+        est = estimate_pose(lines, rig.camera, runway)
+    except VisionError:
+        return None
+    C_bw = est.pose.R_cw.T @ rig.R_cb  # C_c^w C_b^c
     lever_w = C_bw @ rig.lever_arm_b
     # p = p_c - C r: δp = δp_c + [C r]x δθ
-    T = np.zeros((6, 6))
-    T[0:3, 0:3] = np.eye(3)
+    T = np.eye(6)
     T[3:6, 0:3] = skew(lever_w)
-    T[3:6, 3:6] = np.eye(3)
-    return C_bw, pose_p - lever_w, T @ cov6 @ T.T
+    return C_bw, est.pose.position_w - lever_w, T @ est.covariance @ T.T
 
 
 def initialise_from_lines(times: NDArray, lines: Sequence[RunwayLines | None], imu: ImuSamples,
@@ -74,12 +78,10 @@ def initialise_from_lines(times: NDArray, lines: Sequence[RunwayLines | None], i
     for k, (t, obs) in enumerate(zip(times, lines, strict=True)):
         if obs is None or not (imu.t[0] <= t <= imu.t[-1]):
             continue
-        try:
-            est = estimate_pose(obs, rig.camera, runway)
-        except VisionError:
+        fix = imu_fix(obs, rig, runway)
+        if fix is None:
             continue
-        fixes.append((k, float(t), *imu_fix(est.pose.R_cw, est.pose.position_w,
-                                             est.covariance, rig)))
+        fixes.append((k, float(t), *fix))
         if len(fixes) >= 3 and t - fixes[0][1] >= window_s:
             break
     else:
@@ -127,7 +129,7 @@ def _window_fit(fixes: list, imu: ImuSamples, earth: EarthModel, iterations: int
         rhs = np.zeros(9)
         # one weight for all: each fix's covariance is evaluated at its own noisy solution, and a
         # fix that noise makes look nearer looks more certain, so weighing by it biases the mean
-        # (a 1.4σ pitch bias at 4 km); over the window the geometry barely changes
+        # (pitch, at 4 km); over the window the geometry barely changes
         cov6 = np.mean([f[4] for f in fixes], axis=0)
         for i, (_frame, t_i, C_i, p_i, _cov) in enumerate(fixes):
             tau = times[-1] - t_i

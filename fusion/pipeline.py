@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from fusion.config import FilterConfig
 from fusion.earth import EarthModel
-from fusion.error_state import ATT, N_ERROR, N_NOMINAL, POS, VEL
+from fusion.error_state import ATT, N_ERROR, N_NOMINAL, POS, VEL, ImuNoise
 from fusion.errors import FusionError
 from fusion.eskf import ErrorStateKalmanFilter
 from fusion.initialisation import Initialisation, imu_fix, initialise_from_lines
@@ -39,10 +39,8 @@ from fusion.measurements import (
 )
 from fusion.results import FilterResult, StateHistory, UpdateLog
 from fusion.smoother import NavigationSpace, rts_smooth
-from vision.errors import VisionError
 from vision.lines import RunwayLines
 from vision.runway import Runway
-from vision.uncertainty import estimate_pose
 
 
 @dataclass(frozen=True)
@@ -99,7 +97,7 @@ def run_filter(imu: ImuSamples, frame_stamps: ArrayLike, lines: Sequence[RunwayL
     measurements = build_measurements(config, exposure, lines, rig, runway, attitude)
     timings = {"initialisation_s": _time.perf_counter() - started}
     started = _time.perf_counter()
-    result = _FilterLoop(imu, measurements, earth, config, initial, keep).run()
+    result = _FilterLoop(imu, measurements, earth, config, noise, initial, keep).run()
     timings["filter_s"] = _time.perf_counter() - started
     smoothed = None
     if config.smooth and len(result.epoch_x) > 1:
@@ -117,11 +115,11 @@ class _FilterLoop:
     """One pass of the filter over the merged IMU grid; collects what the result needs."""
 
     def __init__(self, imu: ImuSamples, measurements: list[Measurement], earth: EarthModel,
-                 config: FilterConfig, initial: Initialisation, frame_mask: NDArray) -> None:
+                 config: FilterConfig, noise: ImuNoise, initial: Initialisation,
+                 frame_mask: NDArray) -> None:
         self.config = config
         self.measurements = measurements
-        self.filter = ErrorStateKalmanFilter(initial.state, initial.covariance, config.noise(),
-                                             earth)
+        self.filter = ErrorStateKalmanFilter(initial.state, initial.covariance, noise, earth)
         t0 = initial.state.time
         if not (imu.t[0] <= t0 < imu.t[-1]):
             raise FusionError(f"the initial state at t = {t0:.6f} s is outside the IMU data "
@@ -239,13 +237,9 @@ def vision_fixes(frame_times: ArrayLike, lines: Sequence[RunwayLines | None], ri
     IMU through the mounting: the vision-only baseline the filter is compared with."""
     rows = []
     for t, obs in zip(np.asarray(frame_times, float), lines, strict=True):
-        if obs is None:
-            continue
-        try:
-            est = estimate_pose(obs, rig.camera, runway)
-        except VisionError:
-            continue
-        rows.append((t, *imu_fix(est.pose.R_cw, est.pose.position_w, est.covariance, rig)))
+        fix = None if obs is None else imu_fix(obs, rig, runway)
+        if fix is not None:
+            rows.append((t, *fix))
     if not rows:
         return VisionFixes(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4)), np.zeros((0, 6, 6)))
     return VisionFixes(np.array([r[0] for r in rows]), np.array([r[2] for r in rows]),

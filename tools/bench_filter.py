@@ -8,6 +8,9 @@
 * ``python -m tools.bench_filter diagnose [--seeds N]``: the line-position mode's NEES under
   ablations that isolate where its covariance goes wrong (the IMU's error terms, the initial
   attitude prior).
+* ``python -m tools.bench_filter initialisation [--seeds N]``: how honest the vision
+  initialisation is: mean NEES of its position, velocity and attitude against the truth at the
+  start epoch, and the mean normalised attitude error per axis (0 when unbiased).
 * ``python -m tools.bench_filter speed``: IMU samples per second of the filter on the default
   approach, in one run with two peers fed the same IMU samples and the same 20 Hz vision
   position fixes: a straightforward filterpy-hosted loop (``KalmanFilter.predict`` per sample on
@@ -25,6 +28,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
+from numpy.typing import NDArray
 
 from fusion.config import FilterConfig
 from fusion.error_state import ImuNoise, NominalState, inject
@@ -125,6 +129,32 @@ def diagnose(seeds: int) -> None:
             nees = np.mean(list(pool.map(_diagnose_one, [(s, name) for s in range(seeds)])),
                            axis=0)
             print(f"| {name} | " + " | ".join(f"{v:.2f}" for v in nees) + " |")
+
+
+def _initialisation_one(seed: int) -> NDArray:
+    from fusion.initialisation import initialise_from_lines
+
+    sim = simulate(Scenario(seed=seed))
+    rig = CameraRig(sim.camera, sim.R_cb, sim.lever_arm_b)
+    stamps = np.array([f.stamp for f in sim.frames])
+    lines = [f.observation.lines if f.observation is not None else None for f in sim.frames]
+    start = initialise_from_lines(stamps, lines, sim.imu, rig, sim.runway, sim.earth,
+                                  FilterConfig().noise())
+    p, v, C = truth_at(sim.truth, np.array([start.state.time]))
+    e = np.concatenate([p[0] - start.state.position_w, v[0] - start.state.velocity_w,
+                        (C[0] * start.state.rotation.inv()).as_rotvec()])
+    P = start.covariance[:9, :9]
+    nees = [e[b] @ np.linalg.solve(P[b, b], e[b]) for b in (slice(0, 3), slice(3, 6), slice(6, 9))]
+    return np.array([*nees, *(e[6:9] / np.sqrt(np.diag(P)[6:9]))])
+
+
+def initialisation(seeds: int) -> None:
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        rows = np.array(list(pool.map(_initialisation_one, range(seeds))))
+    print(f"vision initialisation of the default approach (4 km), {seeds} seeds\n")
+    print("| NEES pos | NEES vel | NEES att | mean z att x | mean z att y | mean z att z |")
+    print("|---|---|---|---|---|---|")
+    print("| " + " | ".join(f"{v:.2f}" for v in rows.mean(axis=0)) + " |")
 
 
 def accuracy(seeds: int, grade: str) -> None:
@@ -273,7 +303,7 @@ def speed() -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=("accuracy", "diagnose", "speed"))
+    parser.add_argument("what", choices=("accuracy", "diagnose", "initialisation", "speed"))
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--grade", default="tactical")
     args = parser.parse_args()
@@ -281,6 +311,8 @@ def main() -> None:
         accuracy(args.seeds, args.grade)
     elif args.what == "speed":
         speed()
+    elif args.what == "initialisation":
+        initialisation(args.seeds)
     else:
         diagnose(args.seeds)
 
