@@ -152,6 +152,7 @@ class LinePosition(Measurement):
         if solve not in ("linearized", "closed-form"):
             raise FusionError(f"solve must be 'linearized' or 'closed-form', got {solve!r}")
         self.solve = solve
+        self._K_inv_T = np.linalg.inv(rig.camera.K).T
         self.times = _times(times, len(lines), "line-position")
         self.lines = list(lines)
         self.rig, self.runway = rig, runway
@@ -165,7 +166,7 @@ class LinePosition(Measurement):
         camera, runway = self.rig.camera, self.runway
         R_cw, p_cam = self.rig.camera_pose(state)
         C_bw = state.C_bw
-        predicted = _predicted_lines(lines, camera, runway, R_cw, p_cam)
+        predicted = _predicted_lines(lines, self._K_inv_T @ R_cw, runway, p_cam)
         try:
             J_lines, J_att = position_jacobians(
                 lines if self.linearize == "measured" else predicted, camera, runway, R_cw)
@@ -207,14 +208,14 @@ def _linearized_fix(measured: RunwayLines, predicted: RunwayLines, J_lines: NDAr
     return y, R
 
 
-def _predicted_lines(measured: RunwayLines, camera: Camera, runway: Runway, R_cw: NDArray,
+def _predicted_lines(measured: RunwayLines, to_image: NDArray, runway: Runway,
                      p_cam: NDArray) -> RunwayLines:
     """The runway's triangle under the predicted pose, each line with the measured covariance.
 
-    A segment ``X_1 X_2`` images as ``l = K^-T R_cw ((X_1 - p) x (X_2 - p))`` (the same lines as
-    :func:`vision.pose.lines_from_pose`, without its checks: the filter calls this every frame).
+    A segment ``X_1 X_2`` images as ``l = to_image ((X_1 - p) x (X_2 - p))`` with
+    ``to_image = K^-T R_cw`` (the same lines as :func:`vision.pose.lines_from_pose`, without its
+    checks: the filter calls this every frame).
     """
-    to_image = np.linalg.inv(camera.K).T @ R_cw
     out = []
     for name in ("left", "right", "threshold"):
         i, j = LINE_CORNERS[name]
