@@ -15,8 +15,8 @@ from fusion.error_state import (
     reset_jacobian,
 )
 from fusion.eskf import ErrorStateKalmanFilter
-from tools.scenario import Scenario
-from tools.simulator import simulate
+from tools.sim.scenario import Scenario
+from tools.sim.simulator import simulate
 
 NO_NOISE = ImuNoise(0.0, 0.0, 0.0, 0.0, 1.0, 1.0)
 

@@ -16,8 +16,8 @@ from fusion.ins import ImuSamples
 from fusion.measurements import CameraRig
 from fusion.metrics import errors, summarize, truth_at
 from fusion.pipeline import run_filter, vision_fixes
-from tools.scenario import Scenario
-from tools.simulator import attitude_fixes, simulate
+from tools.sim.scenario import Scenario
+from tools.sim.simulator import attitude_fixes, simulate
 from vision.lines import RunwayLines
 
 

@@ -7,8 +7,8 @@ from scipy.spatial.transform import Rotation
 from fusion.earth import STANDARD_GRAVITY, EarthModel
 from fusion.errors import InvalidImuError
 from fusion.ins import ImuSamples, NavState, Strapdown
-from tools.scenario import Scenario
-from tools.simulator import simulate
+from tools.sim.scenario import Scenario
+from tools.sim.simulator import simulate
 
 G = STANDARD_GRAVITY
 

@@ -12,9 +12,9 @@ from data.events import CameraInfoEvent, ImageEvent, ImuEvent, PoseEvent, Runway
 from data.mcap_reader import LogReader, LogWarning, inspect_log
 from data.mcap_writer import LogWriter
 from data.ros_types import msg_class, msgdef
-from tools.scenario import Scenario
-from tools.sim_log import DEFAULT_EPOCH, write_simulation
-from tools.simulator import simulate
+from tools.sim.log import DEFAULT_EPOCH, write_simulation
+from tools.sim.scenario import Scenario
+from tools.sim.simulator import simulate
 from vision.lines import RunwayLines
 
 
@@ -49,7 +49,7 @@ def test_round_trip_every_field(short_sim, sim_log):
     assert (info[0].width, info[0].height) == (1280, 720)
     images = [e for e in events if isinstance(e, ImageEvent)]
     assert len(images) == len(short_sim.frames)
-    from tools.render import render
+    from tools.sim.render import render
     rng = np.random.default_rng([short_sim.scenario.seed, 7])
     f0 = short_sim.frames[0]
     np.testing.assert_array_equal(images[0].gray(), render(short_sim.camera, short_sim.runway,

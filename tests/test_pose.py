@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from tools.sim.observer import ApproachEnvelope
 from vision.camera import Camera
 from vision.errors import DegenerateGeometryError, InvalidInputError
 from vision.frames import look_at, relative_angles, world_to_camera_matrix
@@ -20,7 +21,6 @@ from vision.pose import (
     solve_position,
 )
 from vision.runway import Runway, rectangle_corners
-from vision.synthetic import ApproachEnvelope
 
 
 def _envelope(rng, runway, n):
@@ -145,8 +145,8 @@ def test_position_with_external_attitude(camera, runway):
 
 
 def test_sloped_runway_closed_form_and_refinement(camera, rng):
+    from tools.sim.observer import observe
     from vision.refine import refine_pose
-    from vision.synthetic import observe
 
     corners = rectangle_corners(1500.0, 22.5)
     corners[2:, 2] -= 6.0  # far end 6 m higher

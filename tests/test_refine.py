@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
+from tools.sim.observer import ApproachEnvelope, observe
 from vision.errors import DegenerateGeometryError, InvalidInputError
 from vision.frames import world_to_camera_matrix
 from vision.lines import ImageLine, RunwayLines
 from vision.pose import rotation_error, solve_pose
 from vision.refine import refine_pose
-from vision.synthetic import ApproachEnvelope, observe
 
 
 def test_refined_covariance_is_consistent(camera, runway, rng):

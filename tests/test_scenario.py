@@ -2,7 +2,7 @@
 
 import pytest
 
-from tools.scenario import ConfigError, Scenario, load_scenario
+from tools.sim.scenario import ConfigError, Scenario, load_scenario
 
 
 def test_defaults_are_the_default_scenario():

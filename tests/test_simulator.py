@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from fusion.ins import Strapdown
-from tools.scenario import Scenario, TurbulenceConfig
-from tools.simulator import simulate
+from tools.sim.scenario import Scenario, TurbulenceConfig
+from tools.sim.simulator import simulate
 from vision.frames import relative_angles
 from vision.pose import rotation_error, solve_pose
 from vision.uncertainty import estimate_pose
@@ -101,7 +101,7 @@ def test_a_surveyed_runway_places_the_approach():
     before *its* threshold on *its* centreline and aims reference_point_m past it."""
     from scipy.spatial.transform import Rotation
 
-    from tools.trajectory import ApproachTrajectory
+    from tools.sim.trajectory import ApproachTrajectory
 
     turn = Rotation.from_euler("z", 0.5, degrees=True)
     rectangle = np.array([[-22.5, 1000.0, 0.0], [22.5, 1000.0, 0.0], [22.5, -1000.0, 0.0],

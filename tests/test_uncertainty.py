@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from tools.sim.observer import observe
 from vision.frames import world_to_camera_matrix
 from vision.lines import ImageLine, RunwayLines
 from vision.pose import lines_from_pose, position_batch, rotation_error, solve_pose_batch
-from vision.synthetic import observe
 from vision.uncertainty import estimate_pose, position_covariance
 
 N_MC = 6000

@@ -81,8 +81,8 @@ def bench(n: int, repeats: int) -> str:
 
 def accuracy(seeds: int = 20) -> str:
     """Integration error of the ideal IMU by rate, and the effect of Earth rotation."""
-    from tools.scenario import Scenario
-    from tools.simulator import simulate
+    from tools.sim.scenario import Scenario
+    from tools.sim.simulator import simulate
 
     base = Scenario().replace(approach={"duration_s": 60.0, "start_distance_m": 4300.0})
     sim = simulate(base, observe_frames=False)

@@ -66,9 +66,9 @@ def jpeg(frames: int) -> str:
     720p JPEG) and with heavy noise (σ 4, about twice the bytes: a worst case for libjpeg)."""
     import cv2
 
-    from tools.render import render
-    from tools.scenario import Scenario
-    from tools.simulator import simulate
+    from tools.sim.render import render
+    from tools.sim.scenario import Scenario
+    from tools.sim.simulator import simulate
 
     sim = simulate(Scenario().replace(approach={"duration_s": 10.0}), observe_frames=False)
     rows = ["| 1280x720 JPEG q 90, read from the log and decoded to grayscale | KiB/frame | "

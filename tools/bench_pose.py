@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from tools.sim.observer import ApproachEnvelope, observe
 from vision.camera import Camera
 from vision.errors import VisionError
 from vision.frames import relative_angles, world_to_camera_matrix
@@ -33,7 +34,6 @@ from vision.pose import (
 )
 from vision.refine import refine_pose
 from vision.runway import Runway
-from vision.synthetic import ApproachEnvelope, observe
 from vision.uncertainty import estimate_pose, position_covariance
 
 BUCKETS = [(300.0, 600.0), (600.0, 1200.0), (1200.0, 2500.0), (2500.0, 5000.0), (5000.0, 8000.0)]

@@ -13,7 +13,7 @@ from importlib.metadata import PackageNotFoundError, version
 
 from data.errors import LogError
 from fusion.errors import FusionError
-from tools.scenario import ConfigError
+from tools.sim.scenario import ConfigError
 from vision.errors import VisionError
 
 
@@ -86,7 +86,7 @@ def _inspect(args: argparse.Namespace) -> int:
 
 
 def _scenario(args: argparse.Namespace):
-    from tools.scenario import Scenario, load_scenario
+    from tools.sim.scenario import Scenario, load_scenario
 
     scenario = load_scenario(args.scenario) if args.scenario else Scenario()
     return scenario.replace(seed=args.seed) if args.seed is not None else scenario
@@ -108,8 +108,8 @@ def main(argv: list[str] | None = None) -> int:
             return _inspect(args)
         if args.command == "simulate":
             from data.export import write_tum
-            from tools.sim_log import DEFAULT_EPOCH, write_simulation
-            from tools.simulator import simulate
+            from tools.sim.log import DEFAULT_EPOCH, write_simulation
+            from tools.sim.simulator import simulate
 
             sim = simulate(_scenario(args))
             write_simulation(sim, args.out, images=args.images)

@@ -18,8 +18,8 @@ from fusion.ins import Strapdown
 from fusion.measurements import CameraRig
 from fusion.metrics import summarize, truth_at
 from fusion.pipeline import run_filter, vision_fixes
-from tools.scenario import Scenario
-from tools.simulator import attitude_fixes, simulate
+from tools.sim.scenario import Scenario
+from tools.sim.simulator import attitude_fixes, simulate
 
 MODES = (("line-position", "INS attitude + line position (paper's design)"),
          ("lines", "tightly coupled lines"),

@@ -28,13 +28,13 @@ from fusion.earth import EarthModel
 from fusion.imu_model import ImuErrors, corrupt, preset
 from fusion.ins import ImuSamples, NavState, Trajectory
 from fusion.pipeline import AttitudeSeries
-from tools.scenario import Scenario
-from tools.trajectory import ApproachTrajectory, TruthSample
+from tools.sim.observer import NoisyObservation, observe
+from tools.sim.scenario import Scenario
+from tools.sim.trajectory import ApproachTrajectory, TruthSample
 from vision.camera import Camera
 from vision.lines import RunwayLines
 from vision.pose import lines_from_pose
 from vision.runway import Runway
-from vision.synthetic import NoisyObservation, observe
 
 #: Camera axes in the body (FRD) frame at zero mounting angles: looking forward, image down = body down.
 _R_CB0 = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from tools.scenario import Scenario
+from tools.sim.scenario import Scenario
 
 
 class SmoothNoise:

@@ -1,4 +1,4 @@
-"""Write a :class:`tools.simulator.Simulation` as an MCAP log, as a ROS 2 system would record it.
+"""Write a :class:`tools.sim.simulator.Simulation` as an MCAP log, as a ROS 2 system would record it.
 
 Topics (frame ids and the runway frame: ``docs/messages.md``):
 
@@ -25,8 +25,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from data.mcap_writer import BASE_FRAME, CAMERA_FRAME, IMU_FRAME, RUNWAY_FRAME, LogWriter
-from tools.render import render
-from tools.simulator import Simulation
+from tools.sim.render import render
+from tools.sim.simulator import Simulation
 
 DEFAULT_EPOCH = 1_765_000_000.0  # 2025-12-06, an arbitrary recording date
 
