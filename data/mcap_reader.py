@@ -193,12 +193,19 @@ def _summary(f: BinaryIO) -> Any:
         return None
 
 
+#: topics of simulated or surveyed truth; never a measurement unless asked for
+GROUND_TRUTH_PREFIX = "/ground_truth/"
+_MEASUREMENT_KINDS = ("runway_lines",)
+
+
 def select_topics(summary: LogSummary, requested: Mapping[str, str | None] | None = None,
                   required: Iterable[str] = ("imu",)) -> dict[str, str]:
     """Map event kinds to topics: as ``requested``, else the single topic of that kind.
 
     A kind in ``required`` that has no topic, or any kind with several candidates and no choice,
-    is a :class:`TopicError` listing the file's topics. Transforms take every TF topic.
+    is a :class:`TopicError` listing the file's topics. Transforms take every TF topic. Topics
+    under ``/ground_truth/`` are never chosen for a measurement kind (``runway_lines``) on their
+    own: a simulated log's true lines are not a detector's.
     """
     requested = dict(requested or {})
     unknown = set(requested) - set(KINDS)
@@ -219,6 +226,8 @@ def select_topics(summary: LogSummary, requested: Mapping[str, str | None] | Non
             chosen[kind] = want
             continue
         candidates = [t for t in summary.of_kind(kind) if t.count > 0 or not summary.has_summary]
+        if kind in _MEASUREMENT_KINDS:
+            candidates = [t for t in candidates if not t.topic.startswith(GROUND_TRUTH_PREFIX)]
         if kind == "transform":
             continue  # all TF topics, below
         if len(candidates) == 1:

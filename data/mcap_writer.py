@@ -303,6 +303,25 @@ class LogWriter:
             accepted=bool(accepted), reason=reason)
         self.write_ros(topic, "runway_nav/msg/FilterDiagnostics", msg, stamp)
 
+    def point_annotations(self, topic: str, stamp: float, points: ArrayLike,
+                          color: tuple[float, float, float, float] = (0.2, 1.0, 0.2, 1.0),
+                          size: float = 6.0) -> None:
+        """``foxglove.ImageAnnotations``: points (pixels ``(u, v)``) drawn over the image."""
+        from foxglove_schemas_protobuf.Color_pb2 import Color
+        from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+        from foxglove_schemas_protobuf.Point2_pb2 import Point2
+        from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
+        from google.protobuf.timestamp_pb2 import Timestamp
+
+        ns = _ns(stamp)
+        ts = Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
+        pts = np.asarray(points, float).reshape(-1, 2)
+        c = Color(r=color[0], g=color[1], b=color[2], a=color[3])
+        ann = PointsAnnotation(timestamp=ts, type=PointsAnnotation.Type.POINTS,
+                               points=[Point2(x=float(u), y=float(v)) for u, v in pts],
+                               outline_color=c, fill_color=c, thickness=size)
+        self.write_protobuf(topic, ImageAnnotations(points=[ann]), stamp)
+
     def line_annotations(self, topic: str, stamp: float, segments: Sequence[tuple[ArrayLike, ArrayLike]],
                          color: tuple[float, float, float, float] = (1.0, 0.2, 0.2, 1.0),
                          thickness: float = 2.0) -> None:

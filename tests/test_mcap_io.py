@@ -49,12 +49,9 @@ def test_round_trip_every_field(short_sim, sim_log):
     assert (info[0].width, info[0].height) == (1280, 720)
     images = [e for e in events if isinstance(e, ImageEvent)]
     assert len(images) == len(short_sim.frames)
-    from tools.sim.render import render
-    rng = np.random.default_rng([short_sim.scenario.seed, 7])
-    f0 = short_sim.frames[0]
-    np.testing.assert_array_equal(images[0].gray(), render(short_sim.camera, short_sim.runway,
-                                                           f0.R_cw, f0.position_w, rng))
-    lines = [e for e in events if isinstance(e, RunwayLinesEvent)]
+    # the renderer is reproducible: the logged image is the one rendered again from the frame
+    np.testing.assert_array_equal(images[0].gray(), short_sim.image(short_sim.frames[0]))
+    lines = [e for e in events if isinstance(e, RunwayLinesEvent) and e.topic == "/runway/lines"]
     obs = short_sim.frames[0].observation.lines
     got = RunwayLines.from_event(lines[0])
     np.testing.assert_array_equal(got.left.coeffs, obs.left.coeffs)
@@ -398,8 +395,8 @@ def test_fast_and_rosbags_decoders_agree(sim_log):
     seen = set()
     with sim_log.open("rb") as fh:
         for schema, channel, message in make_reader(fh).iter_messages():
-            if schema.name in seen:
-                continue
+            if schema.name in seen or channel.message_encoding != "cdr":
+                continue  # the truth corners are Foxglove protobuf
             seen.add(schema.name)
             a = fast.decoder_for(channel.message_encoding, schema)(message.data)
             b = slow.decoder_for(channel.message_encoding, schema)(message.data)

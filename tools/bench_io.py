@@ -62,22 +62,20 @@ def imu(messages: int) -> str:
 
 
 def jpeg(frames: int) -> str:
-    """Rendered runway frames with the renderer's sensor noise (σ 2 grey levels, a typical
-    720p JPEG) and with heavy noise (σ 4, about twice the bytes: a worst case for libjpeg)."""
+    """Rendered runway frames with the renderer's sensor noise (read noise σ 1.5 grey levels, a
+    typical 720p JPEG) and with heavy noise (σ 4, more bytes: a worst case for libjpeg)."""
     import cv2
 
-    from tools.sim.render import render
     from tools.sim.scenario import Scenario
     from tools.sim.simulator import simulate
 
-    sim = simulate(Scenario().replace(approach={"duration_s": 10.0}), observe_frames=False)
+    base = Scenario().replace(approach={"duration_s": 10.0})
     rows = ["| 1280x720 JPEG q 90, read from the log and decoded to grayscale | KiB/frame | "
             f"frames/s (best of 3, {frames} frames) | cv2.imdecode alone, frames/s |",
             "|---|---|---|---|"]
-    for noise in (2.0, 4.0):
-        rng = np.random.default_rng(0)
-        images = [render(sim.camera, sim.runway, f.R_cw, f.position_w, rng, noise=noise)
-                  for f in sim.frames[:20]]
+    for noise in (1.5, 4.0):
+        sim = simulate(base.replace(render={"read_noise_dn": noise}), observe_frames=False)
+        images = [sim.image(f) for f in sim.frames[:20]]
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "jpeg.mcap"
             with LogWriter(path) as log:

@@ -55,6 +55,15 @@ class PoseEstimate:
         return np.sqrt(np.diag(self.covariance)[3:])
 
 
+def apply_pose_error(R_cw: ArrayLike, position_w: ArrayLike, error: ArrayLike
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The pose ``(R_cw = C_w^c, camera centre in w)`` moved by the error ``[δθ_w, δp_w]`` of
+    this module's convention: ``C_c^w <- exp([δθ]x) C_c^w``, ``p <- p + δp``."""
+    e = np.asarray(error, float)
+    C_wc = Rotation.from_rotvec(e[:3]).as_matrix() @ np.asarray(R_cw, float).T
+    return C_wc.T, np.asarray(position_w, float) + e[3:]
+
+
 def _perturbed_lines(lines: RunwayLines) -> tuple[NDArray, NDArray]:
     """Nominal (3,3) lines and the 12 centrally perturbed copies (12,3,3) in (theta, rho)."""
     nominal = lines.as_array()

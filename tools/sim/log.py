@@ -8,6 +8,8 @@ Topics (frame ids and the runway frame: ``docs/messages.md``):
 | ``/camera/image/compressed`` | sensor_msgs/CompressedImage | JPEG (or ``/camera/image_raw``, raw mono8) |
 | ``/camera/camera_info`` | sensor_msgs/CameraInfo | intrinsics and distortion, each frame |
 | ``/runway/lines`` | runway_nav/RunwayLines | the simulated detector's lines with covariances |
+| ``/ground_truth/runway_lines`` | runway_nav/RunwayLines | true lines, undistorted pixels (far end when ahead) |
+| ``/ground_truth/runway_corners`` | foxglove.ImageAnnotations | true corners, raw (distorted) pixels |
 | ``/tf_static`` | tf2_msgs/TFMessage | base_link→imu_link, base_link→camera_optical, map→runway |
 | ``/ground_truth/odometry`` | nav_msgs/Odometry | truth pose of imu_link in runway, twist in imu_link |
 | ``/ground_truth/pose`` | geometry_msgs/PoseStamped | truth pose of imu_link in runway |
@@ -25,7 +27,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from data.mcap_writer import BASE_FRAME, CAMERA_FRAME, IMU_FRAME, RUNWAY_FRAME, LogWriter
-from tools.sim.render import render
+from tools.sim.render import frame_truth
 from tools.sim.simulator import Simulation
 
 DEFAULT_EPOCH = 1_765_000_000.0  # 2025-12-06, an arbitrary recording date
@@ -45,9 +47,16 @@ def runway_to_enu(heading_deg: float) -> Rotation:
 
 def write_simulation(sim: Simulation, path: str | os.PathLike,
                      images: Literal["jpeg", "raw", "none"] = "jpeg",
-                     epoch: float = DEFAULT_EPOCH, jpeg_quality: int = 90) -> None:
-    """Write ``sim`` to ``path`` (atomically)."""
-    rng = np.random.default_rng([sim.scenario.seed, 7])
+                     epoch: float = DEFAULT_EPOCH, jpeg_quality: int | None = None,
+                     simulated_lines: bool = True) -> None:
+    """Write ``sim`` to ``path`` (atomically). Images are rendered (:meth:`Simulation.image`)
+    unless ``images`` is ``"none"`` or the scenario's ``[render]`` is disabled; JPEG quality
+    defaults to the scenario's. ``simulated_lines`` writes the simulated detector's lines
+    (``/runway/lines``), which a log from a real camera does not have."""
+    if not sim.scenario.render.enabled:
+        images = "none"
+    quality = jpeg_quality if jpeg_quality is not None else sim.scenario.render.jpeg_quality
+    rng = None
     C_cb = Rotation.from_matrix(sim.R_cb.T)  # camera in body
     with LogWriter(path) as log:
         log.transforms("/tf_static", epoch, [
@@ -68,7 +77,7 @@ def write_simulation(sim: Simulation, path: str | os.PathLike,
         for i, t in enumerate(sim.imu.t):
             # camera frames whose stamp has come, in stamp order with the IMU
             while frame is not None and frame.stamp <= t:
-                _write_frame(log, sim, frame, epoch, images, jpeg_quality, rng)
+                _write_frame(log, sim, frame, epoch, images, quality, simulated_lines)
                 frame = next(frames, None)
             stamp = epoch + t
             log.imu("/imu", stamp, IMU_FRAME, sim.imu.gyro[i], sim.imu.accel[i])
@@ -79,25 +88,32 @@ def write_simulation(sim: Simulation, path: str | os.PathLike,
                 log.pose_stamped("/ground_truth/pose", stamp, RUNWAY_FRAME,
                                  sim.truth.position_w[i], q)
         while frame is not None:
-            _write_frame(log, sim, frame, epoch, images, jpeg_quality, rng)
+            _write_frame(log, sim, frame, epoch, images, quality, simulated_lines)
             frame = next(frames, None)
 
 
 def _write_frame(log: LogWriter, sim: Simulation, frame, epoch: float, images: str,
-                 jpeg_quality: int, rng: np.random.Generator) -> None:
+                 jpeg_quality: int, simulated_lines: bool) -> None:
     cam = sim.camera
     stamp = epoch + frame.stamp
     log.camera_info("/camera/camera_info", stamp, CAMERA_FRAME, cam.K, cam.dist, cam.width,
                     cam.height)
     if images != "none":
-        img = render(cam, sim.runway, frame.R_cw, frame.position_w, rng)
+        img = sim.image(frame)
         if images == "jpeg":
             log.compressed_image("/camera/image/compressed", stamp, CAMERA_FRAME, img,
                                  quality=jpeg_quality)
         else:
             log.raw_image("/camera/image_raw", stamp, CAMERA_FRAME, img)
+    truth = frame_truth(cam, sim.runway, frame.R_cw, frame.position_w)
+    if truth.lines is not None:
+        log.runway_lines("/ground_truth/runway_lines", stamp, CAMERA_FRAME,
+                         {name: (line.coeffs, None, 0) for name, line in truth.lines.items()})
+    corners = truth.corners_raw[np.all(np.isfinite(truth.corners_raw), axis=1)]
+    if len(corners):
+        log.point_annotations("/ground_truth/runway_corners", stamp, corners)
     obs = frame.observation
-    if obs is not None and obs.lines is not None:
+    if simulated_lines and obs is not None and obs.lines is not None:
         lines = {name: (line.coeffs, line.cov, len(obs.edge_points.get(name, ())))
                  for name, line in obs.lines.items()}
         log.runway_lines("/runway/lines", stamp, CAMERA_FRAME, lines)

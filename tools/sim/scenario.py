@@ -164,6 +164,56 @@ class CameraConfig:
 
 
 @dataclass(frozen=True)
+class RenderConfig:
+    """The rendered camera images (:mod:`tools.sim.render`). Distances in metres, angles in
+    degrees; grey levels are 8-bit digital numbers (DN)."""
+
+    enabled: bool = True  # False: logs carry no images, frames no rendering
+    markings: bool = True  # threshold piano keys, designation, centreline, edge, touchdown
+    textures: bool = True  # terrain fields, detail texture, tyre marks
+    shoulder_width_m: float = 7.5
+    stopway_m: float = 60.0  # paved area before the threshold, without runway markings
+    taxiway_offset_m: float = 180.0  # centreline to centreline, + right; 0: no taxiway
+    taxiway_width_m: float = 23.0
+    parallel_road_offset_m: float = -650.0  # a road parallel to the runway, + right; 0: none
+    visibility_m: float = 30000.0  # meteorological visibility (Koschmieder haze); 0: none
+    sun_elevation_deg: float = 35.0
+    sun_azimuth_deg: float = 150.0  # from the landing direction, + clockwise (to the right)
+    glare: float = 0.0  # veiling glare and glow around the sun, 0..1
+    exposure_s: float = 0.004  # motion blur over the exposure; 0: none
+    vignetting: float = 0.25  # relative fall-off at the image corners
+    read_noise_dn: float = 1.5  # sensor read noise, σ in DN
+    shot_noise_gain: float = 0.05  # shot noise variance per DN of signal
+    jpeg_quality: int = 90  # JPEG images in logs and in the detection benchmarks
+
+    def validate(self, key: str) -> None:
+        for name in ("shoulder_width_m", "stopway_m", "visibility_m", "exposure_s",
+                     "read_noise_dn", "shot_noise_gain", "taxiway_width_m"):
+            _check(getattr(self, name) >= 0, f"{key}.{name}", "must be >= 0")
+        _check(0 <= self.glare <= 1, f"{key}.glare", "must be in [0, 1]")
+        _check(0 <= self.vignetting < 1, f"{key}.vignetting", "must be in [0, 1)")
+        _check(-10 <= self.sun_elevation_deg <= 90, f"{key}.sun_elevation_deg",
+               "must be in [-10, 90]")
+        _check(self.exposure_s < 0.1, f"{key}.exposure_s", "must be below 0.1 s")
+        _check(1 <= self.jpeg_quality <= 100, f"{key}.jpeg_quality", "must be in [1, 100]")
+        _check(self.visibility_m == 0 or self.visibility_m >= 200, f"{key}.visibility_m",
+               "must be 0 (clear) or at least 200 m")
+        _check(self.taxiway_offset_m == 0 or self.taxiway_width_m > 0, f"{key}.taxiway_width_m",
+               "must be positive when there is a taxiway")
+
+
+#: ``runway-nav simulate --render PRESET``: the conditions the detector is proved in
+RENDER_PRESETS: dict[str, dict[str, Any]] = {
+    "clear": {},
+    "haze": {"visibility_m": 6000.0},
+    "low-sun": {"sun_elevation_deg": 4.0, "sun_azimuth_deg": 12.0, "glare": 0.7},
+    "plain": {"markings": False, "textures": False, "taxiway_offset_m": 0.0,
+              "parallel_road_offset_m": 0.0, "vignetting": 0.0, "exposure_s": 0.0},
+    "none": {"enabled": False},
+}
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A complete simulated approach. ``seed`` drives every random draw."""
 
@@ -174,6 +224,7 @@ class Scenario:
     turbulence: TurbulenceConfig = field(default_factory=TurbulenceConfig)
     imu: ImuConfig = field(default_factory=ImuConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

@@ -12,13 +12,14 @@ Outputs:
 * per camera frame: exposure time and stamp (exposure + latency), the true camera pose, the true
   image corners (raw, distorted pixels) and lines (undistorted), and a noisy observation
   (corners and edge points with pixel noise, fitted lines) as a line detector would give.
-  ``image`` is reserved for rendered images (detection issue).
+  :meth:`Simulation.image` renders a frame's camera image on demand (:mod:`tools.sim.render`).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,6 +30,7 @@ from fusion.imu_model import ImuErrors, corrupt, preset
 from fusion.ins import ImuSamples, NavState, Trajectory
 from fusion.pipeline import AttitudeSeries
 from tools.sim.observer import NoisyObservation, observe
+from tools.sim.render import Renderer, designation
 from tools.sim.scenario import Scenario
 from tools.sim.trajectory import ApproachTrajectory, TruthSample
 from vision.camera import Camera
@@ -53,7 +55,8 @@ class CameraFrame:
     lines: RunwayLines | None  # true lines (undistorted pixels); None if the threshold is behind
     observation: NoisyObservation | None  # None when the runway is not in view
     visible: bool  # both threshold corners in the image and the far corners ahead
-    image: NDArray[np.uint8] | None = None
+    R_cw_end: NDArray[np.float64] | None = None  # the pose at the end of the exposure
+    position_w_end: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,19 @@ class Simulation:
     imu: ImuSamples
     imu_errors: ImuErrors
     frames: list[CameraFrame]
+
+    @cached_property
+    def renderer(self) -> Renderer:
+        """The camera images' renderer (:mod:`tools.sim.render`), built on first use."""
+        return Renderer(self.camera, self.runway, self.scenario.render, self.scenario.seed,
+                        designation(self.scenario.earth.runway_heading_deg))
+
+    def image(self, frame: CameraFrame, rng: np.random.Generator | None = None) -> NDArray[np.uint8]:
+        """The rendered raw image of ``frame``, blurred over its exposure; sensor noise from
+        ``rng`` (default: one seeded by the scenario and the frame, so images are reproducible)."""
+        rng = rng if rng is not None else np.random.default_rng([self.scenario.seed, 13, frame.index])
+        return self.renderer.render(frame.R_cw, frame.position_w, rng, frame.R_cw_end,
+                                    frame.position_w_end)
 
     @property
     def initial_state(self) -> NavState:
@@ -145,6 +161,9 @@ def simulate(scenario: Scenario | None = None, observe_frames: bool = True) -> S
     cam_truth = path.evaluate(t_exp)
     R_cw_all = R_cb @ cam_truth.rotation.inv().as_matrix()
     p_cam_all = cam_truth.position_w + cam_truth.rotation.apply(lever)
+    end_truth = path.evaluate(t_exp + scenario.render.exposure_s)
+    R_cw_end_all = R_cb @ end_truth.rotation.inv().as_matrix()
+    p_cam_end_all = end_truth.position_w + end_truth.rotation.apply(lever)
     frames = []
     for k, (t_e, R_cw, p_cam) in enumerate(zip(t_exp, R_cw_all, p_cam_all, strict=True)):
         corners = camera.project(runway.corners_w, R_cw, p_cam, distort=True)
@@ -158,7 +177,7 @@ def simulate(scenario: Scenario | None = None, observe_frames: bool = True) -> S
             obs = observe(camera, runway, R_cw, p_cam, c.pixel_noise_px, rng_pix,
                           clip_to_image=True)
         frames.append(CameraFrame(k, float(t_e), float(t_e + c.latency_s), R_cw, p_cam, corners,
-                                  lines, obs, visible))
+                                  lines, obs, visible, R_cw_end_all[k], p_cam_end_all[k]))
     return Simulation(scenario, camera, runway, earth, R_cb, lever, traj, errors.gyro_bias,
                       errors.accel_bias, imu_true, imu_meas, errors, frames)
 

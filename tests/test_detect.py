@@ -1,0 +1,138 @@
+"""Runway line detection on rendered frames, against the renderer's truth."""
+
+import numpy as np
+import pytest
+
+from tools.sim.render import frame_truth
+from tools.sim.scenario import Scenario
+from tools.sim.simulator import simulate
+from vision.detect import (
+    INCONSISTENT,
+    LOW_CONTRAST,
+    OUT_OF_VIEW,
+    TOO_SMALL,
+    DetectorConfig,
+    LineTracker,
+    acquire,
+    distort_ideal,
+    predicted_corners,
+)
+from vision.errors import InvalidInputError
+from vision.uncertainty import apply_pose_error
+
+
+def _corner_errors(lines, truth):
+    """Distances (px) of the true threshold corners from each detected line."""
+    c = truth.corners_ideal
+    return np.concatenate([np.abs(lines.left.distance(c[[0]])), np.abs(lines.right.distance(c[[1]])),
+                           np.abs(lines.threshold.distance(c[:2]))])
+
+
+@pytest.fixture(scope="module")
+def approach():
+    """640x360 frames from 1.5 km to 300 m, clear air, taxiway and road distractors."""
+    return simulate(Scenario(seed=3).replace(camera={"width": 640, "height": 360},
+                                             approach={"start_distance_m": 1500.0,
+                                                       "end_distance_m": 300.0}))
+
+
+def _prior(frame, rng, runway):
+    """A filter-like prediction: the true pose moved by a draw from its covariance (0.3 mrad,
+    0.3 m + 0.05 % of the range)."""
+    distance = frame.position_w[1] - runway.half_length
+    cov = np.diag([0.3e-3**2] * 3 + [(0.3 + 5e-4 * distance) ** 2] * 3)
+    R, p = apply_pose_error(frame.R_cw, frame.position_w, rng.multivariate_normal(np.zeros(6), cov))
+    return R, p, cov
+
+
+def test_tracked_lines_against_rendered_truth(approach):
+    """Every frame found; lines within 0.5 px of the true corners (median 0.2); offsets and
+    angles normalized by their own covariance have a variance near 1 (not 10, not 0.1)."""
+    tracker = LineTracker(approach.camera, approach.runway)
+    rng = np.random.default_rng(5)
+    errors, z = [], []
+    for f in approach.frames[::24]:
+        truth = frame_truth(approach.camera, approach.runway, f.R_cw, f.position_w)
+        R, p, cov = _prior(f, rng, approach.runway)
+        det = tracker.track(approach.image(f), R, p, cov)
+        assert det.found, det.reason
+        assert 0.3 < det.quality <= 1.0
+        errors.append(_corner_errors(det.lines, truth))
+        for name, line in det.lines.items():
+            point, s_angle, s_offset = line.local_uncertainty()
+            true = getattr(truth.lines, name)
+            z.append(true.distance(point[None])[0] / s_offset)
+            z.append(((line.theta - true.theta + np.pi / 2) % np.pi - np.pi / 2) / s_angle)
+    errors = np.concatenate(errors)
+    assert np.median(errors) < 0.25 and np.percentile(errors, 95) < 0.6
+    z = np.array(z)
+    assert 0.3 < np.var(z) < 2.0, np.var(z)
+
+
+def test_distortion_is_handled_through_the_camera_model():
+    sim = simulate(Scenario(seed=3).replace(
+        camera={"width": 640, "height": 360, "distortion": (-0.25, 0.08, 0.0, 0.0, 0.0),
+                "mount_pitch_deg": -12.0, "mount_yaw_deg": -12.0},
+        approach={"start_distance_m": 900.0, "duration_s": 0.5}))
+    f = sim.frames[0]
+    truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+    det = LineTracker(sim.camera, sim.runway).track(sim.image(f), f.R_cw, f.position_w)
+    assert det.found
+    assert np.max(_corner_errors(det.lines, truth)) < 0.6
+    # the same image read as if undistorted misses by pixels
+    naive = LineTracker(sim.camera.ideal, sim.runway).track(sim.image(f), f.R_cw, f.position_w)
+    assert not naive.found or np.max(_corner_errors(naive.lines, truth)) > 1.0
+
+
+def test_not_found_says_why(approach):
+    tracker = LineTracker(approach.camera, approach.runway)
+    f = approach.frames[100]
+    img = approach.image(f)
+    turned = f.R_cw @ np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # 90° yaw
+    assert tracker.track(img, turned, f.position_w).reason == OUT_OF_VIEW
+    far = f.position_w + np.array([0.0, 9000.0, -400.0])
+    assert tracker.track(img, f.R_cw, far).reason == TOO_SMALL
+    flat = np.full_like(img, 120)
+    assert tracker.track(flat, f.R_cw, f.position_w).reason == LOW_CONTRAST
+    assert acquire(flat, approach.camera, approach.runway).reason in (LOW_CONTRAST, INCONSISTENT)
+    with pytest.raises(InvalidInputError, match="does not match"):
+        tracker.track(img[:100], f.R_cw, f.position_w)
+    with pytest.raises(InvalidInputError, match="positive"):
+        LineTracker(approach.camera, approach.runway, DetectorConfig(step_px=0.0))
+
+
+def test_acquisition_without_a_prior(approach):
+    """Found without any pose from 800 m in, and right (farther out on this 640 px camera it
+    still takes the taxiway: docs/BENCHMARKS.md has the rates)."""
+    found = wrong = 0
+    frames = [f for f in approach.frames[::30] if f.position_w[1] - approach.runway.half_length < 800]
+    for f in frames:
+        truth = frame_truth(approach.camera, approach.runway, f.R_cw, f.position_w)
+        det = acquire(approach.image(f), approach.camera, approach.runway)
+        if det.found:
+            if np.max(_corner_errors(det.lines, truth)) < 2.0:
+                found += 1
+            else:
+                wrong += 1
+    assert len(frames) >= 5 and found == len(frames) and wrong == 0, (found, wrong, len(frames))
+
+
+def test_predicted_corner_covariance_against_sampling(approach):
+    """The first-order corner covariance against the spread of corners of sampled poses."""
+    f = approach.frames[50]
+    cov = np.diag([1e-3**2] * 3 + [2.0**2] * 3)
+    _, C = predicted_corners(approach.camera, approach.runway, f.R_cw, f.position_w, cov)
+    rng = np.random.default_rng(1)
+    samples = np.array([approach.camera.project(
+        approach.runway.corners_w, *apply_pose_error(f.R_cw, f.position_w,
+                                                     rng.multivariate_normal(np.zeros(6), cov)),
+        distort=False).ravel() for _ in range(2000)])
+    np.testing.assert_allclose(np.sqrt(np.diag(C)), samples.std(axis=0), rtol=0.08)
+
+
+def test_distort_ideal_inverts_undistort():
+    sim = simulate(Scenario(seed=3).replace(
+        camera={"width": 640, "height": 360, "distortion": (-0.2, 0.05, 0.001, -0.001, 0.0)},
+        approach={"duration_s": 0.2}), observe_frames=False)
+    px = np.random.default_rng(2).uniform([0, 0], [639, 359], (50, 2))
+    np.testing.assert_allclose(sim.camera.undistort(distort_ideal(sim.camera, px)), px, atol=1e-6)
