@@ -781,6 +781,9 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     hypotheses = _hypotheses(segments, camera, runway, prior)
     if not hypotheses:
         return _not_found(INCONSISTENT)
+    # rank by what a runway looks like before tracking any: a centreline in the middle, no
+    # threshold bars beyond the edges (cheap: a few dozen samples each)
+    hypotheses = sorted(hypotheses, key=lambda h: -_runway_likeness(img, camera, runway, h))
     best: Detection | None = None
     best_score = 0.0
     for _, R_cw, p in hypotheses[:max_hypotheses]:
@@ -808,6 +811,20 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     if best is None:
         return _not_found(INCONSISTENT)
     return best
+
+
+def _runway_likeness(img: NDArray, camera: Camera, runway: Runway, hypothesis) -> float:
+    evidence, R_cw, p = hypothesis
+    pose = _Pose(R_cw, p)
+    centre = max(_centreline_contrast(img, camera, runway, pose), 0.0)
+    overhang = _threshold_overhang(img, camera, runway, pose)
+    return math.sqrt(evidence) * (1.0 + centre / 5.0) * max(1.0 - overhang, 0.05)
+
+
+@dataclass(frozen=True)
+class _Pose:
+    R_cw: NDArray[np.float64]
+    position_w: NDArray[np.float64]
 
 
 def _threshold_overhang(img: NDArray, camera: Camera, runway: Runway, pose) -> float:

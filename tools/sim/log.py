@@ -8,7 +8,7 @@ Topics (frame ids and the runway frame: ``docs/messages.md``):
 | ``/camera/image/compressed`` | sensor_msgs/CompressedImage | JPEG (or ``/camera/image_raw``, raw mono8) |
 | ``/camera/camera_info`` | sensor_msgs/CameraInfo | intrinsics and distortion, each frame |
 | ``/runway/lines`` | runway_nav/RunwayLines | the simulated detector's lines with covariances |
-| ``/ground_truth/runway_lines`` | runway_nav/RunwayLines | true lines, undistorted pixels (far end when ahead) |
+| ``/ground_truth/runway_lines`` | runway_nav/RunwayLines | true lines, undistorted pixels |
 | ``/ground_truth/runway_corners`` | foxglove.ImageAnnotations | true corners, raw (distorted) pixels |
 | ``/tf_static`` | tf2_msgs/TFMessage | base_link→imu_link, base_link→camera_optical, map→runway |
 | ``/ground_truth/odometry`` | nav_msgs/Odometry | truth pose of imu_link in runway, twist in imu_link |
@@ -56,7 +56,6 @@ def write_simulation(sim: Simulation, path: str | os.PathLike,
     if not sim.scenario.render.enabled:
         images = "none"
     quality = jpeg_quality if jpeg_quality is not None else sim.scenario.render.jpeg_quality
-    rng = None
     C_cb = Rotation.from_matrix(sim.R_cb.T)  # camera in body
     with LogWriter(path) as log:
         log.transforms("/tf_static", epoch, [

@@ -40,8 +40,8 @@ _NEAR_M = 1.0  # near clipping plane, metres in front of the camera
 _LOW_RES = 8  # haze, sky and glow are smooth: computed on a grid 8x coarser, then resized
 _SKY_HORIZON, _SKY_ZENITH = 208.0, 150.0
 _ASPHALT, _SHOULDER, _STOPWAY, _PAINT, _GRASS = 82, 112, 66, 226, 104
-_TEXEL_M = 0.5
-_AA_GROWTH = 0.65  # px by which cv2.fillPoly(LINE_AA) grows a polygon (measured, see tests)  # detail texture resolution on the ground
+_TEXEL_M = 0.5  # detail texture resolution on the ground
+_AA_GROWTH = 0.65  # px by which cv2.fillPoly(LINE_AA) grows a polygon (measured, see tests)
 # 7-segment digits: segments as (x0, y0, x1, y1) in a cell 0.6 wide, 1 tall (y up)
 _SEGMENTS = {"a": (0.0, 0.88, 0.6, 1.0), "b": (0.48, 0.5, 0.6, 1.0), "c": (0.48, 0.0, 0.6, 0.5),
              "d": (0.0, 0.0, 0.6, 0.12), "e": (0.0, 0.0, 0.12, 0.5), "f": (0.0, 0.5, 0.12, 1.0),
@@ -416,8 +416,7 @@ class Renderer:
         for level, polys in zip(levels, layers, strict=True):
             if not polys:
                 continue
-            scaled = [_erode(S * (poly - origin) + (S - 1) / 2.0, _AA_GROWTH) for poly in polys]
-            scaled = [poly for poly in scaled if poly is not None]
+            scaled = _erode_all([S * (poly - origin) + (S - 1) / 2.0 for poly in polys], _AA_GROWTH)
             if scaled:
                 cv2.fillPoly(big, _fixed(scaled, bw, bh), int(level), cv2.LINE_AA, _SHIFT)
         img[y0:y1, x0:x1] = cv2.resize(big, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
@@ -541,7 +540,41 @@ def _fixed(polys: list[NDArray], w: int, h: int) -> list[NDArray[np.int32]]:
     """Polygons as fillPoly's fixed-point vertices, kept within a few image sizes (a vertex near
     the near plane projects very far)."""
     limit = 8.0 * max(w, h) * 16
-    return [np.clip(np.round(poly * 16), -limit, limit).astype(np.int32) for poly in polys]
+    quads = [p for p in polys if len(p) == 4]
+    out = [np.clip(np.round(p * 16), -limit, limit).astype(np.int32) for p in polys if len(p) != 4]
+    if quads:
+        out += list(np.clip(np.round(np.stack(quads) * 16), -limit, limit).astype(np.int32))
+    return out
+
+
+def _erode_all(polys: list[NDArray], delta: float) -> list[NDArray]:
+    """:func:`_erode` over many polygons: the quadrilaterals at once, the rest (clipped at the
+    near plane) one by one; the vanished ones dropped."""
+    quads = [p for p in polys if len(p) == 4]
+    out = [e for p in polys if len(p) != 4 for e in [_erode(p, delta)] if e is not None]
+    if not quads:
+        return out
+    q = np.stack(quads)  # (n, 4, 2)
+    edges = np.roll(q, -1, axis=1) - q
+    length = np.hypot(edges[..., 0], edges[..., 1])
+    good = np.all(length > 1e-9, axis=1)
+    normal = np.stack([-edges[..., 1], edges[..., 0]], axis=-1) / np.maximum(length, 1e-12)[..., None]
+    centre = q.mean(axis=1, keepdims=True)
+    flip = np.einsum("nij,nij->ni", normal, centre - q) < 0
+    normal = np.where(flip[..., None], -normal, normal)  # inward
+    offset = np.einsum("nij,nij->ni", normal, q) + delta
+    n_prev, o_prev = np.roll(normal, 1, axis=1), np.roll(offset, 1, axis=1)
+    det = n_prev[..., 0] * normal[..., 1] - n_prev[..., 1] * normal[..., 0]
+    good &= np.all(np.abs(det) > 1e-9, axis=1)
+    det = np.where(np.abs(det) > 1e-9, det, 1.0)
+    x = (o_prev * normal[..., 1] - offset * n_prev[..., 1]) / det
+    y = (n_prev[..., 0] * offset - normal[..., 0] * o_prev) / det
+    shrunk = np.stack([x, y], axis=-1)
+    area = lambda v: 0.5 * np.sum(v[..., 0] * np.roll(v[..., 1], -1, axis=1)  # noqa: E731
+                                  - v[..., 1] * np.roll(v[..., 0], -1, axis=1), axis=1)
+    a0, a1 = area(q), area(shrunk)
+    good &= (a0 * a1 > 0) & (np.abs(a1) <= np.abs(a0))
+    return out + list(shrunk[good])
 
 
 def _erode(poly: NDArray, delta: float) -> NDArray | None:

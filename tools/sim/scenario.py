@@ -22,10 +22,6 @@ Example ``scenario.toml``::
 from __future__ import annotations
 
 import dataclasses
-import math
-import tomllib
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,16 +29,8 @@ from typing import Any
 import numpy as np
 
 from fusion.imu_model import PRESETS
+from tools.configfile import ConfigError, build, check, load_toml
 from vision.runway import Runway
-
-
-class ConfigError(ValueError):
-    """A scenario or configuration value that cannot be used; the message names the key."""
-
-
-def _check(condition: bool, key: str, message: str) -> None:
-    if not condition:
-        raise ConfigError(f"{key}: {message}")
 
 
 @dataclass(frozen=True)
@@ -60,10 +48,10 @@ class RunwayConfig:
         return Runway.from_dimensions(self.length_m, self.width_m)
 
     def validate(self, key: str) -> None:
-        _check(self.length_m > 0 and self.width_m > 0, key, "length_m and width_m must be positive")
-        _check(self.length_m > self.width_m, key, "a runway is longer than it is wide")
+        check(self.length_m > 0 and self.width_m > 0, key, "length_m and width_m must be positive")
+        check(self.length_m > self.width_m, key, "a runway is longer than it is wide")
         if self.corners_m is not None:
-            _check(len(self.corners_m) == 4 and all(len(c) == 3 for c in self.corners_m),
+            check(len(self.corners_m) == 4 and all(len(c) == 3 for c in self.corners_m),
                    f"{key}.corners_m", "four [x, y, z] corners")
 
 
@@ -77,8 +65,8 @@ class EarthConfig:
 
     def validate(self, key: str) -> None:
         if self.latitude_deg is not None:
-            _check(-90 <= self.latitude_deg <= 90, f"{key}.latitude_deg", "must be in [-90, 90]")
-        _check(not self.earth_rotation or self.latitude_deg is not None, f"{key}.earth_rotation",
+            check(-90 <= self.latitude_deg <= 90, f"{key}.latitude_deg", "must be in [-90, 90]")
+        check(not self.earth_rotation or self.latitude_deg is not None, f"{key}.earth_rotation",
                "needs latitude_deg")
 
 
@@ -97,15 +85,15 @@ class ApproachConfig:
     crosswind_mps: float = 0.0  # from the left positive: the nose crabs left
 
     def validate(self, key: str) -> None:
-        _check(self.ground_speed_mps > 0, f"{key}.ground_speed_mps", "must be positive")
-        _check(0 < self.glide_slope_deg < 30, f"{key}.glide_slope_deg", "must be in (0, 30)")
-        _check(self.start_distance_m > self.end_distance_m, key,
+        check(self.ground_speed_mps > 0, f"{key}.ground_speed_mps", "must be positive")
+        check(0 < self.glide_slope_deg < 30, f"{key}.glide_slope_deg", "must be in (0, 30)")
+        check(self.start_distance_m > self.end_distance_m, key,
                "start_distance_m must exceed end_distance_m")
-        _check(self.flare_length_m >= 0, f"{key}.flare_length_m", "must be >= 0")
-        _check(abs(self.crosswind_mps) < self.ground_speed_mps, f"{key}.crosswind_mps",
+        check(self.flare_length_m >= 0, f"{key}.flare_length_m", "must be >= 0")
+        check(abs(self.crosswind_mps) < self.ground_speed_mps, f"{key}.crosswind_mps",
                "must be smaller than the ground speed")
         if self.duration_s is not None:
-            _check(self.duration_s > 0, f"{key}.duration_s", "must be positive")
+            check(self.duration_s > 0, f"{key}.duration_s", "must be positive")
 
 
 @dataclass(frozen=True)
@@ -117,10 +105,10 @@ class TurbulenceConfig:
     components: int = 6
 
     def validate(self, key: str) -> None:
-        _check(self.path_sigma_m >= 0 and self.attitude_sigma_deg >= 0, key, "sigmas must be >= 0")
-        _check(0 < self.min_frequency_hz < self.max_frequency_hz, key,
+        check(self.path_sigma_m >= 0 and self.attitude_sigma_deg >= 0, key, "sigmas must be >= 0")
+        check(0 < self.min_frequency_hz < self.max_frequency_hz, key,
                "need 0 < min_frequency_hz < max_frequency_hz")
-        _check(self.components >= 1, f"{key}.components", "must be at least 1")
+        check(self.components >= 1, f"{key}.components", "must be at least 1")
 
 
 @dataclass(frozen=True)
@@ -131,10 +119,10 @@ class ImuConfig:
     bias_correlation_time_s: float | None = None  # default: the grade's
 
     def validate(self, key: str) -> None:
-        _check(self.grade in PRESETS, f"{key}.grade", f"unknown grade {self.grade!r}; presets: "
+        check(self.grade in PRESETS, f"{key}.grade", f"unknown grade {self.grade!r}; presets: "
                f"{', '.join(PRESETS)}")
-        _check(self.rate_hz > 0, f"{key}.rate_hz", "must be positive")
-        _check(0 <= self.stamp_jitter_s < 0.25 / self.rate_hz, f"{key}.stamp_jitter_s",
+        check(self.rate_hz > 0, f"{key}.rate_hz", "must be positive")
+        check(0 <= self.stamp_jitter_s < 0.25 / self.rate_hz, f"{key}.stamp_jitter_s",
                "must be >= 0 and well below the sample interval")
 
 
@@ -153,14 +141,14 @@ class CameraConfig:
     pixel_noise_px: float = 0.5
 
     def validate(self, key: str) -> None:
-        _check(self.width > 0 and self.height > 0, key, "width and height must be positive")
-        _check(0 < self.hfov_deg < 180, f"{key}.hfov_deg", "must be in (0, 180)")
-        _check(len(self.distortion) in (0, 4, 5, 8, 12, 14), f"{key}.distortion",
+        check(self.width > 0 and self.height > 0, key, "width and height must be positive")
+        check(0 < self.hfov_deg < 180, f"{key}.hfov_deg", "must be in (0, 180)")
+        check(len(self.distortion) in (0, 4, 5, 8, 12, 14), f"{key}.distortion",
                "takes 0, 4, 5, 8, 12 or 14 OpenCV coefficients")
-        _check(self.rate_hz > 0, f"{key}.rate_hz", "must be positive")
-        _check(len(self.lever_arm_m) == 3, f"{key}.lever_arm_m", "needs three numbers")
-        _check(self.latency_s >= 0, f"{key}.latency_s", "must be >= 0")
-        _check(self.pixel_noise_px > 0, f"{key}.pixel_noise_px", "must be positive")
+        check(self.rate_hz > 0, f"{key}.rate_hz", "must be positive")
+        check(len(self.lever_arm_m) == 3, f"{key}.lever_arm_m", "needs three numbers")
+        check(self.latency_s >= 0, f"{key}.latency_s", "must be >= 0")
+        check(self.pixel_noise_px > 0, f"{key}.pixel_noise_px", "must be positive")
 
 
 @dataclass(frozen=True)
@@ -189,16 +177,16 @@ class RenderConfig:
     def validate(self, key: str) -> None:
         for name in ("shoulder_width_m", "stopway_m", "visibility_m", "exposure_s",
                      "read_noise_dn", "shot_noise_gain", "taxiway_width_m"):
-            _check(getattr(self, name) >= 0, f"{key}.{name}", "must be >= 0")
-        _check(0 <= self.glare <= 1, f"{key}.glare", "must be in [0, 1]")
-        _check(0 <= self.vignetting < 1, f"{key}.vignetting", "must be in [0, 1)")
-        _check(-10 <= self.sun_elevation_deg <= 90, f"{key}.sun_elevation_deg",
+            check(getattr(self, name) >= 0, f"{key}.{name}", "must be >= 0")
+        check(0 <= self.glare <= 1, f"{key}.glare", "must be in [0, 1]")
+        check(0 <= self.vignetting < 1, f"{key}.vignetting", "must be in [0, 1)")
+        check(-10 <= self.sun_elevation_deg <= 90, f"{key}.sun_elevation_deg",
                "must be in [-10, 90]")
-        _check(self.exposure_s < 0.1, f"{key}.exposure_s", "must be below 0.1 s")
-        _check(1 <= self.jpeg_quality <= 100, f"{key}.jpeg_quality", "must be in [1, 100]")
-        _check(self.visibility_m == 0 or self.visibility_m >= 200, f"{key}.visibility_m",
+        check(self.exposure_s < 0.1, f"{key}.exposure_s", "must be below 0.1 s")
+        check(1 <= self.jpeg_quality <= 100, f"{key}.jpeg_quality", "must be in [1, 100]")
+        check(self.visibility_m == 0 or self.visibility_m >= 200, f"{key}.visibility_m",
                "must be 0 (clear) or at least 200 m")
-        _check(self.taxiway_offset_m == 0 or self.taxiway_width_m > 0, f"{key}.taxiway_width_m",
+        check(self.taxiway_offset_m == 0 or self.taxiway_width_m > 0, f"{key}.taxiway_width_m",
                "must be positive when there is a taxiway")
 
 
@@ -249,85 +237,15 @@ class Scenario:
         return dataclasses.replace(self, **changes)
 
 
-def _coerce(value: Any, annotation: Any, key: str) -> Any:
-    """Check a TOML value against a dataclass field's annotation (after ``from __future__``)."""
-    hint = annotation
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        options = [a for a in typing.get_args(hint) if a is not type(None)]
-        return _coerce(value, options[0], key)
-    if origin is tuple:
-        if not isinstance(value, list | tuple):
-            raise ConfigError(f"{key}: expected a list, got {type(value).__name__}")
-        args = typing.get_args(hint)
-        if len(args) == 2 and args[1] is Ellipsis:  # tuple[T, ...]
-            args = (args[0],) * len(value)
-        elif len(args) != len(value):
-            raise ConfigError(f"{key}: expected {len(args)} values, got {len(value)}")
-        return tuple(_coerce(v, a, f"{key}[{i}]")
-                     for i, (v, a) in enumerate(zip(value, args, strict=True)))
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{key}: expected a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ConfigError(f"{key}: must be finite, got {value!r}")
-        return float(value)
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{key}: expected an integer, got {value!r}")
-        return value
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{key}: expected true or false, got {value!r}")
-        return value
-    if hint is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{key}: expected a string, got {value!r}")
-        return value
-    return value
-
-
-def _build(cls: type, data: dict[str, Any], key: str) -> Any:
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        where = f"[{key}]" if key else "the top level"
-        raise ConfigError(f"unknown key(s) {', '.join(map(repr, unknown))} in {where}; known: "
-                          f"{', '.join(fields)}")
-    kwargs = {}
-    for name, value in data.items():
-        sub = f"{key}.{name}" if key else name
-        hint = hints[name]
-        if dataclasses.is_dataclass(hint):
-            if not isinstance(value, dict):
-                raise ConfigError(f"{sub}: expected a table [{sub}]")
-            kwargs[name] = _build(hint, value, sub)
-        else:
-            kwargs[name] = _coerce(value, hint, sub)
-    try:
-        return cls(**kwargs)
-    except ConfigError:
-        raise
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{key or 'scenario'}: {exc}") from exc
-
-
 def scenario_from_dict(data: dict[str, Any]) -> Scenario:
     """Build and validate a :class:`Scenario` from parsed TOML (or any nested dict)."""
-    return _build(Scenario, data, "")
+    return build(Scenario, data, "")
 
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read a scenario TOML file (``tomllib``)."""
     path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such scenario file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    data = load_toml(path, "scenario")
     try:
         return scenario_from_dict(data)
     except ConfigError as exc:

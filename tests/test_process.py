@@ -1,0 +1,177 @@
+"""``runway-nav process`` end to end on short simulated logs, and the errors a new user meets."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from scipy.spatial.transform import Rotation
+
+from data.mcap_reader import LogReader
+from data.mcap_writer import LogWriter
+from tools.cli import main
+from tools.process import ProcessConfig, load_config, print_config
+from tools.sim.log import DEFAULT_EPOCH, write_simulation
+from tools.sim.scenario import Scenario
+from tools.sim.simulator import simulate
+
+_RUNWAY = ["--runway-length", "3000", "--runway-width", "45"]
+
+
+@pytest.fixture(scope="module")
+def sim_with_lines():
+    return simulate(Scenario(seed=6).replace(approach={"start_distance_m": 1500.0,
+                                                       "duration_s": 12.0}))
+
+
+@pytest.fixture(scope="module")
+def log_with_lines(sim_with_lines, tmp_path_factory):
+    path = tmp_path_factory.mktemp("logs") / "approach.mcap"
+    write_simulation(sim_with_lines, path, images="none")
+    return path
+
+
+def test_process_a_log_with_lines(log_with_lines, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["process", str(log_with_lines), "--out", str(out), "-q", *_RUNWAY]) == 0
+    assert "frames with lines" in capsys.readouterr().out
+    for name in ("result.mcap", "trajectory.tum", "trajectory_filter.tum", "estimates.csv",
+                 "summary.json", "trajectory.png", "errors.png", "nis.png", "detections.png"):
+        assert (out / name).stat().st_size > 0, name
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["lines_from"] == "log" and summary["complete"]
+    assert summary["frames_with_lines"] == summary["frames"] == 241
+    # within the bounds the filter issue proved (12 s from 1.5 km: metres along, dm across)
+    rmse = summary["truth"]["smoother"]["rmse_position_m"]
+    assert rmse[0] < 0.5 and rmse[1] < 3.0 and rmse[2] < 0.5
+    assert 1.0 < summary["truth"]["filter"]["nees_position"] < 9.0
+    # TUM as evo reads it: 8 numbers a line, unit quaternions, increasing stamps
+    rows = np.loadtxt(out / "trajectory.tum")
+    assert rows.shape[1] == 8 and np.all(np.diff(rows[:, 0]) > 0)
+    np.testing.assert_allclose(np.linalg.norm(rows[:, 4:], axis=1), 1.0, atol=1e-9)
+    # the result reads back with our reader and with mcap's own
+    with (out / "result.mcap").open("rb") as fh:
+        topics = {c.topic for c in make_reader(fh).get_summary().channels.values()}
+    assert {"/runway_nav/filter/pose", "/runway_nav/smoother/pose",
+            "/runway_nav/filter/diagnostics"} <= topics
+    reader = LogReader(out / "result.mcap", topics={"pose": "/runway_nav/smoother/pose"},
+                       required=("pose",))
+    assert sum(1 for _ in reader) > 200 and reader.report.complete  # after the 1 s init window
+    with (out / "estimates.csv").open() as fh:
+        assert sum(1 for row in csv.DictReader(fh) if row["kind"] == "smoother") > 200
+
+
+def test_process_detects_lines_in_images(tmp_path):
+    """A log with images and no lines: detection, then the filter, against the truth."""
+    sim = simulate(Scenario(seed=6).replace(approach={"start_distance_m": 900.0,
+                                                      "duration_s": 4.0}))
+    log = tmp_path / "images.mcap"
+    write_simulation(sim, log, simulated_lines=False)
+    out = tmp_path / "out"
+    assert main(["process", str(log), "--out", str(out), "-q", *_RUNWAY]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["lines_from"].startswith("detect")
+    # the frames before the filter's span (acquisition's confirmation, the 1 s initialisation)
+    # have no guided lines
+    assert summary["frames_with_lines"] >= 0.65 * summary["frames"]
+    rmse = summary["truth"]["smoother"]["rmse_position_m"]
+    assert rmse[0] < 0.5 and rmse[1] < 5.0 and rmse[2] < 0.5
+
+
+def _ros_log(sim, path):
+    """The simulation recorded as a ROS 2 system would: a FLU ``imu_link``, the camera optical
+    frame under ``/tf_static``, CameraInfo with plumb-bob distortion, JPEG images, our own topic
+    names; no runway lines, no truth."""
+    R_flu_frd = Rotation.from_rotvec([np.pi, 0.0, 0.0])
+    C_cb = Rotation.from_matrix(sim.R_cb.T)  # camera axes in the FRD body
+    with LogWriter(path) as log:
+        log.transforms("/tf_static", DEFAULT_EPOCH, [
+            ("base_link", "imu_link", [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]),
+            ("base_link", "cam_optical", R_flu_frd.apply(sim.lever_arm_b),
+             (R_flu_frd * C_cb).as_quat())])
+        frames = iter(sim.frames)
+        frame = next(frames)
+        gyro = R_flu_frd.apply(sim.imu.gyro)
+        accel = R_flu_frd.apply(sim.imu.accel)
+        for i, t in enumerate(sim.imu.t):
+            while frame is not None and frame.stamp <= t:
+                stamp = DEFAULT_EPOCH + frame.stamp
+                log.camera_info("/cam/info", stamp, "cam_optical", sim.camera.K, sim.camera.dist,
+                                sim.camera.width, sim.camera.height)
+                log.compressed_image("/cam/jpeg", stamp, "cam_optical", sim.image(frame))
+                frame = next(frames, None)
+            log.imu("/sensors/imu", DEFAULT_EPOCH + t, "imu_link", gyro[i], accel[i])
+
+
+def test_a_ros2_style_log_needs_only_the_runway_size(tmp_path):
+    sim = simulate(Scenario(seed=8).replace(
+        approach={"start_distance_m": 900.0, "duration_s": 3.0},
+        camera={"distortion": (-0.05, 0.01, 0.0, 0.0, 0.0)}))
+    log = tmp_path / "ros.mcap"
+    _ros_log(sim, log)
+    out = tmp_path / "out"
+    assert main(["process", str(log), "--out", str(out), "-q", *_RUNWAY]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["topics"]["imu"] == "/sensors/imu" and summary["topics"]["image"] == "/cam/jpeg"
+    assert summary["frames_with_lines"] >= 0.55 * summary["frames"]
+    # no truth in the log: compare the smoothed track with the simulation's
+    rows = np.loadtxt(out / "trajectory.tum")
+    t = rows[:, 0] - DEFAULT_EPOCH
+    truth = np.column_stack([np.interp(t, sim.truth.t, sim.truth.position_w[:, k]) for k in range(3)])
+    err = rows[:, 1:4] - truth
+    assert np.sqrt(np.mean(err[:, 0] ** 2)) < 0.5 and np.sqrt(np.mean(err[:, 2] ** 2)) < 0.5
+
+
+def test_print_config_round_trips(tmp_path, capsys):
+    assert main(["process", "--print-config"]) == 0
+    text = capsys.readouterr().out
+    path = tmp_path / "c.toml"
+    path.write_text(text)
+    assert load_config(path) == ProcessConfig()
+    assert text == print_config()
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["process", "missing.mcap", "--out", "o", *_RUNWAY], "no such file"),
+    (["process", "LOG", "--out", "o"], "runway"),
+    (["process", "LOG", "--out", "o", *_RUNWAY, "--config", "CFG"], "gate_probability: must be in (0, 1]"),
+    (["process", "LOG", "--out", "o", *_RUNWAY, "--topic", "lidar=/x"], "--topic"),
+    (["process", "LOG", "--out", "o", *_RUNWAY, "--jobs", "0"], "--jobs"),
+    (["process", "NOIMU", "--out", "o", *_RUNWAY], "no imu topic"),
+])
+def test_one_clear_line_per_mistake(argv, message, log_with_lines, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[filter]\ngate_probability = 2.0\n")
+    no_imu = tmp_path / "noimu.mcap"
+    with LogWriter(no_imu) as log:
+        log.pose_stamped("/pose", 1.0, "runway", [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
+    argv = [str(log_with_lines) if a == "LOG" else str(cfg) if a == "CFG" else
+            str(no_imu) if a == "NOIMU" else a for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message.lower() in err[0].lower() and "Traceback" not in err[0], err
+
+
+def test_a_log_without_images_runs_the_ins_alone_and_says_so(sim_with_lines, tmp_path, capsys):
+    path = tmp_path / "imu_only.mcap"
+    with LogWriter(path) as log:
+        for i in range(0, len(sim_with_lines.imu), 1):
+            log.imu("/imu", 100.0 + sim_with_lines.imu.t[i], "imu_link",
+                    sim_with_lines.imu.gyro[i], sim_with_lines.imu.accel[i])
+    out = tmp_path / "out"
+    assert main(["process", str(path), "--out", str(out), "-q", *_RUNWAY]) == 0
+    assert "INS runs alone" in capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 0 and "truth" not in summary
+
+
+def test_several_logs_in_parallel(log_with_lines, tmp_path):
+    out = tmp_path / "many"
+    assert main(["process", str(log_with_lines), str(log_with_lines), "--out", str(out), "-q",
+                 "--jobs", "2", *_RUNWAY]) == 0
+    assert (out / "approach" / "summary.json").exists()
+    assert (out / "approach-2" / "summary.json").exists()
+    with (out / "summary.csv").open() as fh:
+        assert len(list(csv.DictReader(fh))) == 2

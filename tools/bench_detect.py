@@ -1,0 +1,170 @@
+"""Runway line detection on rendered approaches: accuracy, consistency and speed.
+
+    python -m tools.bench_detect accuracy [--seeds 2] [--every 8]
+    python -m tools.bench_detect speed [--frames 40]
+
+``accuracy``: for each condition (clear; haze, 6 km visibility; low sun with glare; a 10 m/s
+crosswind, the nose crabbed 8°), all with the parallel taxiway and road as distractors:
+
+* tracking from a filter-like prediction (the true pose moved by a draw from 0.3 mrad, 0.3 m +
+  0.05 % of the range): share of in-view frames with lines, line error (distance of the true
+  threshold corners from each detected line, px) by range band, and the variance of the
+  normalized offset and angle errors (1 when the covariance tells the truth);
+* acquisition with no prior, frames closer than 3 km: right (all corner errors < 2 px), wrong
+  (a false detection) or none.
+
+``speed``: ms per 1280x720 frame on the same rendered frames, best of 3: the renderer,
+acquisition, tracking, and OpenCV's LSD and Canny + HoughLinesP (the segment detectors an
+acquisition could start from) for scale.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from tools.sim.render import frame_truth
+from tools.sim.scenario import RENDER_PRESETS, Scenario
+from tools.sim.simulator import Simulation, simulate
+from vision.detect import LineTracker, acquire, find_segments
+from vision.uncertainty import apply_pose_error
+
+CONDITIONS = {
+    "clear": {},
+    "haze": {"render": RENDER_PRESETS["haze"]},
+    "low-sun": {"render": RENDER_PRESETS["low-sun"]},
+    "crosswind": {"approach": {"crosswind_mps": 10.0}},
+}
+BANDS = ((0, 1000), (1000, 2000), (2000, 3000), (3000, 4500))
+
+
+def _corner_errors(lines, truth) -> np.ndarray:
+    c = truth.corners_ideal
+    return np.concatenate([np.abs(lines.left.distance(c[[0]])), np.abs(lines.right.distance(c[[1]])),
+                           np.abs(lines.threshold.distance(c[:2]))])
+
+
+def _normalized(lines, truth) -> list[float]:
+    out = []
+    for name, line in lines.items():
+        point, s_angle, s_offset = line.local_uncertainty()
+        true = getattr(truth.lines, name)
+        out += [true.distance(point[None])[0] / s_offset,
+                ((line.theta - true.theta + np.pi / 2) % np.pi - np.pi / 2) / s_angle]
+    return out
+
+
+def _distance(sim: Simulation, frame) -> float:
+    return float(frame.position_w[1] - sim.runway.half_length)
+
+
+def run_condition(name: str, seeds: int, every: int) -> dict:
+    tracked: dict[tuple[int, int], list] = {b: [] for b in BANDS}
+    acq = {"right": 0, "wrong": 0, "none": 0}
+    for seed in range(seeds):
+        sim = simulate(Scenario(seed=seed).replace(**CONDITIONS[name]))
+        tracker = LineTracker(sim.camera, sim.runway)
+        rng = np.random.default_rng([seed, 17])
+        for f in sim.frames[::every]:
+            truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+            d = _distance(sim, f)
+            band = next((b for b in BANDS if b[0] <= d < b[1]), None)
+            if not truth.in_view or band is None:
+                continue
+            img = sim.image(f)
+            cov = np.diag([0.3e-3**2] * 3 + [(0.3 + 5e-4 * d) ** 2] * 3)
+            R, p = apply_pose_error(f.R_cw, f.position_w, rng.multivariate_normal(np.zeros(6), cov))
+            det = tracker.track(img, R, p, cov)
+            tracked[band].append(None if not det.found else
+                                 (_corner_errors(det.lines, truth), _normalized(det.lines, truth)))
+            if d < 3000 and f.index % (2 * every) == 0:
+                a = acquire(img, sim.camera, sim.runway)
+                key = ("none" if not a.found else
+                       "right" if np.max(_corner_errors(a.lines, truth)) < 2.0 else "wrong")
+                acq[key] += 1
+    return {"tracked": tracked, "acquisition": acq}
+
+
+def accuracy(seeds: int, every: int) -> str:
+    rows = ["| condition | range m | lines found | error median px | p95 px | var z offset | "
+            "var z angle |", "|---|---|---|---|---|---|---|"]
+    acq_rows = ["| condition | frames < 3 km | right | wrong | none |", "|---|---|---|---|---|"]
+    for name in CONDITIONS:
+        res = run_condition(name, seeds, every)
+        for band, items in res["tracked"].items():
+            ok = [i for i in items if i is not None]
+            if not items:
+                continue
+            if ok:
+                e = np.concatenate([i[0] for i in ok])
+                z = np.concatenate([i[1] for i in ok])
+                cells = (f"{np.median(e):.2f} | {np.percentile(e, 95):.2f} | {np.var(z[0::2]):.2f} | "
+                         f"{np.var(z[1::2]):.2f}")
+            else:
+                cells = "— | — | — | —"
+            rows.append(f"| {name} | {band[0]}–{band[1]} | {len(ok)}/{len(items)} | {cells} |")
+        a = res["acquisition"]
+        n = sum(a.values())
+        acq_rows.append(f"| {name} | {n} | {a['right']} ({100 * a['right'] / max(n, 1):.0f} %) | "
+                        f"{a['wrong']} | {a['none']} |")
+    return "\n".join(["Tracking from a filter-like prediction", "", *rows, "",
+                      "Acquisition with no prior", "", *acq_rows])
+
+
+def _best(fn, frames, repeats: int = 3) -> float:
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for f in frames:
+            fn(f)
+        best = min(best, (time.perf_counter() - t0) / len(frames))
+    return best * 1e3
+
+
+def speed(n_frames: int) -> str:
+    import cv2
+
+    sim = simulate(Scenario(seed=0))
+    frames = [f for f in sim.frames if f.visible][:: max(1, sum(f.visible for f in sim.frames)
+                                                          // n_frames)][:n_frames]
+    images = {f.index: sim.image(f) for f in frames}
+    tracker = LineTracker(sim.camera, sim.runway)
+    lsd = cv2.createLineSegmentDetector()
+    timings = {
+        "render (tools.sim.render)": _best(lambda f: sim.image(f), frames, 1),
+        "acquisition (vision.detect.acquire)": _best(
+            lambda f: acquire(images[f.index], sim.camera, sim.runway), frames),
+        "tracking (LineTracker.track)": _best(
+            lambda f: tracker.track(images[f.index], f.R_cw, f.position_w,
+                                    np.diag([0.3e-3**2] * 3 + [1.0] * 3)), frames),
+        "acquisition's segments alone (ridge top-hat + HoughLinesP)": _best(
+            lambda f: find_segments(images[f.index], sim.camera, "ridge"), frames),
+        "OpenCV LSD (createLineSegmentDetector().detect)": _best(
+            lambda f: lsd.detect(images[f.index]), frames),
+        "OpenCV Canny + HoughLinesP": _best(
+            lambda f: cv2.HoughLinesP(cv2.Canny(images[f.index], 40, 120), 1, np.pi / 720, 15,
+                                      minLineLength=12, maxLineGap=2), frames),
+    }
+    rows = [f"| 1280x720, {len(frames)} frames of the default approach | ms/frame |", "|---|---|"]
+    rows += [f"| {k} | {v:.1f} |" for k, v in timings.items()]
+    return "\n".join(rows)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(prog="python -m tools.bench_detect", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="what", required=True)
+    a = sub.add_parser("accuracy")
+    a.add_argument("--seeds", type=int, default=2)
+    a.add_argument("--every", type=int, default=8, help="every N-th frame")
+    s = sub.add_parser("speed")
+    s.add_argument("--frames", type=int, default=40)
+    args = parser.parse_args()
+    print(accuracy(args.seeds, args.every) if args.what == "accuracy" else speed(args.frames))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

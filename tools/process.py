@@ -1,0 +1,674 @@
+"""``runway-nav process``: a log in, a trajectory, plots and a report out.
+
+Per log: read it (:func:`tools.logdata.load_log`), find the runway lines in its images
+(:mod:`vision.detect`: tracking from the previous frame's pose, acquisition when there is none)
+or take the log's own ``RunwayLines``, run the error-state filter and its smoother
+(:func:`fusion.pipeline.run_filter`), and write into the output folder:
+
+* ``result.mcap``: filtered and smoothed IMU poses with covariance, the vision-only fixes, the
+  detected lines as Foxglove image annotations (raw pixels, over the log's images), and one
+  ``FilterDiagnostics`` per update (innovation, NIS, gating);
+* ``trajectory.tum`` (smoothed) and ``trajectory_filter.tum`` (filtered), IMU pose in ``w``;
+* ``estimates.csv``: per frame, filtered and smoothed state with 1σ;
+* ``summary.json``: frames, detections and why not, updates accepted / gated, samples dropped,
+  timings; against the log's ground truth when it has one: RMSE per axis over the run and the
+  final 30 s, NEES, NIS;
+* ``trajectory.png``, ``errors.png`` (with ±3σ), ``nis.png``, ``detections.png``.
+
+The configuration is TOML (:class:`ProcessConfig`), strictly validated; ``--print-config``
+prints the defaults as a file this command accepts.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import math
+import sys
+import time
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from data.errors import LogError
+from data.export import write_tum
+from data.mcap_writer import RUNWAY_FRAME, LogWriter
+from fusion.config import FilterConfig
+from fusion.earth import EarthModel
+from fusion.errors import FusionError
+from fusion.ins import Strapdown
+from fusion.measurements import CameraRig
+from fusion.metrics import summarize
+from fusion.pipeline import run_filter, vision_fixes
+from fusion.results import FilterResult, StateHistory
+from tools.configfile import ConfigError, build, check, dump_toml, load_toml
+from tools.logdata import LogData, load_log
+from tools.sim.scenario import EarthConfig
+from vision.detect import Detection, DetectorConfig, LineTracker, acquire, distort_ideal
+from vision.errors import VisionError
+from vision.lines import RunwayLines
+from vision.pose import solve_pose
+from vision.runway import Runway
+
+LineSource = Literal["auto", "log", "detect"]
+
+
+@dataclass(frozen=True)
+class TopicsConfig:
+    """Topic per kind; empty: found by message type."""
+
+    imu: str = ""
+    image: str = ""
+    camera_info: str = ""
+    runway_lines: str = ""
+    truth: str = ""
+
+    def as_request(self) -> dict[str, str]:
+        named = {"imu": self.imu, "image": self.image, "camera_info": self.camera_info,
+                 "runway_lines": self.runway_lines, "pose": self.truth}
+        return {k: v for k, v in named.items() if v}
+
+
+@dataclass(frozen=True)
+class RunwaySpec:
+    """The runway: its size, or four surveyed corners in ``w`` (threshold-left,
+    threshold-right, far-right, far-left), metres."""
+
+    length_m: float = 0.0
+    width_m: float = 0.0
+    corners_m: tuple[tuple[float, float, float], ...] = ()
+
+    def validate(self) -> None:
+        if self.corners_m:
+            check(len(self.corners_m) == 4, "runway.corners_m", "four [x, y, z] corners")
+        else:
+            check(self.length_m > 0 and self.width_m > 0, "runway",
+                  "give the runway's size (--runway-length and --runway-width, or length_m and "
+                  "width_m in [runway]) or its surveyed corners_m")
+
+    def build(self) -> Runway:
+        self.validate()
+        if self.corners_m:
+            return Runway.from_corners(np.asarray(self.corners_m, float))
+        return Runway.from_dimensions(self.length_m, self.width_m)
+
+
+@dataclass(frozen=True)
+class MountingSpec:
+    """The camera on the IMU when the log's ``/tf_static`` does not say: the camera centre in
+    the IMU frame (m) and ``C_b^c`` as ZYX Euler angles of the camera axes (deg)."""
+
+    lever_arm_m: tuple[float, float, float] | None = None
+    camera_zyx_deg: tuple[float, float, float] | None = None
+
+    def matrices(self) -> tuple[NDArray, NDArray] | None:
+        if self.lever_arm_m is None or self.camera_zyx_deg is None:
+            return None
+        return (Rotation.from_euler("ZYX", self.camera_zyx_deg, degrees=True).as_matrix(),
+                np.asarray(self.lever_arm_m, float))
+
+
+@dataclass(frozen=True)
+class ProcessConfig:
+    """Everything ``process`` takes from a config file."""
+
+    lines: LineSource = "auto"  # auto: the log's RunwayLines when it has them, else detect
+    #: detect a second time with the first pass's smoothed poses as the tracking prior
+    guided_pass: bool = True
+    topics: TopicsConfig = field(default_factory=TopicsConfig)
+    runway: RunwaySpec = field(default_factory=RunwaySpec)
+    earth: EarthConfig = field(default_factory=EarthConfig)
+    mounting: MountingSpec = field(default_factory=MountingSpec)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+
+
+def load_config(path: str | Path | None) -> ProcessConfig:
+    if path is None:
+        return ProcessConfig()
+    try:
+        return build(ProcessConfig, load_toml(path), "")
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
+
+
+def print_config() -> str:
+    return ("# runway-nav process configuration (the defaults). Every key is optional.\n"
+            + dump_toml(ProcessConfig()))
+
+
+# -- detection ---------------------------------------------------------------------------------
+
+@dataclass
+class FrameLines:
+    """Per frame: the lines (None: none) and why not, and the detection's quality."""
+
+    lines: list[RunwayLines | None]
+    reasons: list[str]
+    quality: NDArray[np.float64]
+    source: str  # "log" or "detect"
+    detect_s: float = 0.0
+
+
+class FrameDetector:
+    """Lines frame after frame from images alone: acquisition until three consecutive frames
+    agree on the runway (a false acquisition rarely repeats itself), then tracking from the
+    previous frame's pose (held, with a covariance for a frame's motion) as long as the poses
+    stay continuous."""
+
+    CONFIRM = 3
+
+    def __init__(self, camera, runway: Runway, config: DetectorConfig) -> None:
+        self.camera, self.runway, self.config = camera, runway, config
+        self.tracker = LineTracker(camera, runway, config)
+        self.pose: tuple[NDArray, NDArray] | None = None
+        self.confirmations = 0
+
+    def __call__(self, image) -> tuple[RunwayLines | None, str, float]:
+        if image is None:
+            self.pose, self.confirmations = None, 0
+            return None, "no image", 0.0
+        try:
+            img = image.gray()
+            if self.confirmations >= self.CONFIRM:
+                det = self._track(img)
+                if det is not None:
+                    return det.lines, "found", det.quality
+                self.pose, self.confirmations = None, 0
+            det = acquire(img, self.camera, self.runway, self.config)
+        except (LogError, VisionError) as exc:
+            self.pose, self.confirmations = None, 0
+            return None, str(exc), 0.0
+        pose = self._pose_of(det)
+        if pose is None:
+            self.pose, self.confirmations = None, 0
+            return None, det.reason or "no pose", 0.0
+        agree = self.pose is not None and self._continuous(self.pose, pose)
+        self.confirmations = self.confirmations + 1 if agree else 1
+        self.pose = pose
+        if self.confirmations < self.CONFIRM:
+            return None, "acquiring", 0.0
+        return det.lines, "found", det.quality
+
+    def _track(self, img: NDArray[np.uint8]) -> Detection | None:
+        R_cw, p = self.pose
+        distance = float(np.linalg.norm(p - self.runway.corners_w[:2].mean(axis=0)))
+        cov = np.diag([2e-3**2] * 3 + [(1.0 + 0.01 * distance) ** 2] * 3)
+        det = self.tracker.track(img, R_cw, p, cov)
+        pose = self._pose_of(det)
+        if pose is None or not self._continuous(self.pose, pose):
+            return None
+        self.pose = pose
+        return det
+
+    def _continuous(self, a, b) -> bool:
+        """Two frames' poses 1/20 s or so apart: within 2 % of the range + 10 m, and 1.5°."""
+        distance = float(np.linalg.norm(a[1] - self.runway.corners_w[:2].mean(axis=0)))
+        turn = Rotation.from_matrix(a[0] @ b[0].T).magnitude()
+        return (np.linalg.norm(a[1] - b[1]) < 0.02 * distance + 10.0
+                and turn < math.radians(1.5))
+
+    def _pose_of(self, det: Detection) -> tuple[NDArray, NDArray] | None:
+        if not det.found:
+            return None
+        try:
+            pose = solve_pose(det.lines, self.camera.ideal, self.runway)
+        except VisionError:
+            return None
+        return pose.R_cw, pose.position_w
+
+
+class FilterGuidedDetector:
+    """Tracking from the smoother's pose of each frame: the second pass, where the prediction
+    comes from the INS and every frame's lines, not from the previous frame's alone."""
+
+    def __init__(self, camera, runway: Runway, config: DetectorConfig, rig: CameraRig,
+                 history: StateHistory) -> None:
+        self.tracker = LineTracker(camera, runway, config)
+        self.rig, self.history = rig, history
+
+    def __call__(self, image, t: float) -> tuple[RunwayLines | None, str, float]:
+        if image is None:
+            return None, "no image", 0.0
+        prior = self._camera_pose(t)
+        if prior is None:
+            return None, "outside the filtered span", 0.0
+        try:
+            det = self.tracker.track(image.gray(), *prior)
+        except (LogError, VisionError) as exc:
+            return None, str(exc), 0.0
+        return det.lines, det.reason or "found", det.quality
+
+    def _camera_pose(self, t: float):
+        h = self.history
+        if t < h.t[0] or t > h.t[-1] or h.covariance is None:
+            return None
+        i = int(np.clip(np.searchsorted(h.t, t), 0, len(h.t) - 1))
+        C_bw = Rotation.from_quat(h.quaternion[i]).as_matrix()
+        R_cw = self.rig.R_cb @ C_bw.T
+        p_cam = h.position_w[i] + C_bw @ self.rig.lever_arm_b
+        P = h.covariance[i]
+        idx = [6, 7, 8, 0, 1, 2]  # [δθ, δp] of the camera, the lever arm's share neglected
+        cov = P[np.ix_(idx, idx)] * 4.0 + np.diag([1e-7] * 3 + [0.01] * 3)  # margin for dt
+        return R_cw, p_cam, cov
+
+
+def detect_chunk(images: list, camera, runway: Runway, config: DetectorConfig
+                 ) -> list[tuple[RunwayLines | None, str, float]]:
+    """:class:`FrameDetector` over consecutive frames (a worker's share)."""
+    detector = FrameDetector(camera, runway, config)
+    return [detector(image) for image in images]
+
+
+def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: int = 1,
+                  progress: Progress | None = None) -> FrameLines:
+    """Detection over every frame; with ``jobs`` > 1, contiguous chunks in worker processes
+    (each chunk acquires afresh), results in frame order."""
+    started = time.perf_counter()
+    n = len(log.images)
+    results: list[tuple[RunwayLines | None, str, float]] = []
+    chunks = min(jobs * 4, max(1, n // 40))
+    if jobs > 1 and chunks > 1:
+        bounds = np.linspace(0, n, chunks + 1).astype(int)
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = [pool.submit(detect_chunk, log.images[a:b], log.camera, runway, config)
+                       for a, b in itertools.pairwise(bounds)]
+            for fut in futures:
+                results += fut.result()
+                if progress:
+                    progress.update(len(results))
+    else:
+        detector = FrameDetector(log.camera, runway, config)
+        for image in log.images:
+            results.append(detector(image))
+            if progress:
+                progress.update(len(results))
+    return FrameLines([r[0] for r in results], [r[1] for r in results],
+                      np.array([r[2] for r in results]), "detect", time.perf_counter() - started)
+
+
+# -- the run -------------------------------------------------------------------------------------
+
+@dataclass
+class ProcessResult:
+    log: LogData
+    runway: Runway
+    rig: CameraRig | None
+    frames: FrameLines
+    result: FilterResult | None  # None: the INS alone (no lines)
+    free_ins: StateHistory | None
+    timings: dict[str, float]
+    warnings: list[str]
+
+
+def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
+                progress: Progress | None = None) -> ProcessResult:
+    t0 = time.perf_counter()
+    runway = config.runway.build()
+    log = load_log(path, config.topics.as_request())
+    timings = {"read_s": time.perf_counter() - t0}
+    notes = list(log.warnings) + list(log.report.warnings)
+    mounting = config.mounting.matrices() or log.mounting
+    rig = None
+    if log.camera is not None and mounting is not None:
+        rig = CameraRig(log.camera, mounting[0], mounting[1])
+    frames = _lines(log, runway, config, jobs, progress, notes)
+    timings["detect_s"] = frames.detect_s
+    earth = _earth(config.earth)
+    result = free = None
+    if rig is not None and any(line is not None for line in frames.lines):
+        t1 = time.perf_counter()
+        result = run_filter(log.imu, log.frame_stamps, frames.lines, rig, runway, earth,
+                            config.filter)
+        timings["filter_s"] = time.perf_counter() - t1
+        if frames.source == "detect" and config.guided_pass and result.smoothed is not None:
+            t2 = time.perf_counter()
+            frames = _guided(log, runway, config.detector, rig, result.smoothed, frames)
+            timings["detect_guided_s"] = time.perf_counter() - t2
+            t3 = time.perf_counter()
+            result = run_filter(log.imu, log.frame_stamps, frames.lines, rig, runway, earth,
+                                config.filter)
+            timings["filter_s"] += time.perf_counter() - t3
+    else:
+        notes.append("no runway lines (or no camera model / mounting): nothing to filter; "
+                     "the log's IMU is integrated alone from the truth's first pose"
+                     if log.truth is not None else
+                     "no runway lines (or no camera model / mounting): nothing to filter, and "
+                     "no truth to start the INS from")
+        free = _free_ins(log, earth)
+    timings["total_s"] = time.perf_counter() - t0
+    return ProcessResult(log, runway, rig, frames, result, free, timings, notes)
+
+
+def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig,
+            smoothed: StateHistory, first: FrameLines) -> FrameLines:
+    """The second pass (:class:`FilterGuidedDetector`); a frame the first pass saw and this one
+    does not keeps no lines (its first-pass lines had no better prior)."""
+    detector = FilterGuidedDetector(log.camera, runway, config, rig, smoothed)
+    out = [detector(image, float(t)) for image, t in zip(log.images, log.frame_stamps, strict=True)]
+    return FrameLines([o[0] for o in out], [o[1] for o in out], np.array([o[2] for o in out]),
+                      "detect (guided by the first pass's smoother)", first.detect_s)
+
+
+def _lines(log: LogData, runway: Runway, config: ProcessConfig, jobs: int, progress, notes
+           ) -> FrameLines:
+    use_log = config.lines == "log" or (config.lines == "auto" and log.log_lines is not None)
+    if use_log:
+        if log.log_lines is None:
+            raise LogError(f"{log.path}: lines = 'log' but the log has no RunwayLines topic")
+        reasons = ["found" if x is not None else "not in the log" for x in log.log_lines]
+        return FrameLines(log.log_lines, reasons, np.ones(len(reasons)), "log")
+    if not any(i is not None for i in log.images):
+        return FrameLines([None] * len(log.images), ["no image"] * len(log.images),
+                          np.zeros(len(log.images)), "detect")
+    if log.camera is None:
+        raise LogError(f"{log.path}: images but no CameraInfo: the detector needs the camera model")
+    return detect_frames(log, runway, config.detector, jobs, progress)
+
+
+def _earth(cfg: EarthConfig) -> EarthModel:
+    return EarthModel(cfg.latitude_deg, cfg.height_m, cfg.runway_heading_deg, cfg.earth_rotation,
+                      cfg.spherical)
+
+
+def _free_ins(log: LogData, earth: EarthModel) -> StateHistory | None:
+    if log.truth is None:
+        return None
+    start = log.truth.state(0)
+    i0 = int(np.searchsorted(log.imu.t, log.truth.t[0]))
+    imu = log.imu
+    track = Strapdown(earth).integrate(start, type(imu)(imu.t[i0:], imu.gyro[i0:], imu.accel[i0:]))
+    n = len(track.t)
+    return StateHistory(track.t, track.position_w, track.velocity_w, track.quaternion,
+                        np.zeros((n, 3)), np.zeros((n, 3)), np.full((n, 15), np.nan))
+
+
+# -- outputs -------------------------------------------------------------------------------------
+
+def write_outputs(res: ProcessResult, out: Path) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    summary = _summary(res)
+    fr = res.result
+    if fr is not None:
+        final = fr.smoothed if fr.smoothed is not None else fr.epochs
+        write_tum(out / "trajectory.tum", final.t, final.position_w, final.quaternion)
+        write_tum(out / "trajectory_filter.tum", fr.filtered.t, fr.filtered.position_w,
+                  fr.filtered.quaternion)
+        _write_csv(out / "estimates.csv", fr)
+    elif res.free_ins is not None:
+        write_tum(out / "trajectory.tum", res.free_ins.t, res.free_ins.position_w,
+                  res.free_ins.quaternion)
+    _write_mcap(out / "result.mcap", res)
+    from tools.plots import write_plots
+
+    summary["plots"] = write_plots(res, out)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    return summary
+
+
+def _json_default(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.floating | np.integer):
+        return value.item()
+    raise TypeError(f"not JSON: {type(value).__name__}")
+
+
+def _summary(res: ProcessResult) -> dict:
+    log = res.log
+    reasons = Counter(res.frames.reasons)
+    streams = {topic: {"messages": s.count, "dropped_nonfinite": s.dropped_nonfinite,
+                       "dropped_backwards": s.dropped_backwards,
+                       "dropped_duplicate": s.dropped_duplicate, "dropped_late": s.dropped_late,
+                       "decode_errors": s.decode_errors, "gaps": s.gaps, "max_gap_s": s.max_gap}
+               for topic, s in log.report.streams.items()}
+    out = {
+        "log": str(log.path), "complete": log.report.complete,
+        "topics": log.selection, "duration_s": log.duration_s,
+        "imu_samples": len(log.imu) if log.imu is not None else 0,
+        "frames": len(log.frame_stamps), "lines_from": res.frames.source,
+        "frames_with_lines": int(sum(x is not None for x in res.frames.lines)),
+        "detection": dict(reasons), "streams": streams, "warnings": res.warnings,
+        "timings_s": res.timings,
+    }
+    fr = res.result
+    if fr is not None:
+        out["updates"] = fr.updates.counts()
+        out["rejected_updates"] = fr.updates.reasons()
+        out["covariance_repairs"] = fr.covariance_repairs
+        out["timings_s"] = {**res.timings, **{f"filter.{k}": v for k, v in fr.timings.items()}}
+        if log.truth is not None:
+            out["truth"] = _truth_metrics(fr, log)
+    return out
+
+
+def _truth_metrics(fr: FilterResult, log: LogData) -> dict:
+    t_end = min(log.truth.t[-1], fr.epochs.t[-1])
+    last30 = (t_end - 30.0, t_end)
+    out = {}
+    for name, history in (("filter", fr.epochs), ("smoother", fr.smoothed)):
+        if history is None:
+            continue
+        inside = (history.t >= log.truth.t[0]) & (history.t <= log.truth.t[-1])
+        if inside.sum() < 2:
+            continue
+        h = _subset(history, inside)
+        whole = summarize(h, log.truth, fr.updates)
+        tail = summarize(h, log.truth, window=last30)
+        out[name] = {"rmse_position_m": whole.rmse_position,
+                     "rmse_position_last_30s_m (cross, along, height)": tail.rmse_position,
+                     "rmse_velocity_mps": whole.rmse_velocity,
+                     "rmse_attitude_rad": whole.rmse_attitude,
+                     "nees_position": whole.nees_position, "nees_velocity": whole.nees_velocity,
+                     "nees_attitude": whole.nees_attitude}
+        if name == "filter":
+            out[name]["nis_mean"] = whole.nis
+            out[name]["nis_dof_mean"] = whole.nis_dof
+    return out
+
+
+def _subset(h: StateHistory, keep: NDArray) -> StateHistory:
+    return StateHistory(h.t[keep], h.position_w[keep], h.velocity_w[keep], h.quaternion[keep],
+                        h.accel_bias[keep], h.gyro_bias[keep], h.std[keep],
+                        None if h.covariance is None else h.covariance[keep])
+
+
+def _write_csv(path: Path, fr: FilterResult) -> None:
+    from data.atomic import atomic_text
+
+    cols = ["t", "x", "y", "z", "vx", "vy", "vz", "roll_deg", "pitch_deg", "yaw_deg",
+            "sx", "sy", "sz", "svx", "svy", "svz", "sroll_deg", "spitch_deg", "syaw_deg"]
+    with atomic_text(path) as fh:
+        w = csv.writer(fh)
+        w.writerow(["kind", *cols])
+        for kind, h in (("filter", fr.epochs), ("smoother", fr.smoothed)):
+            if h is None:
+                continue
+            ypr = h.rotation.as_euler("ZYX", degrees=True)
+            for i in range(len(h)):
+                s = h.std[i]
+                w.writerow([kind, f"{h.t[i]:.6f}", *(f"{v:.4f}" for v in h.position_w[i]),
+                            *(f"{v:.4f}" for v in h.velocity_w[i]),
+                            f"{ypr[i, 2]:.4f}", f"{ypr[i, 1]:.4f}", f"{ypr[i, 0]:.4f}",
+                            *(f"{v:.4f}" for v in s[0:3]), *(f"{v:.4f}" for v in s[3:6]),
+                            *(f"{math.degrees(v):.5f}" for v in s[6:9])])
+
+
+def _write_mcap(path: Path, res: ProcessResult) -> None:
+    fr = res.result
+    with LogWriter(path) as log:
+        if fr is not None:
+            for topic, h in (("/runway_nav/filter/pose", fr.epochs),
+                             ("/runway_nav/smoother/pose", fr.smoothed)):
+                if h is None:
+                    continue
+                for i in range(len(h)):
+                    cov = None if h.covariance is None else _pose_cov(h.covariance[i])
+                    log.pose_with_covariance(topic, h.t[i], RUNWAY_FRAME, h.position_w[i],
+                                             h.quaternion[i], cov)
+            for i, t in enumerate(fr.updates.time):
+                innovation = fr.updates.innovation[i]
+                log.filter_diagnostics("/runway_nav/filter/diagnostics", float(t),
+                                       fr.updates.kind[i], innovation, np.zeros(len(innovation)),
+                                       float(np.nan_to_num(fr.updates.nis[i])),
+                                       fr.updates.status[i] == "accepted", fr.updates.reason[i])
+            if res.rig is not None:
+                fixes = vision_fixes(res.log.frame_stamps, res.frames.lines, res.rig, res.runway)
+                ros = [3, 4, 5, 0, 1, 2]  # [δθ, δp] -> ROS (x, y, z, rx, ry, rz)
+                for i, t in enumerate(fixes.times):
+                    log.pose_with_covariance("/runway_nav/vision/pose", t, RUNWAY_FRAME,
+                                             fixes.position_w[i], fixes.quaternion[i],
+                                             fixes.covariance[i][np.ix_(ros, ros)])
+        elif res.free_ins is not None:
+            h = res.free_ins
+            for i in range(0, len(h), 10):
+                log.pose_with_covariance("/runway_nav/ins/pose", h.t[i], RUNWAY_FRAME,
+                                         h.position_w[i], h.quaternion[i], None)
+        if res.log.camera is not None:
+            for t, lines in zip(res.log.frame_stamps, res.frames.lines, strict=True):
+                if lines is not None:
+                    log.line_annotations("/runway_nav/lines/annotations", float(t),
+                                         _segments(lines, res.log.camera))
+
+
+def _pose_cov(P: NDArray) -> NDArray:
+    """ROS pose covariance (x, y, z, rx, ry, rz) from the filter's 15x15 [δp, δv, δθ, ...]."""
+    idx = [0, 1, 2, 6, 7, 8]
+    return P[np.ix_(idx, idx)]
+
+
+def _segments(lines: RunwayLines, camera) -> list:
+    """The detected triangle (and far end) as raw-pixel segments between their intersections."""
+    def meet(a, b):
+        h = a.intersect(b)
+        return None if abs(h[2]) < 1e-12 else h[:2] / h[2]
+
+    tl, tr = meet(lines.left, lines.threshold), meet(lines.right, lines.threshold)
+    vp = meet(lines.left, lines.right)
+    if tl is None or tr is None:
+        return []
+    far_l = vp if lines.far_end is None or meet(lines.left, lines.far_end) is None else \
+        meet(lines.left, lines.far_end)
+    far_r = vp if lines.far_end is None or meet(lines.right, lines.far_end) is None else \
+        meet(lines.right, lines.far_end)
+    segs = [(tl, tr)]
+    for a, b in ((tl, far_l), (tr, far_r)):
+        if b is not None:
+            segs.append((a, a + 0.9 * (b - a)))
+    out = []
+    for a, b in segs:
+        pts = distort_ideal(camera, np.linspace(a, b, 12))
+        out += [(pts[i], pts[i + 1]) for i in range(len(pts) - 1)]
+    return out
+
+
+# -- many logs -----------------------------------------------------------------------------------
+
+class Progress:
+    """``frames/s`` and an ETA on one line of stderr."""
+
+    def __init__(self, total: int, label: str, enabled: bool = True) -> None:
+        self.total, self.label, self.enabled = max(total, 1), label, enabled
+        self.start = time.perf_counter()
+        self._last = 0.0
+
+    def update(self, done: int) -> None:
+        now = time.perf_counter()
+        if not self.enabled or (now - self._last < 0.25 and done < self.total):
+            return
+        self._last = now
+        rate = done / max(now - self.start, 1e-9)
+        eta = (self.total - done) / rate if rate > 0 else math.inf
+        bar = "#" * int(30 * done / self.total)
+        eta_text = f"{eta:5.0f} s" if math.isfinite(eta) else "    ?"
+        sys.stderr.write(f"\r{self.label} [{bar:<30}] {done}/{self.total} frames "
+                         f"{rate:6.1f}/s ETA {eta_text}")
+        if done >= self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _one(path: str, config: ProcessConfig, out: Path, jobs: int, quiet: bool) -> dict:
+    from data.mcap_reader import resolve_log_path
+
+    n_frames = _count_frames(resolve_log_path(path))
+    progress = Progress(n_frames, Path(path).name, enabled=not quiet)
+    res = process_log(path, config, jobs, progress)
+    progress.update(progress.total)
+    return write_outputs(res, out)
+
+
+def _count_frames(path: Path) -> int:
+    from data.mcap_reader import inspect_log
+
+    summary = inspect_log(path)
+    return sum(t.count for t in summary.of_kind("image")) or sum(
+        t.count for t in summary.of_kind("runway_lines"))
+
+
+def _worker(args) -> tuple[str, dict | None, str | None]:
+    path, config, out = args
+    try:
+        return path, _one(path, config, out, 1, True), None
+    except (LogError, FusionError, VisionError, ConfigError, OSError) as exc:
+        return path, None, f"{type(exc).__name__}: {exc}"
+
+
+def process_many(paths: list[str], config: ProcessConfig, out: Path, jobs: int = 1,
+                 quiet: bool = False) -> tuple[list[dict], list[str]]:
+    """Each log into ``out/<log name>/``; several logs in parallel processes (one each), one
+    log with its detection spread over ``jobs`` processes. Returns the summaries and the
+    failures (one line each); a combined ``summary.csv`` goes into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    folders = _folders(paths, out)
+    summaries, failures = [], []
+    if len(paths) == 1:
+        summaries.append(_one(paths[0], config, folders[0], jobs, quiet))
+    else:
+        with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
+            for path, summary, error in pool.map(_worker, [(p, config, f) for p, f in
+                                                           zip(paths, folders, strict=True)]):
+                if error:
+                    failures.append(f"{path}: {error}")
+                else:
+                    summaries.append(summary)
+                    if not quiet:
+                        print(f"{path}: done", file=sys.stderr)
+    _combined_table(summaries, out / "summary.csv")
+    return summaries, failures
+
+
+def _folders(paths: list[str], out: Path) -> list[Path]:
+    names: Counter[str] = Counter()
+    folders = []
+    for p in paths:
+        stem = Path(p).stem or Path(p).name
+        names[stem] += 1
+        folders.append(out / (stem if names[stem] == 1 else f"{stem}-{names[stem]}"))
+    return folders if len(paths) > 1 else [out]
+
+
+def _combined_table(summaries: list[dict], path: Path) -> None:
+    from data.atomic import atomic_text
+
+    with atomic_text(path) as fh:
+        w = csv.writer(fh)
+        w.writerow(["log", "duration_s", "frames", "frames_with_lines", "accepted_updates",
+                    "gated_updates", "rmse_cross_m", "rmse_along_m", "rmse_height_m",
+                    "nees_position", "total_s"])
+        for s in summaries:
+            ups = s.get("updates", {})
+            acc = sum(v.get("accepted", 0) for v in ups.values())
+            gated = sum(v.get("gated", 0) for v in ups.values())
+            tm = s.get("truth", {}).get("smoother") or s.get("truth", {}).get("filter") or {}
+            rmse = tm.get("rmse_position_m", [math.nan] * 3)
+            w.writerow([s["log"], f"{s['duration_s']:.1f}", s["frames"], s["frames_with_lines"],
+                        acc, gated, *(f"{v:.3f}" for v in rmse),
+                        f"{tm.get('nees_position', math.nan):.2f}", f"{s['timings_s']['total_s']:.1f}"])
