@@ -35,13 +35,15 @@ def gate_threshold(probability: float, dof: int) -> float:
 @dataclass(frozen=True)
 class UpdateOutcome:
     """What one update did: NIS and its degrees of freedom, whether it passed the gate, the
-    applied correction ``δx`` (zero when rejected) and whether ``P`` needed repair."""
+    applied correction ``δx`` (zero when rejected), whether ``P`` needed repair, and
+    ``log det S`` of the innovation covariance (for the innovation likelihood of tuning)."""
 
     nis: float
     dof: int
     accepted: bool
     correction: NDArray[np.float64]
     repaired: bool
+    log_det_S: float = math.nan
 
 
 def symmetric_positive_definite(P: NDArray[np.float64], floor: float = 1e-18
@@ -109,8 +111,10 @@ class ErrorStateKalmanFilter:
         except np.linalg.LinAlgError:
             return UpdateOutcome(math.inf, len(y), False, np.zeros(N_ERROR), False)
         nis = float(y @ solved[:, 0])
+        sign, log_det = np.linalg.slogdet(S)
+        log_det = float(log_det) if sign > 0 else math.inf
         if not (math.isfinite(nis) and nis <= gate_threshold(gate_probability, len(y))):
-            return UpdateOutcome(nis, len(y), False, np.zeros(N_ERROR), False)
+            return UpdateOutcome(nis, len(y), False, np.zeros(N_ERROR), False, log_det)
         K = solved[:, 1:].T  # P Hᵀ S⁻¹ (S symmetric)
         dx = K @ y
         I_KH = np.eye(N_ERROR) - K @ H
@@ -118,4 +122,4 @@ class ErrorStateKalmanFilter:
         self.x = inject(self.x, dx)
         G = reset_jacobian(dx[ATT])
         self.P, repaired = symmetric_positive_definite(G @ P @ G.T)
-        return UpdateOutcome(nis, len(y), True, dx, repaired)
+        return UpdateOutcome(nis, len(y), True, dx, repaired, log_det)

@@ -147,6 +147,7 @@ class _FilterLoop:
         self.Phi = np.empty((m, N_ERROR, N_ERROR))
         self.kind, self.status, self.reason, self.innovation = [], [], [], []
         self.nis, self.dof = np.full(len(epochs), np.nan), np.zeros(len(epochs), np.int64)
+        self.log_det_S = np.full(len(epochs), np.nan)
         self.correction = np.zeros((len(epochs), N_ERROR))
         self.repairs = 0
         self.gaps = 0
@@ -199,6 +200,7 @@ class _FilterLoop:
                 continue
             outcome = f.update(matrices, gate)
             self.nis[k], self.dof[k] = outcome.nis, outcome.dof
+            self.log_det_S[k] = outcome.log_det_S
             self.status.append("accepted" if outcome.accepted else "gated")
             self.reason.append("")
             self.innovation.append(matrices.innovation)
@@ -217,7 +219,7 @@ class _FilterLoop:
 
     def log(self) -> UpdateLog:
         return UpdateLog(np.array([e[0] for e in self.epochs]), self.kind, self.status, self.nis,
-                         self.dof, self.reason, self.innovation, self.correction)
+                         self.dof, self.reason, self.innovation, self.correction, self.log_det_S)
 
 
 @dataclass(frozen=True)

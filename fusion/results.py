@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -43,7 +44,8 @@ class StateHistory:
 class UpdateLog:
     """One row per measurement epoch: ``time``, ``kind`` (measurement type), ``status``
     ("accepted", "gated" or "unavailable"), ``nis`` and ``dof`` (NaN/0 when unavailable),
-    ``reason`` (why unavailable), the ``innovation`` vectors and the applied corrections."""
+    ``reason`` (why unavailable), the ``innovation`` vectors, the applied corrections and
+    ``log det S`` of each innovation covariance."""
 
     time: NDArray[np.float64]
     kind: list[str]
@@ -53,6 +55,20 @@ class UpdateLog:
     reason: list[str]
     innovation: list[NDArray[np.float64]]
     correction: NDArray[np.float64]
+    log_det_S: NDArray[np.float64] | None = None
+
+    def negative_log_likelihood(self, nis_cap: float = 100.0) -> float:
+        """Mean over the updates (accepted and gated) of the Gaussian innovation negative
+        log-likelihood ``½ (yᵀS⁻¹y + log det 2πS)``, each NIS capped at ``nis_cap`` so that a few
+        outliers the gate would reject do not decide a tuning. Needs no ground truth."""
+        if self.log_det_S is None:
+            raise ValueError("this update log has no log det S")
+        used = np.isfinite(self.nis) & np.isfinite(self.log_det_S) & (self.dof > 0)
+        if not used.any():
+            return math.inf
+        nis = np.minimum(self.nis[used], nis_cap)
+        return float(np.mean(0.5 * (nis + self.log_det_S[used]
+                                    + self.dof[used] * math.log(2 * math.pi))))
 
     @property
     def accepted(self) -> NDArray[np.bool_]:

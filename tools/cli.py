@@ -79,6 +79,29 @@ def build_parser() -> argparse.ArgumentParser:
     process.add_argument("--jobs", "-j", type=int, default=1, metavar="N",
                          help="worker processes: logs in parallel, or one log's detection")
     process.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    tune = sub.add_parser(
+        "tune", help="tune the filter's noise parameters over logs (Optuna)",
+        description="Search the filter's noise parameters over one or many logs with Optuna. "
+                    "Lines are detected once per log and cached; each trial reruns the filter. "
+                    "Writes best.toml (a config process accepts), trials.csv and search.png.")
+    tune.add_argument("logs", nargs="+", metavar="LOG.mcap")
+    tune.add_argument("--storage", default="sqlite:///runway-nav-tune.db", metavar="URL",
+                      help="Optuna storage: a local SQLite file (default, resumable) or "
+                           "postgresql://user@host/db to share one study between machines")
+    tune.add_argument("--study", default="runway-nav", metavar="NAME",
+                      help="study name (the same name on every machine joins one study)")
+    tune.add_argument("--trials", type=int, default=40, metavar="N", help="trials per worker")
+    tune.add_argument("--jobs", "-j", type=int, default=1, metavar="N",
+                      help="worker processes on this machine")
+    tune.add_argument("--objective", choices=["nll", "rmse", "nees"], default="nll",
+                      help="innovation negative log-likelihood (no truth needed), position "
+                           "RMSE or NEES consistency against the logs' ground truth")
+    tune.add_argument("--out", "-o", default="tune", metavar="DIR",
+                      help="output folder (default: ./tune)")
+    tune.add_argument("--config", "-c", metavar="TOML", help="base configuration")
+    tune.add_argument("--runway-length", type=float, metavar="M")
+    tune.add_argument("--runway-width", type=float, metavar="M")
+    tune.add_argument("--seed", type=int, default=0, help="sampler seed")
     inspect = sub.add_parser("inspect", help="list a log's topics and check its streams")
     inspect.add_argument("log", metavar="FILE.mcap")
     inspect.add_argument("--topic", action="append", default=[], metavar="KIND=TOPIC",
@@ -177,6 +200,35 @@ def _process(args: argparse.Namespace) -> int:
     return 1 if failures else 0
 
 
+def _tune(args: argparse.Namespace) -> int:
+    import dataclasses
+    from pathlib import Path
+
+    from tools.process import load_config
+    from tools.tune import TuneJob, tune
+
+    if args.trials < 1 or args.jobs < 1:
+        raise ConfigError("--trials and --jobs must be at least 1")
+    config = load_config(args.config)
+    if args.runway_length is not None or args.runway_width is not None:
+        config = dataclasses.replace(config, runway=dataclasses.replace(
+            config.runway, length_m=args.runway_length or config.runway.length_m,
+            width_m=args.runway_width or config.runway.width_m, corners_m=()))
+    config.runway.validate()
+    for path in args.logs:
+        if not Path(path).exists():
+            raise ConfigError(f"{path}: no such file")
+    out = Path(args.out)
+    job = TuneJob(tuple(args.logs), config, args.storage, args.study, args.objective,
+                  args.trials, out / "cache", seed=args.seed)
+    result = tune(job, args.jobs, out)
+    print(f"study {args.study!r}: {result['trials']} trials, best {args.objective} "
+          f"{result['best_value']:.6g} (trial {result['best_trial']}): "
+          + ", ".join(f"{k} {v:.4g}" for k, v in sorted(result["best_params"].items())))
+    print(f"best configuration in {out / 'best.toml'}")
+    return 0
+
+
 def _simulate_scenario(args: argparse.Namespace):
     from tools.sim.scenario import RENDER_PRESETS
 
@@ -220,6 +272,8 @@ def main(argv: list[str] | None = None) -> int:
             return _inspect(args)
         if args.command == "process":
             return _process(args)
+        if args.command == "tune":
+            return _tune(args)
         if args.command == "simulate":
             from data.export import write_tum
             from tools.sim.log import DEFAULT_EPOCH, write_simulation

@@ -29,6 +29,7 @@ def _pyplot():
 
 
 def write_plots(res: ProcessResult, out: Path) -> list[str]:
+    """The plots into ``out``; times are seconds from the log's first IMU sample."""
     plt = _pyplot()
     written = []
     for name, fn in (("trajectory.png", _trajectory), ("errors.png", _errors),
@@ -40,6 +41,10 @@ def write_plots(res: ProcessResult, out: Path) -> list[str]:
         plt.close(fig)
         written.append(name)
     return written
+
+
+def _t0(res) -> float:
+    return float(res.log.imu.t[0]) if res.log.imu is not None and len(res.log.imu) else 0.0
 
 
 def _trajectory(plt, res):
@@ -86,7 +91,7 @@ def _errors(plt, res):
         keep = (h.t >= truth.t[0]) & (h.t <= truth.t[-1])
         p_true, _, _ = truth_at(truth, h.t[keep])
         err = h.position_w[keep] - p_true
-        t = h.t[keep]
+        t = h.t[keep] - _t0(res)
         sig = h.std[keep, 0:3]
         for i, ax in enumerate(axes):
             ax.plot(t, err[:, i], "C0.", ms=2, label="filter error")
@@ -95,19 +100,19 @@ def _errors(plt, res):
             if fr.smoothed is not None:
                 ks = (fr.smoothed.t >= truth.t[0]) & (fr.smoothed.t <= truth.t[-1])
                 ps, _, _ = truth_at(truth, fr.smoothed.t[ks])
-                ax.plot(fr.smoothed.t[ks], fr.smoothed.position_w[ks, i] - ps[:, i], "C1-",
+                ax.plot(fr.smoothed.t[ks] - _t0(res), fr.smoothed.position_w[ks, i] - ps[:, i], "C1-",
                         lw=1, label="smoother error")
             ax.set_ylabel(f"{names[i]} (m)")
             ax.grid(alpha=0.3)
         axes[0].set_title("position error against the log's ground truth")
     else:
         for i, ax in enumerate(axes):
-            ax.plot(h.t, h.std[:, i], "C0-", label="filter 1σ")
+            ax.plot(h.t - _t0(res), h.std[:, i], "C0-", label="filter 1σ")
             ax.set_ylabel(f"{names[i]} σ (m)")
             ax.grid(alpha=0.3)
         axes[0].set_title("position uncertainty (the log has no ground truth)")
     axes[0].legend(loc="best")
-    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlabel("time from the log's start (s)")
     fig.tight_layout()
     return fig
 
@@ -122,7 +127,7 @@ def _nis(plt, res):
     nis = np.asarray(u.nis, float)
     for label, style in (("accepted", "C0."), ("gated", "C3x")):
         sel = (status == label) & np.isfinite(nis)
-        ax.semilogy(u.time[sel], nis[sel], style, ms=3, label=f"{label} ({sel.sum()})")
+        ax.semilogy(u.time[sel] - _t0(res), nis[sel], style, ms=3, label=f"{label} ({sel.sum()})")
     dof = int(np.median(u.dof)) if len(u.dof) else 3
     ax.axhline(chi2.ppf(0.99, dof), color="k", lw=0.8, ls="--", label=f"99 % χ²({dof})")
     ax.axhline(dof, color="k", lw=0.8, label=f"expected {dof}")
@@ -139,7 +144,7 @@ def _detections(plt, res):
     frames = res.frames
     if len(frames.reasons) == 0:
         return None
-    t = res.log.frame_stamps
+    t = res.log.frame_stamps - _t0(res)
     reasons = sorted(set(frames.reasons), key=lambda r: (r != "found", r))
     fig, (ax, q) = plt.subplots(2, 1, figsize=(10, 4.5), sharex=True,
                                 gridspec_kw={"height_ratios": [2, 1]})

@@ -164,12 +164,16 @@ class FrameDetector:
     stay continuous."""
 
     CONFIRM = 3
+    #: after a failed acquisition, frames skipped before the next try (acquisition costs ten
+    #: tracking steps; a runway not found in one frame is rarely found in the next)
+    RETRY_EVERY = 4
 
     def __init__(self, camera, runway: Runway, config: DetectorConfig) -> None:
         self.camera, self.runway, self.config = camera, runway, config
         self.tracker = LineTracker(camera, runway, config)
         self.pose: tuple[NDArray, NDArray] | None = None
         self.confirmations = 0
+        self.skip = 0
 
     def __call__(self, image) -> tuple[RunwayLines | None, str, float]:
         if image is None:
@@ -182,6 +186,9 @@ class FrameDetector:
                 if det is not None:
                     return det.lines, "found", det.quality
                 self.pose, self.confirmations = None, 0
+            if self.skip > 0:
+                self.skip -= 1
+                return None, "not searched (acquisition failed on a recent frame)", 0.0
             det = acquire(img, self.camera, self.runway, self.config)
         except (LogError, VisionError) as exc:
             self.pose, self.confirmations = None, 0
@@ -189,6 +196,7 @@ class FrameDetector:
         pose = self._pose_of(det)
         if pose is None:
             self.pose, self.confirmations = None, 0
+            self.skip = self.RETRY_EVERY - 1
             return None, det.reason or "no pose", 0.0
         agree = self.pose is not None and self._continuous(self.pose, pose)
         self.confirmations = self.confirmations + 1 if agree else 1
@@ -321,7 +329,7 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
         rig = CameraRig(log.camera, mounting[0], mounting[1])
     frames = _lines(log, runway, config, jobs, progress, notes)
     timings["detect_s"] = frames.detect_s
-    earth = _earth(config.earth)
+    earth = earth_model(config.earth)
     result = free = None
     if rig is not None and any(line is not None for line in frames.lines):
         t1 = time.perf_counter()
@@ -373,7 +381,7 @@ def _lines(log: LogData, runway: Runway, config: ProcessConfig, jobs: int, progr
     return detect_frames(log, runway, config.detector, jobs, progress)
 
 
-def _earth(cfg: EarthConfig) -> EarthModel:
+def earth_model(cfg: EarthConfig) -> EarthModel:
     return EarthModel(cfg.latitude_deg, cfg.height_m, cfg.runway_heading_deg, cfg.earth_rotation,
                       cfg.spherical)
 
@@ -459,7 +467,7 @@ def _truth_metrics(fr: FilterResult, log: LogData) -> dict:
         inside = (history.t >= log.truth.t[0]) & (history.t <= log.truth.t[-1])
         if inside.sum() < 2:
             continue
-        h = _subset(history, inside)
+        h = history_subset(history, inside)
         whole = summarize(h, log.truth, fr.updates)
         tail = summarize(h, log.truth, window=last30)
         out[name] = {"rmse_position_m": whole.rmse_position,
@@ -474,7 +482,7 @@ def _truth_metrics(fr: FilterResult, log: LogData) -> dict:
     return out
 
 
-def _subset(h: StateHistory, keep: NDArray) -> StateHistory:
+def history_subset(h: StateHistory, keep: NDArray) -> StateHistory:
     return StateHistory(h.t[keep], h.position_w[keep], h.velocity_w[keep], h.quaternion[keep],
                         h.accel_bias[keep], h.gyro_bias[keep], h.std[keep],
                         None if h.covariance is None else h.covariance[keep])
