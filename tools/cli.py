@@ -35,6 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="run the main job on the built-in default scenario")
     demo.add_argument("--scenario", metavar="TOML", help="scenario file (default: built-in)")
     demo.add_argument("--seed", type=int, help="override the scenario's seed")
+    demo.add_argument("--out", metavar="DIR",
+                      help="keep the log and the results here (default: a temporary folder)")
     simulate = sub.add_parser("simulate", help="simulate an approach and write it as an MCAP log")
     simulate.add_argument("--scenario", metavar="TOML", help="scenario file (default: built-in)")
     simulate.add_argument("--seed", type=int, help="override the scenario's seed")
@@ -266,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "demo":
             from tools.demo import run
 
-            print(run(_scenario(args)))
+            print(run(_scenario(args), args.out))
             return 0
         if args.command == "inspect":
             return _inspect(args)

@@ -1,29 +1,35 @@
-"""``runway-nav demo``: the built-in default approach through the vision front end and the filter.
+"""``runway-nav demo``: the built-in default approach, recorded as a log and processed like one.
 
-Simulates the default scenario (tactical IMU at 200 Hz, 20 Hz camera, 0.5 px line noise), then
-compares against the truth, over the final 30 s (RMSE) and the whole run (NEES):
+Simulates the default scenario (tactical IMU at 200 Hz, 1280x720 camera at 20 Hz) with rendered
+images, writes it as an MCAP log the way a camera system records it (images, no lines) into a
+temporary folder, and processes that log as ``runway-nav process`` does: the runway detected in
+the images, then the filter and its smoother. Prints against the log's ground truth, RMSE over
+the final 30 s and NEES over the run:
 
-* vision-only: every frame solved on its own (the paper's P3P solution, §3-§4);
-* the error-state filter in the paper's design (INS attitude, line-based position), in the
-  tightly coupled line mode, and with an external INS attitude, each with its RTS smoother;
-* the free INS, for scale.
+* vision-only: every frame's detected lines solved on their own (the paper's P3P solution);
+* the error-state filter in the paper's design (INS attitude, line-based position) and in the
+  tightly coupled line mode, each with its RTS smoother;
+
+then the timings and where the plots are.
 """
 
 from __future__ import annotations
 
+import tempfile
+import time
+from pathlib import Path
+
 import numpy as np
 
-from fusion.config import FilterConfig
-from fusion.ins import Strapdown
-from fusion.measurements import CameraRig
 from fusion.metrics import summarize, truth_at
 from fusion.pipeline import run_filter, vision_fixes
+from tools.process import ProcessConfig, RunwaySpec, history_subset, process_log, write_outputs
+from tools.sim.log import write_simulation
 from tools.sim.scenario import Scenario
-from tools.sim.simulator import attitude_fixes, simulate
+from tools.sim.simulator import simulate
 
 MODES = (("line-position", "INS attitude + line position (paper's design)"),
-         ("lines", "tightly coupled lines"),
-         ("ins-attitude", "line position + external INS attitude"))
+         ("lines", "tightly coupled lines"))
 
 
 def _row(name: str, rmse: np.ndarray, nees: tuple[float, float, float] | None) -> str:
@@ -32,53 +38,67 @@ def _row(name: str, rmse: np.ndarray, nees: tuple[float, float, float] | None) -
     return f"{name:<52} {cells}   {tail}"
 
 
-def run(scenario: Scenario | None = None) -> str:
+def run(scenario: Scenario | None = None, out: Path | None = None) -> str:
     scenario = scenario if scenario is not None else Scenario()
+    folder = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="runway-nav-demo-"))
+    folder.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
     sim = simulate(scenario)
-    rig = CameraRig(sim.camera, sim.R_cb, sim.lever_arm_b)
-    stamps = np.array([f.stamp for f in sim.frames])
-    lines = [f.observation.lines if f.observation is not None else None for f in sim.frames]
-    final = (sim.truth.t[-1] - 30.0, sim.truth.t[-1])
+    log_path = folder / "approach.mcap"
+    write_simulation(sim, log_path, simulated_lines=False)
+    t_sim = time.perf_counter() - t0
+    r = scenario.runway.build()
+    config = ProcessConfig(runway=RunwaySpec(2 * r.half_length, 2 * r.half_width,
+                                             tuple(map(tuple, r.corners_w))
+                                             if not r.is_canonical else ()))
+    t1 = time.perf_counter()
+    res = process_log(log_path, config)
+    t_proc = time.perf_counter() - t1
+    write_outputs(res, folder / "out")
+    truth, lines, stamps = res.log.truth, res.frames.lines, res.log.frame_stamps
+    final = (truth.t[-1] - 30.0, truth.t[-1])
     a = scenario.approach
-    out = [
-        f"runway-nav demo: seed {scenario.seed}, {sim.runway.half_length * 2:.0f} x "
-        f"{sim.runway.half_width * 2:.0f} m runway, {a.start_distance_m:.0f} m out at "
-        f"{a.ground_speed_mps:.0f} m/s, {scenario.imu.grade} IMU at {scenario.imu.rate_hz:.0f} Hz, "
-        f"{sim.camera.width}x{sim.camera.height} camera at {scenario.camera.rate_hz:.0f} Hz, "
-        f"{scenario.camera.pixel_noise_px} px edge noise",
-        f"{len(sim.imu)} IMU samples, {len(sim.frames)} frames, "
-        f"{sum(f.visible for f in sim.frames)} with the runway in view",
+    out_lines = [
+        f"runway-nav demo: seed {scenario.seed}, {2 * r.half_length:.0f} x {2 * r.half_width:.0f} m "
+        f"runway, {a.start_distance_m:.0f} m out at {a.ground_speed_mps:.0f} m/s, "
+        f"{scenario.imu.grade} IMU at {scenario.imu.rate_hz:.0f} Hz, {sim.camera.width}x"
+        f"{sim.camera.height} camera at {scenario.camera.rate_hz:.0f} Hz with rendered images",
+        f"log {log_path} ({log_path.stat().st_size / 1e6:.0f} MB): {len(res.log.imu)} IMU samples, "
+        f"{len(stamps)} frames; runway lines found in {sum(x is not None for x in lines)}",
         "",
         f"{'':<52} {'RMSE over the final 30 s, m':^29}   {'mean NEES (3 = honest)':^20}",
         f"{'method':<52} {'cross':>9} {'along':>9} {'height':>9}   {'pos':>6} {'vel':>6} {'att':>6}",
     ]
-    fixes = vision_fixes(stamps, lines, rig, sim.runway)
+    fixes = vision_fixes(stamps, lines, res.rig, res.runway)
     sel = fixes.times >= final[0]
-    truth_p, _, _ = truth_at(sim.truth, fixes.times[sel])
-    out.append(_row("vision only (each frame solved alone)",
-                    np.sqrt(np.mean((truth_p - fixes.position_w[sel]) ** 2, axis=0)), None))
-    attitude = attitude_fixes(sim)
+    if sel.any():
+        p_true, _, _ = truth_at(truth, fixes.times[sel])
+        out_lines.append(_row("vision only (each frame solved alone)",
+                              np.sqrt(np.mean((p_true - fixes.position_w[sel]) ** 2, axis=0)), None))
     timings = []
     for mode, title in MODES:
-        result = run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth,
-                            FilterConfig(mode=mode), attitude=attitude)
+        t2 = time.perf_counter()
+        result = (res.result if mode == config.filter.mode else
+                  run_filter(res.log.imu, stamps, lines, res.rig, res.runway, None,
+                             config.filter.replace(mode=mode)))
         for label, history in ((title, result.epochs), ("  smoothed", result.smoothed)):
-            whole = summarize(history, sim.truth)
-            out.append(_row(label, summarize(history, sim.truth, window=final).rmse_position,
-                            (whole.nees_position, whole.nees_velocity, whole.nees_attitude)))
+            inside = (history.t >= truth.t[0]) & (history.t <= truth.t[-1])
+            h = history_subset(history, inside)
+            whole = summarize(h, truth)
+            out_lines.append(_row(label, summarize(h, truth, window=final).rmse_position,
+                                  (whole.nees_position, whole.nees_velocity, whole.nees_attitude)))
         counts = result.updates.counts()
         used = sum(c.get("accepted", 0) for c in counts.values())
         gated = sum(c.get("gated", 0) for c in counts.values())
-        timings.append(f"  {mode}: {used} updates, {gated} gated, filter "
-                       f"{result.timings['filter_s']:.2f} s, smoother "
-                       f"{result.timings.get('smoother_s', 0.0):.2f} s")
-    free = Strapdown(sim.earth).integrate(sim.initial_state, sim.imu)
-    drift = np.linalg.norm(free.final.position_w - sim.truth.final.position_w)
-    out += ["", *timings, "",
-            f"free INS from the true start after {sim.truth.t[-1]:.0f} s: {drift:.1f} m off",
-            "NEES is the mean normalised squared error: about 3 when the covariance tells the "
-            "truth (docs/BENCHMARKS.md has it over many seeds)."]
-    return "\n".join(out)
+        timings.append(f"  {mode}: {used} updates, {gated} gated, "
+                       f"{time.perf_counter() - t2 if mode != config.filter.mode else res.timings.get('filter_s', 0.0):.2f} s")
+    out_lines += ["", f"simulate and write the log: {t_sim:.1f} s; process it: {t_proc:.1f} s "
+                  f"(detection {res.timings.get('detect_s', 0.0):.1f} s, guided pass "
+                  f"{res.timings.get('detect_guided_s', 0.0):.1f} s, filters:)", *timings, "",
+                  f"plots, trajectories and the report: {folder / 'out'}",
+                  "NEES is the mean normalised squared error: about 3 when the covariance tells "
+                  "the truth (docs/BENCHMARKS.md has it over many seeds)."]
+    return "\n".join(out_lines)
 
 
 def main() -> int:

@@ -217,11 +217,14 @@ class FrameDetector:
         return det
 
     def _continuous(self, a, b) -> bool:
-        """Two frames' poses 1/20 s or so apart: within 2 % of the range + 10 m, and 1.5°."""
+        """Two frames' poses 1/20 s or so apart, each solved from one frame's lines: within
+        6 % of the range + 20 m (a single frame's along-track error is about 20 m per pixel of
+        threshold error at 1.3 km) and 3° (a false acquisition is off by far more: half or
+        twice the range)."""
         distance = float(np.linalg.norm(a[1] - self.runway.corners_w[:2].mean(axis=0)))
         turn = Rotation.from_matrix(a[0] @ b[0].T).magnitude()
-        return (np.linalg.norm(a[1] - b[1]) < 0.02 * distance + 10.0
-                and turn < math.radians(1.5))
+        return (np.linalg.norm(a[1] - b[1]) < 0.06 * distance + 20.0
+                and turn < math.radians(3.0))
 
     def _pose_of(self, det: Detection) -> tuple[NDArray, NDArray] | None:
         if not det.found:

@@ -783,7 +783,8 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
         return _not_found(INCONSISTENT)
     # rank by what a runway looks like before tracking any: a centreline in the middle, no
     # threshold bars beyond the edges (cheap: a few dozen samples each)
-    hypotheses = sorted(hypotheses, key=lambda h: -_runway_likeness(img, camera, runway, h))
+    blurred = cv2.GaussianBlur(img, (3, 3), 0.7)
+    hypotheses = sorted(hypotheses, key=lambda h: -_runway_likeness(blurred, camera, runway, h))
     best: Detection | None = None
     best_score = 0.0
     for _, R_cw, p in hypotheses[:max_hypotheses]:
@@ -804,8 +805,8 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
             continue
         if not _pose_plausible(pose.R_cw, pose.position_w, runway, prior):
             continue
-        score *= 1.0 + max(_centreline_contrast(img, camera, runway, pose), 0.0) / 5.0
-        score *= max(1.0 - _threshold_overhang(img, camera, runway, pose), 0.0)
+        score *= 1.0 + max(_centreline_contrast(blurred, camera, runway, pose), 0.0) / 5.0
+        score *= max(1.0 - _threshold_overhang(blurred, camera, runway, pose), 0.0)
         if score > best_score:
             best, best_score = det, score
     if best is None:
@@ -828,7 +829,7 @@ class _Pose:
 
 
 def _threshold_overhang(img: NDArray, camera: Camera, runway: Runway, pose) -> float:
-    """How much of the threshold's step (the bars, 15 m inside, against the approach side, 15 m
+    """(``img`` lightly blurred.) How much of the threshold's step (the bars, 15 m inside, against the approach side, 15 m
     out) continues beyond the hypothesized edges, as a share of the step between them: near 0
     for a runway, near 1 for a part of one (an edge and the centreline)."""
     c = runway.corners_w
@@ -842,8 +843,7 @@ def _threshold_overhang(img: NDArray, camera: Camera, runway: Runway, pose) -> f
     if not np.all(np.isfinite(px)):
         return 0.0
     raw = distort_ideal(camera, px).astype(np.float32)
-    blurred = cv2.GaussianBlur(img, (3, 3), 0.7)
-    vals = cv2.remap(blurred, raw[:, 0:1], raw[:, 1:2], cv2.INTER_LINEAR,
+    vals = cv2.remap(img, raw[:, 0:1], raw[:, 1:2], cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_REPLICATE).ravel()
     step = vals[:len(u)] - vals[len(u):]
     inside = float(np.median(step[:16]))
@@ -854,7 +854,7 @@ def _threshold_overhang(img: NDArray, camera: Camera, runway: Runway, pose) -> f
 
 
 def _centreline_contrast(img: NDArray, camera: Camera, runway: Runway, pose) -> float:
-    """How much brighter the runway's centreline is than the pavement either side of it (DN,
+    """(``img`` lightly blurred.) How much brighter the runway's centreline is than the pavement either side of it (DN,
     median over its length): the signature that tells a runway from half of one (an edge and
     the centreline) or from a taxiway, whose middle is plain."""
     c = runway.corners_w
@@ -872,8 +872,7 @@ def _centreline_contrast(img: NDArray, camera: Camera, runway: Runway, pose) -> 
               & (raw[:, 1] <= camera.height - 1)).reshape(len(s), -1).all(axis=1)
     if inside.sum() < 8:
         return 0.0
-    blurred = cv2.GaussianBlur(img, (3, 3), 0.7)
-    vals = cv2.remap(blurred, raw[:, 0:1], raw[:, 1:2], cv2.INTER_LINEAR).reshape(len(s), -1)[inside]
+    vals = cv2.remap(img, raw[:, 0:1], raw[:, 1:2], cv2.INTER_LINEAR).reshape(len(s), -1)[inside]
     # the dashes cover 60 % of the length: the 70th percentile of the contrast along it
     return float(np.percentile(vals[:, 0] - vals[:, 1:].mean(axis=1), 70))
 
