@@ -26,7 +26,7 @@ def test_demo_processes_a_rendered_log_and_reports_against_truth(capsys, tmp_pat
     assert main(["demo", "--scenario", str(path), "--seed", "2", "--out", str(tmp_path / "d")]) == 0
     out = capsys.readouterr().out
     row = next(line for line in out.splitlines() if line.startswith("tightly coupled lines"))
-    cross, along, height, *nees = (float(v) for v in row.split()[3:])
+    cross, along, height, *_ = (float(v) for v in row.split()[3:])
     assert cross < 0.2 and along < 4.0 and height < 0.4
     assert "vision only" in out and "smoothed" in out
     assert (tmp_path / "d" / "out" / "errors.png").exists()

@@ -2,6 +2,7 @@
 
     python -m tools.bench_detect accuracy [--seeds 2] [--every 8]
     python -m tools.bench_detect speed [--frames 40]
+    python -m tools.bench_detect bias [--seed 2]
 
 ``accuracy``: for each condition (clear; haze, 6 km visibility; low sun with glare; a 10 m/s
 crosswind, the nose crabbed 8°), all with the parallel taxiway and road as distractors:
@@ -12,6 +13,10 @@ crosswind, the nose crabbed 8°), all with the parallel taxiway and road as dist
   normalized offset and angle errors (1 when the covariance tells the truth);
 * acquisition with no prior, frames closer than 3 km: right (all corner errors < 2 px), wrong
   (a false detection) or none.
+
+``bias``: the mean signed error of each line, outward positive (away from the runway across
+an edge, toward the approach across the threshold), tracked from the true pose on a 1.5 km
+approach: the part of the error every frame shares, which a filter cannot average away.
 
 ``speed``: ms per 1280x720 frame on the same rendered frames, best of 3: the renderer,
 acquisition, tracking, and OpenCV's LSD and Canny + HoughLinesP (the segment detectors an
@@ -113,6 +118,36 @@ def accuracy(seeds: int, every: int) -> str:
                       "Acquisition with no prior", "", *acq_rows])
 
 
+def bias(seed: int) -> str:
+    sim = simulate(Scenario(seed=seed).replace(approach={"start_distance_m": 1500.0}))
+    tracker = LineTracker(sim.camera, sim.runway)
+    inside = {"left": 1, "right": 0, "threshold": 3}
+    errors: dict[str, list[tuple[float, float]]] = {k: [] for k in inside}
+    for f in sim.frames[::10]:
+        truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+        if not truth.in_view:
+            continue
+        det = tracker.track(sim.image(f), f.R_cw, f.position_w,
+                            np.diag([0.3e-3**2] * 3 + [0.5**2] * 3))
+        if not det.found:
+            continue
+        for name, line in det.lines.items():
+            if name not in inside:
+                continue
+            point, _, s_offset = line.local_uncertainty()
+            true = getattr(truth.lines, name)
+            outward = -np.sign(true.distance(truth.corners_ideal[[inside[name]]])[0])
+            e = outward * true.distance(point[None])[0]
+            errors[name].append((e, e / s_offset))
+    rows = [f"| line (seed {seed}, 1.5 km approach, every 10th frame) | frames | outward bias px | "
+            "σ px | mean z | σ z |", "|---|---|---|---|---|---|"]
+    for name, items in errors.items():
+        a = np.array(items)
+        rows.append(f"| {name} | {len(a)} | {a[:, 0].mean():+.3f} | {a[:, 0].std():.3f} | "
+                    f"{a[:, 1].mean():+.2f} | {a[:, 1].std():.2f} |")
+    return "\n".join(rows)
+
+
 def _best(fn, frames, repeats: int = 3) -> float:
     best = np.inf
     for _ in range(repeats):
@@ -161,8 +196,15 @@ def main() -> int:
     a.add_argument("--every", type=int, default=8, help="every N-th frame")
     s = sub.add_parser("speed")
     s.add_argument("--frames", type=int, default=40)
+    b = sub.add_parser("bias")
+    b.add_argument("--seed", type=int, default=2)
     args = parser.parse_args()
-    print(accuracy(args.seeds, args.every) if args.what == "accuracy" else speed(args.frames))
+    if args.what == "accuracy":
+        print(accuracy(args.seeds, args.every))
+    elif args.what == "bias":
+        print(bias(args.seed))
+    else:
+        print(speed(args.frames))
     return 0
 
 

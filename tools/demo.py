@@ -78,9 +78,12 @@ def run(scenario: Scenario | None = None, out: Path | None = None) -> str:
     timings = []
     for mode, title in MODES:
         t2 = time.perf_counter()
-        result = (res.result if mode == config.filter.mode else
-                  run_filter(res.log.imu, stamps, lines, res.rig, res.runway, None,
-                             config.filter.replace(mode=mode)))
+        if mode == config.filter.mode:
+            result, seconds = res.result, res.timings.get("filter_s", 0.0)
+        else:
+            result = run_filter(res.log.imu, stamps, lines, res.rig, res.runway, None,
+                                config.filter.replace(mode=mode))
+            seconds = time.perf_counter() - t2
         for label, history in ((title, result.epochs), ("  smoothed", result.smoothed)):
             inside = (history.t >= truth.t[0]) & (history.t <= truth.t[-1])
             h = history_subset(history, inside)
@@ -90,8 +93,7 @@ def run(scenario: Scenario | None = None, out: Path | None = None) -> str:
         counts = result.updates.counts()
         used = sum(c.get("accepted", 0) for c in counts.values())
         gated = sum(c.get("gated", 0) for c in counts.values())
-        timings.append(f"  {mode}: {used} updates, {gated} gated, "
-                       f"{time.perf_counter() - t2 if mode != config.filter.mode else res.timings.get('filter_s', 0.0):.2f} s")
+        timings.append(f"  {mode}: {used} updates, {gated} gated, {seconds:.2f} s")
     out_lines += ["", f"simulate and write the log: {t_sim:.1f} s; process it: {t_proc:.1f} s "
                   f"(detection {res.timings.get('detect_s', 0.0):.1f} s, guided pass "
                   f"{res.timings.get('detect_guided_s', 0.0):.1f} s, filters:)", *timings, "",

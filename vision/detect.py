@@ -427,110 +427,6 @@ class LineTracker:
         extra = np.diag([(end_floor / half_length) ** 2, offset_floor**2])
         return ImageLine(line.coeffs, line.cov + J @ extra @ J.T)
 
-    def _edge_points(self, prof: _Profiles, centres: NDArray, normal: NDArray, need: float,
-                     stripe_px: NDArray | None = None):
-        """Edge points, one per profile, and the RANSAC inliers.
-
-        Markings are bright paint: first the boundary where the image darkens outward (the outer
-        side of an edge stripe), then either polarity with the majority kept (no markings)."""
-        cfg = self.config
-        for polarity in (-1, 0):
-            rows, ks = prof.peaks(polarity)
-            if polarity == 0 and len(rows):
-                keep = np.sign(prof.grad[rows, ks]) == np.sign(np.median(prof.grad[rows, ks]))
-                rows, ks = rows[keep], ks[keep]
-            if len(rows) < need:
-                continue
-            offsets, stripes = prof.boundary(rows, ks, polarity,
-                                             None if stripe_px is None else stripe_px[rows])
-            points = centres[rows] + offsets[:, None] * normal
-            inliers = _ransac_line(points, cfg, np.random.default_rng(len(points)))
-            if inliers.sum() >= need:
-                return points, inliers, prof.grad[rows, ks], stripes
-        return LOW_CONTRAST if len(rows) < need else INCONSISTENT
-
-    def _threshold_points(self, prof: _Profiles, centres: NDArray, normal: NDArray, s: NDArray,
-                          sigma: NDArray, need: float, bars_px: NDArray):
-        """Threshold points: of the lines through the four strongest darkening peaks of each
-        profile (the start of the threshold bars, a stopway's chevrons, the designation's near
-        side), the one with the brightest band of ``30 m`` inside it against the band outside
-        (the threshold bars), weighed by its support and by its distance from the prediction in
-        predicted σ (``sigma`` per profile, px). Without markings, either polarity as for the edges."""
-        cfg = self.config
-        # weak candidates too: unresolved bars in haze are fainter than the aiming point
-        rows, ks = prof.peaks(-1, per_row=4, relative=0.1)
-        if len(rows) >= need:
-            offsets, stripes = prof.boundary(rows, ks, -1, bars_px[rows])
-            points = centres[rows] + offsets[:, None] * normal
-            band = float(np.clip(bars_px[0], 1.0, 12.0))
-            best, best_score = None, -np.inf
-            free = np.ones(len(points), bool)
-            rng = np.random.default_rng(len(points))
-            need_candidate = max(3.0, 0.25 * len(centres))  # the bars cover half the width
-            for _ in range(4):  # sequential RANSAC: up to four parallel candidates
-                if free.sum() < need_candidate:
-                    break
-                idx = np.flatnonzero(free)
-                inl = np.zeros(len(points), bool)
-                inl[idx] = _ransac_line(points[idx], cfg, rng)
-                if inl.sum() < need_candidate:
-                    break
-                free &= ~inl
-                uniq = np.unique(rows[inl])
-                if len(uniq) < need_candidate:
-                    continue
-                # the bars' band against the band outside, the support, and the prior
-                z = float(np.median(offsets[inl] / np.maximum(sigma[rows[inl]], 0.3)))
-                score = (prof.band_contrast(rows[inl], offsets[inl], band) * len(uniq)
-                         * math.exp(-0.5 * z * z))
-                if score > best_score:
-                    best, best_score = inl, score
-            if best is not None:
-                keep = best.copy()
-                # a profile may have put two peaks on the line: keep the first of each
-                _, first = np.unique(rows[keep], return_index=True)
-                idx = np.flatnonzero(keep)[first]
-                mask = np.zeros(len(points), bool)
-                mask[idx] = True
-                return (points[mask], np.ones(mask.sum(), bool), prof.grad[rows[mask], ks[mask]],
-                        stripes[mask])
-        return self._edge_points(prof, centres, normal, need, bars_px)
-
-    def _feature_scale(self, name: str, s: NDArray, corners: NDArray) -> NDArray:
-        """Pixels per runway width at fractions ``s`` along an edge; for the threshold, pixels
-        per 100 m along the runway (projected at the threshold's centre)."""
-        if name == "threshold":
-            c = self.runway.corners_w
-            mid = (c[0] + c[1]) / 2
-            ahead = mid + 100.0 * (c[3] + c[2] - c[0] - c[1]) / 2 / np.linalg.norm(
-                (c[3] + c[2] - c[0] - c[1]) / 2)
-            px = self.camera.project(np.stack([mid, ahead]), *self._pose, distort=False)
-            scale = float(np.hypot(*(px[1] - px[0]))) if np.all(np.isfinite(px)) else 0.0
-            return np.full(len(s), max(scale, 0.0) * 0.5)
-        i, j = (1, 2) if name == "left" else (0, 3)  # the other edge
-        a, b = (corners[0], corners[3]) if name == "left" else (corners[1], corners[2])
-        if not (np.all(np.isfinite(corners[j])) and np.all(np.isfinite(b))):
-            return np.full(len(s), float(np.hypot(*(corners[1] - corners[0]))))
-        here = a + s[:, None] * (b - a)
-        there = corners[i] + s[:, None] * (corners[j] - corners[i])
-        return np.hypot(*(there - here).T)
-
-    def _normal_sigma(self, name: str, s: NDArray, normal: NDArray, corner_cov: NDArray) -> NDArray:
-        """σ of the predicted line's displacement along ``normal`` at fractions ``s`` of it,
-        from the covariance of its two end corners."""
-        i, j = {"left": (0, 3), "right": (1, 2), "threshold": (0, 1)}[name]
-        idx = [2 * i, 2 * i + 1, 2 * j, 2 * j + 1]
-        C = corner_cov[np.ix_(idx, idx)]
-        if not np.all(np.isfinite(C)):
-            C = corner_cov[np.ix_(idx[:2], idx[:2])]
-            var = normal @ C @ normal
-            return np.full(len(s), math.sqrt(max(var, 0.0)))
-        w = np.stack([(1 - s)[:, None] * normal, s[:, None] * normal], axis=1).reshape(len(s), 4)
-        return np.sqrt(np.maximum(np.einsum("ni,ij,nj->n", w, C, w), 0.0))
-
-    def _point_sigma(self, points: NDArray, line: ImageLine) -> float:
-        r = line.distance(points)
-        return 1.4826 * float(np.median(np.abs(r - np.median(r))))
 
 class _Profiles:
     """Grey-level profiles across a line (rows), their derivative and its peaks."""
@@ -829,9 +725,10 @@ class _Pose:
 
 
 def _threshold_overhang(img: NDArray, camera: Camera, runway: Runway, pose) -> float:
-    """(``img`` lightly blurred.) How much of the threshold's step (the bars, 15 m inside, against the approach side, 15 m
+    """How much of the threshold's step (the bars, 15 m inside, against the approach side, 15 m
     out) continues beyond the hypothesized edges, as a share of the step between them: near 0
-    for a runway, near 1 for a part of one (an edge and the centreline)."""
+    for a runway, near 1 for a part of one (an edge and the centreline). ``img`` is lightly
+    blurred (once per frame, by the caller)."""
     c = runway.corners_w
     across = c[1] - c[0]
     along = (c[3] - c[0]) / np.linalg.norm(c[3] - c[0])
@@ -854,9 +751,9 @@ def _threshold_overhang(img: NDArray, camera: Camera, runway: Runway, pose) -> f
 
 
 def _centreline_contrast(img: NDArray, camera: Camera, runway: Runway, pose) -> float:
-    """(``img`` lightly blurred.) How much brighter the runway's centreline is than the pavement either side of it (DN,
+    """How much brighter the runway's centreline is than the pavement either side of it (DN,
     median over its length): the signature that tells a runway from half of one (an edge and
-    the centreline) or from a taxiway, whose middle is plain."""
+    the centreline) or from a taxiway, whose middle is plain. ``img`` is lightly blurred."""
     c = runway.corners_w
     near, far = (c[0] + c[1]) / 2, (c[3] + c[2]) / 2
     across = (c[1] - c[0]) / np.linalg.norm(c[1] - c[0])
