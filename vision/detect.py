@@ -29,6 +29,7 @@ is 6x6 over ``[δθ_w, δp_w]`` (:mod:`vision.uncertainty`).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -70,7 +71,9 @@ class DetectorConfig:
     min_inlier_fraction: float = 0.5
     min_threshold_width_px: float = 16.0  # narrower: bars and digits merge, "too small"
     correlation_px: float = 3.0  # along-line correlation length of the point errors
-    offset_floor_px: float = 0.2  # σ of a line's offset bias (edge location)
+    #: σ of a line's offset bias (edge location) for the edges and for the threshold, whose
+    #: boundary is broken by the bars' gaps (measured: tools/bench_detect bias)
+    offset_floor_px: tuple[float, float] = (0.08, 0.4)
     end_floor_px: float = 0.1  # σ of the bias at a segment's ends (the angle's)
     #: offset bias of unresolved markings, px × (px per 100 m along the runway)²: edges, threshold
     unresolved_bias: tuple[float, float] = (0.6, 3.0)
@@ -289,7 +292,7 @@ class LineTracker:
         # bias floor: the markings' blur grows as they shrink (px per 100 m along the runway)
         along = self._feature_scale("threshold", s[:1], corners)[0] * 2.0
         unresolved = cfg.unresolved_bias[1 if name == "threshold" else 0] / max(along, 0.1) ** 2
-        floor = math.hypot(cfg.offset_floor_px, unresolved)
+        floor = math.hypot(cfg.offset_floor_px[1 if name == "threshold" else 0], unresolved)
         end_floor = math.hypot(cfg.end_floor_px, unresolved)
         line = self._fit_with_covariance(points[inliers], floor, end_floor)
         # refit once on everything near the fitted line (RANSAC's inliers are of a 2-point line)
@@ -506,8 +509,54 @@ class _Profiles:
         width = (np.zeros(len(rows)) if stripe_px is None else np.asarray(stripe_px))[ridge]
         unresolved = width < 2.0 * self.sigma
         idx = np.flatnonzero(ridge)[unresolved]
-        offsets[idx] = centre[unresolved] + width[unresolved] / 2.0
+        offsets[idx] = self._stripe_fit(r[unresolved], cc[unresolved], width[unresolved],
+                                        centre[unresolved] + width[unresolved] / 2.0)
         return offsets, flags
+
+    #: the stripe model's grids: blur σ (px) and the boundary's offset from the crest (px)
+    _FIT_SIGMAS = (0.5, 0.75, 1.0, 1.3)
+    _FIT_OFFSETS = np.arange(-1.0, 2.0 + 1e-9, 0.05)
+
+    def _stripe_fit(self, rows: NDArray, crests: NDArray, widths: NDArray, first: NDArray
+                    ) -> NDArray[np.float64]:
+        """The outer side of an unresolved stripe, fitted: each profile about its crest is
+        modelled as a step at the boundary ``t0`` (pavement inside, whatever is outside) plus a
+        stripe of the known width over ``[t0 - W, t0]``, blurred by a Gaussian of σ; the three
+        levels are linear (least squares), ``t0`` and σ searched on a grid. The crest alone is
+        pulled toward the brighter side of the step; the model is not. ``first`` (crest + W/2)
+        is kept where the window leaves the profile."""
+        half = 6  # samples either side of the crest (3 px)
+        m = self.profile.shape[1]
+        ok = (crests - half >= 0) & (crests + half < m)
+        out = first.copy()
+        if not ok.any():
+            return out
+        rows, crests, widths = rows[ok], crests[ok], widths[ok]
+        win = self.profile[rows[:, None], crests[:, None] + np.arange(-half, half + 1)[None, :]]
+        np.arange(-half, half + 1) * self.dt  # relative to the crest sample
+        crest_t = self.steps[crests]
+        best_res = np.full(len(rows), np.inf)
+        best_t0 = np.zeros(len(rows))
+        bins = np.round(widths, 1)
+        for sigma in self._FIT_SIGMAS:
+            for w_bin in np.unique(bins):
+                sel = bins == w_bin
+                pinv, proj = _stripe_basis(float(sigma), max(float(w_bin), 0.05), half, self.dt)
+                y = win[sel]  # (r, n_t)
+                # residual of the least-squares fit: |y|² - yᵀ P y, per candidate t0
+                res = np.einsum("rt,rt->r", y, y)[:, None] - np.einsum("rt,ktu,ru->rk", y, proj, y)
+                stripe_level = np.einsum("kt,rt->rk", pinv[:, 2, :], y)
+                res[stripe_level <= 0] = np.inf  # a stripe is brighter than the pavement inside
+                j = np.argmin(res, axis=1)
+                r_best = res[np.arange(len(j)), j]
+                better = r_best < best_res[sel]
+                idx = np.flatnonzero(sel)[better]
+                best_res[idx] = r_best[better]
+                best_t0[idx] = self._FIT_OFFSETS[j[better]]
+        fitted = np.isfinite(best_res)
+        good = np.flatnonzero(ok)[fitted]
+        out[good] = crest_t[fitted] + best_t0[fitted]
+        return out
 
     def band_contrast(self, r: NDArray, offsets: NDArray, band: float) -> float:
         """Median over rows of the mean grey level in ``band`` px inside the offsets minus
@@ -520,6 +569,21 @@ class _Profiles:
             diff = ((p * inside).sum(axis=1) / np.maximum(inside.sum(axis=1), 1)
                     - (p * outside).sum(axis=1) / np.maximum(outside.sum(axis=1), 1))
         return float(np.median(diff)) if len(diff) else 0.0
+
+
+@functools.lru_cache(maxsize=256)
+def _stripe_basis(sigma: float, width: float, half: int, dt: float) -> tuple[NDArray, NDArray]:
+    """Pseudo-inverses (k, 3, n) and projections (k, n, n) of the stripe model's basis
+    ``[1, Φ((t - t0)/σ), Φ((t - t0 + W)/σ) - Φ((t - t0)/σ)]`` for every candidate ``t0``."""
+    from scipy.special import ndtr
+
+    t = np.arange(-half, half + 1) * dt
+    t0 = _Profiles._FIT_OFFSETS[:, None]
+    step = ndtr((t[None, :] - t0) / sigma)
+    stripe = ndtr((t[None, :] - t0 + width) / sigma) - step
+    B = np.stack([np.ones_like(step), step, stripe], axis=-1)  # (k, n, 3)
+    pinv = np.linalg.pinv(B)
+    return pinv, B @ pinv
 
 
 def _vertex(y0: NDArray, y1: NDArray, y2: NDArray) -> NDArray[np.float64]:
