@@ -202,8 +202,9 @@ def select_topics(summary: LogSummary, requested: Mapping[str, str | None] | Non
                   required: Iterable[str] = ("imu",)) -> dict[str, str]:
     """Map event kinds to topics: as ``requested``, else the single topic of that kind.
 
-    A kind in ``required`` that has no topic, or any kind with several candidates and no choice,
-    is a :class:`TopicError` listing the file's topics. Transforms take every TF topic. Topics
+    A kind in ``required`` that has no topic or several and no choice is a :class:`TopicError`
+    listing the file's topics; a sensor kind not required with several is left out, and
+    :class:`LogReader` warns about it (:func:`ambiguous_kinds`). Transforms take every TF topic. Topics
     under ``/ground_truth/`` are never chosen for a measurement kind (``runway_lines``) on their
     own: a simulated log's true lines are not a detector's.
     """
@@ -241,6 +242,20 @@ def select_topics(summary: LogSummary, requested: Mapping[str, str | None] | Non
             raise TopicError(f"{summary.path}: no {kind} topic; topics in the file:\n"
                              f"{summary.table()}")
     return chosen
+
+
+def ambiguous_kinds(summary: LogSummary, chosen: Mapping[str, str]) -> dict[str, list[str]]:
+    """Sensor kinds (imu, image, camera_info, runway_lines) that were not chosen because several
+    topics carry them: reading none of them silently would lose a whole stream."""
+    out = {}
+    for kind in ("imu", "image", "camera_info", "runway_lines"):
+        if kind in chosen:
+            continue
+        names = [t.topic for t in summary.of_kind(kind) if (t.count > 0 or not summary.has_summary)
+                 and not (kind in _MEASUREMENT_KINDS and t.topic.startswith(GROUND_TRUTH_PREFIX))]
+        if len(names) > 1:
+            out[kind] = names
+    return out
 
 
 @dataclass
@@ -414,6 +429,9 @@ class LogReader:
         self.reorder_window = reorder_window
         self.validate_crcs = validate_crcs
         self.report = ReadReport(self.path, self.path.stat().st_size)
+        for kind, names in ambiguous_kinds(self.summary, self.selection).items():
+            self.report.warn(f"{self.path}: several {kind} topics ({', '.join(names)}): none read; "
+                             f"choose one (topics={{'{kind}': ...}}, --topic {kind}=TOPIC)")
 
     @property
     def wanted_topics(self) -> set[str]:

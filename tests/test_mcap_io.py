@@ -480,3 +480,20 @@ def test_imu_orientation_with_covariance_round_trips(tmp_path):
     np.testing.assert_allclose(events[0].orientation, q)
     np.testing.assert_allclose(events[0].orientation_cov, cov)
     assert events[1].orientation is None and events[1].orientation_cov is None
+
+
+def test_an_ambiguous_kind_that_is_not_required_is_reported(tmp_path):
+    """Two image topics and none chosen: no images, and a warning that says why and how."""
+    path = tmp_path / "two_cameras.mcap"
+    img = np.zeros((4, 6), np.uint8)
+    with LogWriter(path) as log:
+        for i in range(3):
+            log.imu("/imu", 1.0 + i * 0.01, "imu_link", [0.0, 0.0, 0.0], [0.0, 0.0, -9.8])
+        log.raw_image("/cam/left", 1.0, "left", img)
+        log.raw_image("/cam/right", 1.0, "right", img)
+    with pytest.warns(LogWarning, match=r"several image topics \(/cam/left, /cam/right\)"):
+        reader = LogReader(path)
+    assert not any(isinstance(e, ImageEvent) for e in reader)
+    assert "image" not in reader.selection
+    chosen = LogReader(path, topics={"image": "/cam/right"})
+    assert sum(isinstance(e, ImageEvent) for e in chosen) == 1 and not chosen.report.warnings
