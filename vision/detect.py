@@ -30,6 +30,7 @@ is 6x6 over ``[δθ_w, δp_w]`` (:mod:`vision.uncertainty`).
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -337,7 +338,7 @@ class LineTracker:
         # weak candidates too: unresolved bars in haze are fainter than the aiming point
         rows, ks = prof.peaks(-1, per_row=4, relative=0.1)
         if len(rows) >= need:
-            offsets, stripes = prof.boundary(rows, ks, -1, bars_px[rows])
+            offsets, stripes = prof.boundary(rows, ks, -1, bars_px[rows], width_free=True)
             points = centres[rows] + offsets[:, None] * normal
             band = float(np.clip(bars_px[0], 1.0, 12.0))
             best, best_score = None, -np.inf
@@ -467,7 +468,8 @@ class _Profiles:
         return rows[keep], ks[keep]
 
     def boundary(self, rows: NDArray, ks: NDArray, polarity: int,
-                 stripe_px: NDArray | None = None) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+                 stripe_px: NDArray | None = None, width_free: bool = False
+                 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         """The boundary's offsets at peaks ``ks`` of profiles ``rows``: the peak itself
         (sub-pixel), or for a bright stripe inside a darkening peak that the blur does not
         resolve, the stripe's outer side.
@@ -510,21 +512,22 @@ class _Profiles:
         unresolved = width < 2.0 * self.sigma
         idx = np.flatnonzero(ridge)[unresolved]
         offsets[idx] = self._stripe_fit(r[unresolved], cc[unresolved], width[unresolved],
-                                        centre[unresolved] + width[unresolved] / 2.0)
+                                        centre[unresolved] + width[unresolved] / 2.0, width_free)
         return offsets, flags
 
     #: the stripe model's grids: blur σ (px) and the boundary's offset from the crest (px)
     _FIT_SIGMAS = (0.5, 0.75, 1.0, 1.3)
     _FIT_OFFSETS = np.arange(-1.0, 2.0 + 1e-9, 0.05)
 
-    def _stripe_fit(self, rows: NDArray, crests: NDArray, widths: NDArray, first: NDArray
-                    ) -> NDArray[np.float64]:
+    def _stripe_fit(self, rows: NDArray, crests: NDArray, widths: NDArray, first: NDArray,
+                    width_free: bool = False) -> NDArray[np.float64]:
         """The outer side of an unresolved stripe, fitted: each profile about its crest is
         modelled as a step at the boundary ``t0`` (pavement inside, whatever is outside) plus a
         stripe of the known width over ``[t0 - W, t0]``, blurred by a Gaussian of σ; the three
         levels are linear (least squares), ``t0`` and σ searched on a grid. The crest alone is
         pulled toward the brighter side of the step; the model is not. ``first`` (crest + W/2)
-        is kept where the window leaves the profile."""
+        is kept where the window leaves the profile. ``width_free`` searches the width too
+        (0.5 to 2 times ``widths``: the threshold bars run into the designation)."""
         half = 6  # samples either side of the crest (3 px)
         m = self.profile.shape[1]
         ok = (crests - half >= 0) & (crests + half < m)
@@ -537,8 +540,9 @@ class _Profiles:
         crest_t = self.steps[crests]
         best_res = np.full(len(rows), np.inf)
         best_t0 = np.zeros(len(rows))
-        bins = np.round(widths, 1)
-        for sigma in self._FIT_SIGMAS:
+        factors = (0.5, 0.75, 1.0, 1.5, 2.0) if width_free else (1.0,)
+        for sigma, factor in itertools.product(self._FIT_SIGMAS, factors):
+            bins = np.round(widths * factor, 1)
             for w_bin in np.unique(bins):
                 sel = bins == w_bin
                 pinv, proj = _stripe_basis(float(sigma), max(float(w_bin), 0.05), half, self.dt)
