@@ -548,8 +548,9 @@ class _Profiles:
                 pinv, proj = _stripe_basis(float(sigma), max(float(w_bin), 0.05), half, self.dt)
                 y = win[sel]  # (r, n_t)
                 # residual of the least-squares fit: |y|² - yᵀ P y, per candidate t0
-                res = np.einsum("rt,rt->r", y, y)[:, None] - np.einsum("rt,ktu,ru->rk", y, proj, y)
-                stripe_level = np.einsum("kt,rt->rk", pinv[:, 2, :], y)
+                res = (np.sum(y * y, axis=1)[None, :]
+                       - np.sum(np.matmul(y[None], proj) * y[None], axis=-1)).T
+                stripe_level = y @ pinv[:, 2, :].T
                 res[stripe_level <= 0] = np.inf  # a stripe is brighter than the pavement inside
                 j = np.argmin(res, axis=1)
                 r_best = res[np.arange(len(j)), j]
