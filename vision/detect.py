@@ -74,7 +74,7 @@ class DetectorConfig:
     correlation_px: float = 3.0  # along-line correlation length of the point errors
     #: σ of a line's offset bias (edge location) for the edges and for the threshold, whose
     #: boundary is broken by the bars' gaps (measured: tools/bench_detect bias)
-    offset_floor_px: tuple[float, float] = (0.08, 0.4)
+    offset_floor_px: tuple[float, float] = (0.2, 0.4)
     end_floor_px: float = 0.1  # σ of the bias at a segment's ends (the angle's)
     #: offset bias of unresolved markings, px × (px per 100 m along the runway)²: edges, threshold
     unresolved_bias: tuple[float, float] = (0.6, 3.0)
