@@ -136,3 +136,21 @@ def test_distort_ideal_inverts_undistort():
         approach={"duration_s": 0.2}), observe_frames=False)
     px = np.random.default_rng(2).uniform([0, 0], [639, 359], (50, 2))
     np.testing.assert_allclose(sim.camera.undistort(distort_ideal(sim.camera, px)), px, atol=1e-6)
+
+
+def test_edges_have_no_shared_bias(approach):
+    """What every frame shares, a filter cannot average away: the edges' outward error over
+    the approach, mean and spread (the crest + half-width rule gave +0.045 / 0.14 px here, the
+    stripe model gives -0.02 / 0.08)."""
+    tracker = LineTracker(approach.camera, approach.runway)
+    errors = []
+    for f in approach.frames[::24]:
+        truth = frame_truth(approach.camera, approach.runway, f.R_cw, f.position_w)
+        det = tracker.track(approach.image(f), f.R_cw, f.position_w,
+                            np.diag([0.3e-3**2] * 3 + [0.5**2] * 3))
+        for name, inside in (("left", 1), ("right", 0)):
+            line, true = getattr(det.lines, name), getattr(truth.lines, name)
+            point, _, _ = line.local_uncertainty()
+            outward = -np.sign(true.distance(truth.corners_ideal[[inside]])[0])
+            errors.append(outward * true.distance(point[None])[0])
+    assert abs(np.mean(errors)) < 0.03 and np.std(errors) < 0.1, (np.mean(errors), np.std(errors))

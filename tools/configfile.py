@@ -70,11 +70,6 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
     return value
 
 
-def _resolve(hint: Any) -> Any:
-    """A type alias (``Mode = Literal[...]``) resolved through ``typing.get_type_hints``."""
-    return hint
-
-
 def settable_fields(cls: type) -> dict[str, Any]:
     """The fields of ``cls`` a file can set (scalars, strings, tuples, nested dataclasses) and
     their resolved annotations; others (arrays, objects) are the library's business."""
