@@ -91,10 +91,28 @@ def _raw(m: Any, topic: str) -> ImageEvent:
                       int(m.width), int(m.height), int(m.step), bool(m.is_bigendian))
 
 
+class InvalidCalibration(ValueError):
+    """A camera calibration no camera model can be built from: the reader drops it, with a
+    warning that names the topic."""
+
+
+def _checked(event: CameraInfoEvent) -> CameraInfoEvent:
+    K, D = event.K, event.D
+    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(D))):
+        raise InvalidCalibration("K or D holds NaN or Inf")
+    if not (K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] == 1.0):
+        raise InvalidCalibration(f"K has no positive focal lengths (fx={K[0, 0]}, fy={K[1, 1]}, "
+                                 f"K[2,2]={K[2, 2]}): an unset calibration")
+    if event.width <= 0 or event.height <= 0:
+        raise InvalidCalibration(f"image size {event.width}x{event.height}")
+    return event
+
+
 def _camera_info(m: Any, topic: str) -> CameraInfoEvent:
-    return CameraInfoEvent(ros_time(m.header.stamp), topic, m.header.frame_id, int(m.width),
-                           int(m.height), np.asarray(m.k, float).reshape(3, 3),
-                           np.asarray(m.d, float), m.distortion_model)
+    return _checked(CameraInfoEvent(ros_time(m.header.stamp), topic, m.header.frame_id,
+                                    int(m.width), int(m.height),
+                                    np.asarray(m.k, float).reshape(3, 3), np.asarray(m.d, float),
+                                    m.distortion_model))
 
 
 def _tf(m: Any, topic: str) -> list[TransformEvent]:
@@ -145,9 +163,9 @@ def _fg_raw(m: Any, topic: str) -> ImageEvent:
 
 
 def _fg_calibration(m: Any, topic: str) -> CameraInfoEvent:
-    return CameraInfoEvent(foxglove_time(m.timestamp), topic, m.frame_id, int(m.width),
-                           int(m.height), np.asarray(m.K, float).reshape(3, 3),
-                           np.asarray(m.D, float), m.distortion_model)
+    return _checked(CameraInfoEvent(foxglove_time(m.timestamp), topic, m.frame_id, int(m.width),
+                                    int(m.height), np.asarray(m.K, float).reshape(3, 3),
+                                    np.asarray(m.D, float), m.distortion_model))
 
 
 def _fg_transform(t: Any, topic: str) -> TransformEvent:

@@ -31,7 +31,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
-from data.adapters import KINDS, NonFiniteSample, adapter_for
+from data.adapters import KINDS, InvalidCalibration, NonFiniteSample, adapter_for
 from data.decoders import make_factories
 from data.errors import LogFormatError, TopicError
 from data.events import Event, TransformEvent
@@ -513,6 +513,12 @@ class LogReader:
                     stats.dropped_nonfinite += 1
                     if stats.dropped_nonfinite <= 3:
                         report.warn(f"{topic}: {exc}; dropped")
+                    continue
+                except InvalidCalibration as exc:  # decoded, but no camera can be made of it
+                    stats.decode_errors += 1
+                    if stats.decode_errors <= 3:
+                        report.warn(f"{topic}: calibration at log time {rec.log_time * 1e-9:.6f} s "
+                                    f"is unusable ({exc}); dropped")
                     continue
                 except Exception as exc:  # one damaged message must not end the read
                     stats.decode_errors += 1

@@ -497,3 +497,17 @@ def test_an_ambiguous_kind_that_is_not_required_is_reported(tmp_path):
     assert "image" not in reader.selection
     chosen = LogReader(path, topics={"image": "/cam/right"})
     assert sum(isinstance(e, ImageEvent) for e in chosen) == 1 and not chosen.report.warnings
+
+
+@pytest.mark.parametrize("K", [np.zeros((3, 3)), np.diag([np.nan, 500.0, 1.0])])
+def test_an_unusable_camera_calibration_is_dropped_with_the_topic_named(tmp_path, K):
+    path = tmp_path / "bad_info.mcap"
+    with LogWriter(path) as log:
+        log.imu("/imu", 1.0, "imu_link", [0.0, 0.0, 0.0], [0.0, 0.0, -9.8])
+        log.camera_info("/cam/info", 1.0, "cam", K, [], 640, 480)
+    unusable = r"/cam/info: calibration .* unusable \((K has no positive focal|K or D holds NaN)"
+    with pytest.warns(LogWarning, match=unusable):
+        reader = LogReader(path)
+        events = list(reader)
+    assert not any(isinstance(e, CameraInfoEvent) for e in events)
+    assert reader.report.streams["/cam/info"].decode_errors == 1
