@@ -28,7 +28,9 @@ class TransformTree:
 
     def add(self, event: TransformEvent) -> None:
         """Add (or replace) the edge ``parent <- child``; a transform that is not a rigid motion
-        (zero or non-finite quaternion, non-finite translation) is a :class:`LogError`."""
+        (zero or non-finite quaternion, non-finite translation), or one that closes a cycle (its
+        frames already connected another way, so that a lookup would pick one path of two), is
+        a :class:`LogError`."""
         q = np.asarray(event.rotation, float)
         t = np.asarray(event.translation, float)
         where = f"transform {event.parent!r} <- {event.child!r} on {event.topic}"
@@ -36,10 +38,27 @@ class TransformTree:
             raise LogError(f"{where}: the rotation {q.tolist()} is not a unit quaternion")
         if t.shape != (3,) or not np.all(np.isfinite(t)):
             raise LogError(f"{where}: the translation {t.tolist()} is not finite")
+        replaces = event.child in self._edges.get(event.parent, {})
+        if not replaces and self._connected(event.parent, event.child):
+            raise LogError(f"{where}: {event.parent!r} and {event.child!r} are already connected "
+                           "through other transforms; a tf tree has one path between two frames")
         R = Rotation.from_quat(q)
         # parent <- child, and child <- parent
         self._edges.setdefault(event.parent, {})[event.child] = (R, t)
         self._edges.setdefault(event.child, {})[event.parent] = (R.inv(), -R.inv().apply(t))
+
+    def _connected(self, a: str, b: str) -> bool:
+        if a not in self._edges or b not in self._edges:
+            return False
+        seen, queue = {a}, deque([a])
+        while queue:
+            for other in self._edges[queue.popleft()]:
+                if other == b:
+                    return True
+                if other not in seen:
+                    seen.add(other)
+                    queue.append(other)
+        return False
 
     @property
     def frames(self) -> list[str]:

@@ -160,3 +160,16 @@ def test_a_writer_that_fails_at_finish_leaves_the_previous_file(tmp_path, monkey
     assert path.read_bytes() == before
     assert os.listdir(tmp_path) == ["log.mcap"]  # the partial file is gone
     assert opened and all(handle.closed for handle in opened)
+
+
+def test_a_transform_cycle_is_an_error_and_a_repeat_is_an_update():
+    def tf(parent, child, x):
+        return TransformEvent(0.0, "/tf_static", parent, child, np.array([x, 0.0, 0.0]),
+                              np.array([0.0, 0.0, 0.0, 1.0]), True)
+
+    tree = TransformTree([tf("base_link", "imu_link", 1.0), tf("base_link", "camera", 2.0)])
+    tree.add(tf("base_link", "camera", 3.0))  # the same edge again: replaced
+    _, t = tree.lookup("imu_link", "camera")
+    np.testing.assert_allclose(t, [2.0, 0.0, 0.0])
+    with pytest.raises(LogError, match="'imu_link' and 'camera' are already connected"):
+        tree.add(tf("imu_link", "camera", 5.0))
