@@ -99,7 +99,10 @@ def run(scenario: Scenario | None = None, out: Path | None = None) -> str:
                   f"{res.timings.get('detect_guided_s', 0.0):.1f} s, filters:)", *timings, "",
                   f"plots, trajectories and the report: {folder / 'out'}",
                   "NEES is the mean normalised squared error: about 3 when the covariance tells "
-                  "the truth (docs/BENCHMARKS.md has it over many seeds)."]
+                  "the truth. On these detected lines it does not yet: their small biases are the",
+                  "same in every frame, which the filter takes as independent (docs/BENCHMARKS.md, "
+                  "'Rendering and runway line detection'); on the simulated detector's white-noise "
+                  "lines it is near 3 (tools/bench_filter accuracy)."]
     return "\n".join(out_lines)
 
 
