@@ -136,6 +136,7 @@ def test_print_config_round_trips(tmp_path, capsys):
     (["process", "missing.mcap", "--out", "o", *_RUNWAY], "no such file"),
     (["process", "LOG", "--out", "o"], "runway"),
     (["process", "LOG", "--out", "o", *_RUNWAY, "--config", "CFG"], "gate_probability: must be in (0, 1]"),
+    (["process", "LOG", "--out", "o", *_RUNWAY, "--config", "KEY"], "unknown key(s) 'noise' in [filter]"),
     (["process", "LOG", "--out", "o", *_RUNWAY, "--topic", "lidar=/x"], "--topic"),
     (["process", "LOG", "--out", "o", *_RUNWAY, "--jobs", "0"], "--jobs"),
     (["process", "NOIMU", "--out", "o", *_RUNWAY], "no imu topic"),
@@ -144,11 +145,13 @@ def test_one_clear_line_per_mistake(argv, message, log_with_lines, tmp_path, cap
     monkeypatch.chdir(tmp_path)
     cfg = tmp_path / "bad.toml"
     cfg.write_text("[filter]\ngate_probability = 2.0\n")
+    key = tmp_path / "key.toml"
+    key.write_text("[filter]\nnoise = 1.0\n")
     no_imu = tmp_path / "noimu.mcap"
     with LogWriter(no_imu) as log:
         log.pose_stamped("/pose", 1.0, "runway", [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
-    argv = [str(log_with_lines) if a == "LOG" else str(cfg) if a == "CFG" else
-            str(no_imu) if a == "NOIMU" else a for a in argv]
+    names = {"LOG": log_with_lines, "CFG": cfg, "KEY": key, "NOIMU": no_imu}
+    argv = [str(names[a]) if a in names else a for a in argv]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message.lower() in err[0].lower() and "Traceback" not in err[0], err
