@@ -1,0 +1,45 @@
+"""Runway lines in camera images: tracking with a predicted pose, acquisition without one.
+
+Both end in the same measurement (:class:`LineTracker`): along each predicted line, grey-level
+profiles are sampled across it in the *undistorted* image (through :class:`vision.camera.Camera`,
+so lens distortion never bends a line); on each profile the edge is the outermost significant
+peak of the derivative-of-Gaussian response, located to sub-pixel by a parabola; one polarity is
+kept per line (the majority), RANSAC rejects markings and clutter, and a total-least-squares fit
+of the inliers gives the line with its covariance.
+
+* Edges: the outermost peak is the boundary of the paved runway, not the inner side of an edge
+  stripe, 0.9 m inside it.
+* Threshold: searched across the runway between the edges; the outermost peak toward the approach
+  is the start of the threshold markings where there are markings (a stopway's far end has the
+  other polarity and falls out with the polarity vote), else the end of the pavement.
+* Covariance: point scatter from the inliers' robust spread, inflated for the correlation of
+  neighbouring profiles (the image blur spans several samples) and floored for the sub-pixel
+  bias of edge location; ``docs/BENCHMARKS.md`` checks it against rendered truth.
+
+Acquisition (:func:`acquire`) finds line segments (Canny + probabilistic Hough; OpenCV's LSD is
+measured beside it in ``tools/bench_detect.py``), forms edge-pair hypotheses that converge to a
+vanishing point above them, puts the threshold across their lower ends, solves the pose in closed
+form (:func:`vision.pose.solve_pose`), rejects poses outside the approach envelope and scores the
+survivors by tracking them: the hypothesis whose lines the image supports best wins, which is what
+separates the runway from a taxiway, a road or a field boundary.
+
+Pose convention: ``R_cw = C_w^c``, ``position_w`` the camera centre in ``w``; a pose covariance
+is 6x6 over ``[δθ_w, δp_w]`` (:mod:`vision.uncertainty`).
+"""
+
+from vision.detect.acquisition import ApproachPrior, Segment, acquire, find_segments
+from vision.detect.detection import (
+    INCONSISTENT,
+    LINE_NAMES,
+    LOW_CONTRAST,
+    OUT_OF_VIEW,
+    TOO_SMALL,
+    Detection,
+    DetectorConfig,
+    LineFit,
+)
+from vision.detect.tracker import LineTracker, distort_ideal, predicted_corners
+
+__all__ = ["INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "OUT_OF_VIEW", "TOO_SMALL",
+           "ApproachPrior", "Detection", "DetectorConfig", "LineFit", "LineTracker", "Segment",
+           "acquire", "distort_ideal", "find_segments", "predicted_corners"]

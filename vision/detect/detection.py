@@ -1,0 +1,94 @@
+"""What detection returns: the lines of a frame with their evidence, or why there are none;
+and the detector's configuration."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vision.errors import InvalidInputError
+from vision.lines import ImageLine, RunwayLines
+
+OUT_OF_VIEW, TOO_SMALL, LOW_CONTRAST, INCONSISTENT = (
+    "runway out of view", "runway too small", "low contrast", "inconsistent geometry")
+LINE_NAMES = ("left", "right", "threshold")
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Tuning of the line measurement. Pixels are undistorted pixels."""
+
+    search_sigmas: float = 4.0  # half-width of the search window in predicted σ
+    min_search_px: float = 4.0
+    max_search_px: float = 40.0
+    sample_spacing_px: float = 2.0  # between profiles along a line
+    max_profiles: int = 160  # per line
+    step_px: float = 0.5  # along a profile
+    derivative_sigma_px: float = 1.0
+    min_gradient: float = 2.0  # DN per pixel
+    relative_peak: float = 0.5  # a peak counts if it reaches this share of the profile's largest
+    corner_margin_px: float = 3.0  # profiles this close to a corner are not used
+    ransac_threshold_px: float = 1.0
+    ransac_iterations: int = 64
+    min_inliers: int = 6
+    min_inlier_fraction: float = 0.5
+    min_threshold_width_px: float = 16.0  # narrower: bars and digits merge, "too small"
+    correlation_px: float = 3.0  # along-line correlation length of the point errors
+    #: σ of a line's offset bias (edge location) for the edges and for the threshold, whose
+    #: boundary is broken by the bars' gaps (measured: tools/bench_detect bias)
+    offset_floor_px: tuple[float, float] = (0.2, 0.4)
+    end_floor_px: float = 0.1  # σ of the bias at a segment's ends (the angle's)
+    #: offset bias of unresolved markings, px × (px per 100 m along the runway)²: edges, threshold
+    unresolved_bias: tuple[float, float] = (0.6, 3.0)
+    #: the search window's cap: this share of the runway's width (edges) or of 50 m along it
+    #: (threshold) in pixels
+    feature_fraction: float = 0.15
+    edge_stripe_m: float = 0.9  # runway side stripe width (Annex 14: 0.9 m, 0.45 m if narrow)
+
+    def validate(self) -> None:
+        for name in ("search_sigmas", "min_search_px", "max_search_px", "sample_spacing_px",
+                     "step_px", "derivative_sigma_px", "ransac_threshold_px", "correlation_px"):
+            if not getattr(self, name) > 0:
+                raise InvalidInputError(f"detector {name} must be positive")
+        if self.max_search_px < self.min_search_px:
+            raise InvalidInputError("detector max_search_px must be >= min_search_px")
+        if not 0 < self.relative_peak <= 1 or not 0 < self.min_inlier_fraction <= 1:
+            raise InvalidInputError("detector relative_peak and min_inlier_fraction are in (0, 1]")
+
+
+@dataclass(frozen=True)
+class LineFit:
+    """One fitted line and its evidence: the undistorted edge points and which are inliers."""
+
+    line: ImageLine
+    points: NDArray[np.float64]
+    inliers: NDArray[np.bool_]
+    profiles: int  # profiles searched
+    contrast: float  # median |gradient| at the inliers, DN per pixel
+    stripe_share: float = 0.0  # share of the inliers on a painted stripe's outer side
+
+    @property
+    def support(self) -> float:
+        """Share of the searched profiles that gave an inlier."""
+        return float(self.inliers.sum()) / max(self.profiles, 1)
+
+
+@dataclass(frozen=True)
+class Detection:
+    """The lines of one frame (undistorted, with covariance) or why there are none."""
+
+    lines: RunwayLines | None
+    quality: float  # in [0, 1]: the worst line's support
+    reason: str | None = None
+    fits: dict[str, LineFit] = field(default_factory=dict)
+    pose: tuple[NDArray, NDArray] | None = None  # the (R_cw, position_w) the search started from
+
+    @property
+    def found(self) -> bool:
+        return self.lines is not None
+
+
+def not_found(reason: str, fits: dict | None = None, pose=None) -> Detection:
+    return Detection(None, 0.0, reason, fits or {}, pose)

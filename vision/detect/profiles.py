@@ -1,0 +1,202 @@
+"""Grey-level profiles across a predicted line: derivative peaks, painted stripes, bands, RANSAC.
+
+The measurement under :class:`vision.detect.tracker.LineTracker` (see the package docstring)."""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vision.detect.detection import DetectorConfig
+
+
+class Profiles:
+    """Grey-level profiles across a line (rows), their derivative and its peaks."""
+
+    def __init__(self, profile: NDArray, grad: NDArray, window: NDArray, steps: NDArray,
+                 cfg: DetectorConfig) -> None:
+        self.profile, self.grad, self.window, self.steps, self.cfg = profile, grad, window, steps, cfg
+        self.dt = float(steps[1] - steps[0])
+        absg = np.abs(grad)
+        self.any_peak = np.zeros_like(grad, dtype=bool)
+        self.any_peak[:, 1:-1] = (absg[:, 1:-1] >= absg[:, :-2]) & (absg[:, 1:-1] > absg[:, 2:])
+        # the derivative's and the pixel's blur
+        self.sigma = math.hypot(cfg.derivative_sigma_px, 0.5)
+        self.reach = math.ceil(3.0 * self.sigma / self.dt)
+
+    def peaks(self, polarity: int, per_row: int = 1, relative: float | None = None
+              ) -> tuple[NDArray, NDArray]:
+        """Rows and sample indices of the ``per_row`` strongest peaks of each profile inside the
+        window that reach ``relative_peak`` of the largest there (``polarity`` -1: where the
+        image darkens outward, +1 brightens, 0 either), strongest first."""
+        g = self.grad
+        signed = np.abs(g) if polarity == 0 else np.maximum(polarity * g, 0.0)
+        mag = np.where(self.window, signed, 0.0)
+        is_peak = np.zeros_like(mag, dtype=bool)
+        is_peak[:, 1:-1] = (mag[:, 1:-1] >= mag[:, :-2]) & (mag[:, 1:-1] > mag[:, 2:])
+        share = self.cfg.relative_peak if relative is None else relative
+        floor = np.maximum(share * mag.max(axis=1), self.cfg.min_gradient)
+        strong = is_peak & (mag >= floor[:, None])
+        strong[:, [0, -1]] = False
+        score = np.where(strong, mag, -1.0)
+        order = np.argsort(-score, axis=1)[:, :per_row]
+        rows = np.repeat(np.arange(len(g)), order.shape[1])
+        ks = order.ravel()
+        keep = strong[rows, ks]
+        return rows[keep], ks[keep]
+
+    def boundary(self, rows: NDArray, ks: NDArray, polarity: int,
+                 stripe_px: NDArray | None = None, width_free: bool = False
+                 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """The boundary's offsets at peaks ``ks`` of profiles ``rows``: the peak itself
+        (sub-pixel), or for a bright stripe inside a darkening peak that the blur does not
+        resolve, the stripe's outer side.
+
+        An unresolved stripe (narrower than ``2σ``, the blur) is a ridge whose flanks' peaks
+        lie about ``σ`` either side of its centre, wherever its sides are; so the boundary is the
+        stripe's centre (the crest of the unsmoothed profile between the flanks: smoothing, like
+        the derivative's zero crossing, moves it toward the brighter side of a step under the
+        stripe) plus half the stripe's width ``stripe_px`` (from the markings' standard size and
+        the predicted scale). A resolved stripe's outer flank is the boundary itself. A dark
+        band outside (a stopway, a shoulder) is never taken for the stripe."""
+        g, dt = self.grad, self.dt
+        mag = np.abs(g)
+        offsets = self.steps[ks] + _vertex(mag[rows, ks - 1], mag[rows, ks], mag[rows, ks + 1]) * dt
+        flags = np.zeros(len(rows), bool)
+        if polarity != -1 or len(rows) == 0:
+            return offsets, flags
+        back = np.arange(1, self.reach + 1)
+        idx = ks[:, None] - back[None, :]  # nearest first
+        inside = idx >= 1
+        idx_c = np.where(inside, idx, 1)
+        floor = np.maximum(0.15 * mag[rows, ks], 1.0)
+        partner = (inside & self.any_peak[rows[:, None], idx_c] & (g[rows[:, None], idx_c] > 0)
+                   & (g[rows[:, None], idx_c] >= floor[:, None]))
+        has = partner.any(axis=1)
+        j = np.where(has, ks - 1 - np.argmax(partner, axis=1), ks)
+        # the stripe's crest between the partner j and the peak k
+        span = ks[:, None] - np.arange(0, self.reach + 1)[None, :]
+        in_span = span >= j[:, None]
+        crest_vals = np.where(in_span, self.profile[rows[:, None], np.maximum(span, 0)], -np.inf)
+        c = ks - np.argmax(crest_vals, axis=1)
+        ridge = has & (c > j) & (c < ks)
+        flags = ridge
+        if not ridge.any():
+            return offsets, flags
+        r, cc = rows[ridge], c[ridge]
+        p = self.profile
+        centre = self.steps[cc] + _vertex(p[r, cc - 1], p[r, cc], p[r, cc + 1]) * dt
+        width = (np.zeros(len(rows)) if stripe_px is None else np.asarray(stripe_px))[ridge]
+        unresolved = width < 2.0 * self.sigma
+        idx = np.flatnonzero(ridge)[unresolved]
+        offsets[idx] = self._stripe_fit(r[unresolved], cc[unresolved], width[unresolved],
+                                        centre[unresolved] + width[unresolved] / 2.0, width_free)
+        return offsets, flags
+
+    #: the stripe model's grids: blur σ (px) and the boundary's offset from the crest (px)
+    _FIT_SIGMAS = (0.5, 0.75, 1.0, 1.3)
+    _FIT_OFFSETS = np.arange(-1.0, 2.0 + 1e-9, 0.05)
+
+    def _stripe_fit(self, rows: NDArray, crests: NDArray, widths: NDArray, first: NDArray,
+                    width_free: bool = False) -> NDArray[np.float64]:
+        """The outer side of an unresolved stripe, fitted: each profile about its crest is
+        modelled as a step at the boundary ``t0`` (pavement inside, whatever is outside) plus a
+        stripe of the known width over ``[t0 - W, t0]``, blurred by a Gaussian of σ; the three
+        levels are linear (least squares), ``t0`` and σ searched on a grid. The crest alone is
+        pulled toward the brighter side of the step; the model is not. ``first`` (crest + W/2)
+        is kept where the window leaves the profile. ``width_free`` searches the width too
+        (0.5 to 2 times ``widths``: the threshold bars run into the designation)."""
+        half = 6  # samples either side of the crest (3 px)
+        m = self.profile.shape[1]
+        ok = (crests - half >= 0) & (crests + half < m)
+        out = first.copy()
+        if not ok.any():
+            return out
+        rows, crests, widths = rows[ok], crests[ok], widths[ok]
+        win = self.profile[rows[:, None], crests[:, None] + np.arange(-half, half + 1)[None, :]]
+        np.arange(-half, half + 1) * self.dt  # relative to the crest sample
+        crest_t = self.steps[crests]
+        best_res = np.full(len(rows), np.inf)
+        best_t0 = np.zeros(len(rows))
+        factors = (0.5, 0.75, 1.0, 1.5, 2.0) if width_free else (1.0,)
+        for sigma, factor in itertools.product(self._FIT_SIGMAS, factors):
+            bins = np.round(widths * factor, 1)
+            for w_bin in np.unique(bins):
+                sel = bins == w_bin
+                pinv, proj = _stripe_basis(float(sigma), max(float(w_bin), 0.05), half, self.dt)
+                y = win[sel]  # (r, n_t)
+                # residual of the least-squares fit: |y|² - yᵀ P y, per candidate t0
+                res = (np.sum(y * y, axis=1)[None, :]
+                       - np.sum(np.matmul(y[None], proj) * y[None], axis=-1)).T
+                stripe_level = y @ pinv[:, 2, :].T
+                res[stripe_level <= 0] = np.inf  # a stripe is brighter than the pavement inside
+                j = np.argmin(res, axis=1)
+                r_best = res[np.arange(len(j)), j]
+                better = r_best < best_res[sel]
+                idx = np.flatnonzero(sel)[better]
+                best_res[idx] = r_best[better]
+                best_t0[idx] = self._FIT_OFFSETS[j[better]]
+        fitted = np.isfinite(best_res)
+        good = np.flatnonzero(ok)[fitted]
+        out[good] = crest_t[fitted] + best_t0[fitted]
+        return out
+
+    def band_contrast(self, r: NDArray, offsets: NDArray, band: float) -> float:
+        """Median over rows of the mean grey level in ``band`` px inside the offsets minus
+        the mean in ``band`` px outside them."""
+        t = self.steps[None, :] - offsets[:, None]
+        inside = (t >= -band) & (t <= -0.5)
+        outside = (t >= 0.5) & (t <= band)
+        p = self.profile[r]
+        with np.errstate(invalid="ignore"):
+            diff = ((p * inside).sum(axis=1) / np.maximum(inside.sum(axis=1), 1)
+                    - (p * outside).sum(axis=1) / np.maximum(outside.sum(axis=1), 1))
+        return float(np.median(diff)) if len(diff) else 0.0
+
+
+@functools.lru_cache(maxsize=256)
+def _stripe_basis(sigma: float, width: float, half: int, dt: float) -> tuple[NDArray, NDArray]:
+    """Pseudo-inverses (k, 3, n) and projections (k, n, n) of the stripe model's basis
+    ``[1, Φ((t - t0)/σ), Φ((t - t0 + W)/σ) - Φ((t - t0)/σ)]`` for every candidate ``t0``."""
+    from scipy.special import ndtr
+
+    t = np.arange(-half, half + 1) * dt
+    t0 = Profiles._FIT_OFFSETS[:, None]
+    step = ndtr((t[None, :] - t0) / sigma)
+    stripe = ndtr((t[None, :] - t0 + width) / sigma) - step
+    B = np.stack([np.ones_like(step), step, stripe], axis=-1)  # (k, n, 3)
+    pinv = np.linalg.pinv(B)
+    return pinv, B @ pinv
+
+
+def _vertex(y0: NDArray, y1: NDArray, y2: NDArray) -> NDArray[np.float64]:
+    """Sub-sample positions of the extrema of three samples (parabolas' vertices), in [-½, ½]."""
+    denom = y0 - 2 * y1 + y2
+    ok = np.abs(denom) > 1e-12
+    return np.clip(np.where(ok, 0.5 * (y0 - y2) / np.where(ok, denom, 1.0), 0.0), -0.5, 0.5)
+
+
+def ransac_line(points: NDArray, cfg: DetectorConfig, rng: np.random.Generator) -> NDArray[np.bool_]:
+    """Inliers of the two-point line with the most points within the threshold."""
+    n = len(points)
+    if n < 2:
+        return np.zeros(n, bool)
+    i = rng.integers(0, n, cfg.ransac_iterations)
+    j = rng.integers(0, n, cfg.ransac_iterations)
+    keep = i != j
+    i, j = i[keep], j[keep]
+    d = points[j] - points[i]
+    norm = np.hypot(d[:, 0], d[:, 1])
+    keep = norm > 1e-9
+    i, d, norm = i[keep], d[keep], norm[keep]
+    if len(i) == 0:
+        return np.zeros(n, bool)
+    normal = np.column_stack([-d[:, 1], d[:, 0]]) / norm[:, None]
+    dist = np.abs((points[None, :, :] - points[i][:, None, :]) @ normal[:, :, None])[..., 0]
+    counts = (dist <= cfg.ransac_threshold_px).sum(axis=1)
+    best = int(np.argmax(counts))
+    return dist[best] <= cfg.ransac_threshold_px

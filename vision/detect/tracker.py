@@ -1,0 +1,349 @@
+"""Tracking: the runway's lines fitted near those a predicted pose projects (see the package
+docstring)."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.ndimage import gaussian_filter1d
+
+from vision.camera import Camera
+from vision.detect.detection import (
+    INCONSISTENT,
+    LINE_NAMES,
+    LOW_CONTRAST,
+    OUT_OF_VIEW,
+    TOO_SMALL,
+    Detection,
+    DetectorConfig,
+    LineFit,
+    not_found,
+)
+from vision.detect.profiles import Profiles, ransac_line
+from vision.errors import InvalidInputError
+from vision.lines import ImageLine, RunwayLines, fit_line
+from vision.runway import Runway
+from vision.uncertainty import apply_pose_error
+
+
+def distort_ideal(camera: Camera, ideal_px: NDArray) -> NDArray[np.float64]:
+    """Undistorted pixels to raw (distorted) pixels (the inverse of :meth:`Camera.undistort`)."""
+    px = np.asarray(ideal_px, float).reshape(-1, 2)
+    if not camera.is_distorted:
+        return px.copy()
+    rays = np.column_stack([(px[:, 0] - camera.cx) / camera.fx, (px[:, 1] - camera.cy) / camera.fy,
+                            np.ones(len(px))])
+    return camera.project_camera(rays, distort=True)
+
+
+def predicted_corners(camera: Camera, runway: Runway, R_cw: NDArray, position_w: NDArray,
+                      covariance: NDArray | None) -> tuple[NDArray, NDArray]:
+    """Undistorted corners (4, 2) at the pose, and their 8x8 covariance from the pose's (first
+    order, central differences in ``[δθ_w, δp_w]``); zeros without a covariance."""
+    corners = camera.project(runway.corners_w, R_cw, position_w, distort=False)
+    if covariance is None:
+        return corners, np.zeros((8, 8))
+    J = np.empty((8, 6))
+    for k in range(6):
+        step = np.zeros(6)
+        step[k] = 1e-6 if k < 3 else 1e-3
+        plus = camera.project(runway.corners_w, *apply_pose_error(R_cw, position_w, step), distort=False)
+        minus = camera.project(runway.corners_w, *apply_pose_error(R_cw, position_w, -step), distort=False)
+        J[:, k] = (plus - minus).ravel() / (2 * step[k])
+    return corners, J @ np.asarray(covariance, float) @ J.T
+
+
+class LineTracker:
+    """Fits the runway's lines near predicted ones in a grey image (raw pixels)."""
+
+    def __init__(self, camera: Camera, runway: Runway, config: DetectorConfig | None = None) -> None:
+        self.camera, self.runway = camera, runway
+        self.config = config if config is not None else DetectorConfig()
+        self.config.validate()
+
+    # -- the image ------------------------------------------------------------------------
+    def prepare(self, image: ArrayLike) -> NDArray[np.float32]:
+        img = np.asarray(image)
+        if img.ndim == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        if img.ndim != 2 or img.shape != (self.camera.height, self.camera.width):
+            raise InvalidInputError(f"image of shape {img.shape} does not match the camera's "
+                                    f"{self.camera.height}x{self.camera.width}")
+        return img.astype(np.float32, copy=False)
+
+    # -- tracking -------------------------------------------------------------------------
+    def track(self, image: ArrayLike, R_cw: ArrayLike, position_w: ArrayLike,
+              covariance: ArrayLike | None = None, prepared: NDArray | None = None) -> Detection:
+        """Lines near the ones predicted by the pose ``(R_cw, position_w)`` with its 6x6
+        covariance over ``[δθ_w, δp_w]`` (None: search the minimum window)."""
+        img = prepared if prepared is not None else self.prepare(image)
+        R_cw, p = np.asarray(R_cw, float), np.asarray(position_w, float)
+        cam, cfg = self.camera, self.config
+        pose = (R_cw, p)
+        self._pose = pose
+        depth = ((self.runway.corners_w - p) @ R_cw.T)[:, 2]
+        if np.any(depth[:2] <= 1.0):
+            return not_found(OUT_OF_VIEW, pose=pose)
+        corners, corner_cov = predicted_corners(cam, self.runway, R_cw, p,
+                                                None if covariance is None else np.asarray(covariance))
+        raw = distort_ideal(cam, corners[:2])
+        margin = 2.0
+        if not np.all((raw[:, 0] >= margin) & (raw[:, 0] <= cam.width - 1 - margin)
+                      & (raw[:, 1] >= margin) & (raw[:, 1] <= cam.height - 1 - margin)):
+            return not_found(OUT_OF_VIEW, pose=pose)
+        if np.linalg.norm(corners[1] - corners[0]) < cfg.min_threshold_width_px:
+            return not_found(TOO_SMALL, pose=pose)
+        fits: dict[str, LineFit] = {}
+        for name in LINE_NAMES:
+            fit = self._fit_line(img, name, corners, corner_cov, depth)
+            if isinstance(fit, str):
+                return not_found(fit, fits, pose)
+            fits[name] = fit
+        lines = RunwayLines(fits["left"].line, fits["right"].line, fits["threshold"].line)
+        reason = _geometry_problem(lines, corners)
+        if reason is not None:
+            return not_found(INCONSISTENT, fits, pose)
+        quality = min(f.support for f in fits.values())
+        return Detection(lines, float(quality), None, fits, pose)
+
+    def _segment(self, name: str, corners: NDArray, depth: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """Start, end and outward unit normal of line ``name`` in undistorted pixels.
+
+        Edges run from the threshold corner toward the far corner (cut at the image border when
+        the far corner is behind the camera); the outward normal points away from the runway."""
+        cam = self.camera
+        if name == "threshold":
+            a, b = corners[0], corners[1]
+            inside = (corners[2] + corners[3]) / 2 if np.all(depth[2:] > 0) else None
+        else:
+            i, j = (0, 3) if name == "left" else (1, 2)
+            a = corners[i]
+            b = corners[j] if depth[j] > 1.0 else None
+            if b is None:  # far corner behind: go along the edge's direction on the ground
+                far = self.runway.corners_w[j]
+                near = self.runway.corners_w[i]
+                b = a  # placeholder, replaced below
+                for frac in (0.5, 0.25, 0.1, 0.05, 0.02):
+                    X = near + frac * (far - near)
+                    px = cam.project(X, *self._pose, distort=False)[0]
+                    if np.all(np.isfinite(px)):
+                        b = px
+                        break
+            inside = corners[1] if name == "left" else corners[0]
+        d = b - a
+        length = float(np.hypot(*d))
+        if length == 0:
+            return a, b, np.array([0.0, 1.0])
+        normal = np.array([-d[1], d[0]]) / length
+        if inside is None:  # threshold with the far end behind: away from the runway's middle
+            inside = a + d / 2 + (corners[2] - corners[0] if np.all(np.isfinite(corners[2])) else 0)
+        if normal @ (inside - a) > 0:
+            normal = -normal
+        return a, b, normal
+
+    def _fit_line(self, img: NDArray, name: str, corners: NDArray, corner_cov: NDArray,
+                  depth: NDArray) -> LineFit | str:
+        cam, cfg = self.camera, self.config
+        a, b, normal = self._segment(name, corners, depth)
+        # the part of the segment inside the image (undistorted; clipped on raw pixels below)
+        length = float(np.hypot(*(b - a)))
+        usable = length - 2 * cfg.corner_margin_px
+        if usable < 4.0:
+            return TOO_SMALL
+        # short lines (far away) are sampled more densely, down to a profile per pixel
+        n = int(min(cfg.max_profiles, max(min(16, 2 * usable), usable / cfg.sample_spacing_px)))
+        s = cfg.corner_margin_px / length + (usable / length) * (np.arange(n) + 0.5) / n
+        centres = a + s[:, None] * (b - a)
+        sigma = self._normal_sigma(name, s, normal, corner_cov)
+        # never so wide that the window reaches the runway's other features (centreline,
+        # touchdown bars, the shoulder's far side): a prior that uncertain needs acquisition
+        half = np.clip(cfg.search_sigmas * sigma + 1.5, cfg.min_search_px, cfg.max_search_px)
+        if name != "threshold":  # the threshold's candidates are told apart by their bands
+            half = np.minimum(half, np.maximum(
+                cfg.feature_fraction * self._feature_scale(name, s, corners), 2.0))
+        reach = float(half.max()) + (14.0 if name == "threshold" else 4.0)  # + the bands
+        steps = np.arange(-reach, reach + 1e-9, cfg.step_px)
+        grid = centres[:, None, :] + steps[None, :, None] * normal  # (n, m, 2) ideal
+        raw = distort_ideal(cam, grid.reshape(-1, 2)).reshape(grid.shape).astype(np.float32)
+        valid = ((raw[..., 0] >= 0) & (raw[..., 0] <= cam.width - 1) & (raw[..., 1] >= 0)
+                 & (raw[..., 1] <= cam.height - 1))
+        profiles = cv2.remap(img, raw[..., 0], raw[..., 1], cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REPLICATE)
+        grad = gaussian_filter1d(profiles, cfg.derivative_sigma_px / cfg.step_px, axis=1, order=1,
+                                 mode="nearest") / cfg.step_px
+        window = (np.abs(steps)[None, :] <= half[:, None]) & valid
+        # the derivative's border is meaningless where the profile left the image
+        window &= np.all(valid, axis=1)[:, None] | (np.abs(steps)[None, :] <= half[:, None])
+        prof = Profiles(profiles, grad, window, steps, cfg)
+        need = max(min(cfg.min_inliers, n // 2), cfg.min_inlier_fraction * n)
+        scale = self._feature_scale(name, s, corners)
+        if name == "threshold":  # bars 30 m long (Annex 14)
+            found = self._threshold_points(prof, centres, normal, s, np.hypot(sigma, 0.5), need,
+                                           scale * 30.0 / 50.0)
+        else:  # scale: pixels per runway width
+            found = self._edge_points(prof, centres, normal, need,
+                                      scale * cfg.edge_stripe_m / (2.0 * self.runway.half_width))
+        if isinstance(found, str):
+            return found
+        points, inliers, values, stripes = found
+        # bias floor: the markings' blur grows as they shrink (px per 100 m along the runway)
+        along = self._feature_scale("threshold", s[:1], corners)[0] * 2.0
+        unresolved = cfg.unresolved_bias[1 if name == "threshold" else 0] / max(along, 0.1) ** 2
+        floor = math.hypot(cfg.offset_floor_px[1 if name == "threshold" else 0], unresolved)
+        end_floor = math.hypot(cfg.end_floor_px, unresolved)
+        line = self._fit_with_covariance(points[inliers], floor, end_floor)
+        # refit once on everything near the fitted line (RANSAC's inliers are of a 2-point line)
+        close = np.abs(line.distance(points)) <= 2.5 * max(self._point_sigma(points[inliers], line),
+                                                           0.1)
+        if close.sum() >= min(cfg.min_inliers, n // 2):
+            inliers = close
+            line = self._fit_with_covariance(points[inliers], floor, end_floor)
+        contrast = float(np.median(np.abs(values[inliers])))
+        return LineFit(line, points, inliers, n, contrast, float(np.mean(stripes[inliers])))
+
+    def _edge_points(self, prof: Profiles, centres: NDArray, normal: NDArray, need: float,
+                     stripe_px: NDArray | None = None):
+        """Edge points, one per profile, and the RANSAC inliers.
+
+        Markings are bright paint: first the boundary where the image darkens outward (the outer
+        side of an edge stripe), then either polarity with the majority kept (no markings)."""
+        cfg = self.config
+        for polarity in (-1, 0):
+            rows, ks = prof.peaks(polarity)
+            if polarity == 0 and len(rows):
+                keep = np.sign(prof.grad[rows, ks]) == np.sign(np.median(prof.grad[rows, ks]))
+                rows, ks = rows[keep], ks[keep]
+            if len(rows) < need:
+                continue
+            offsets, stripes = prof.boundary(rows, ks, polarity,
+                                             None if stripe_px is None else stripe_px[rows])
+            points = centres[rows] + offsets[:, None] * normal
+            inliers = ransac_line(points, cfg, np.random.default_rng(len(points)))
+            if inliers.sum() >= need:
+                return points, inliers, prof.grad[rows, ks], stripes
+        return LOW_CONTRAST if len(rows) < need else INCONSISTENT
+
+    def _threshold_points(self, prof: Profiles, centres: NDArray, normal: NDArray, s: NDArray,
+                          sigma: NDArray, need: float, bars_px: NDArray):
+        """Threshold points: of the lines through the four strongest darkening peaks of each
+        profile (the start of the threshold bars, a stopway's chevrons, the designation's near
+        side), the one with the brightest band of ``30 m`` inside it against the band outside
+        (the threshold bars), weighed by its support and by its distance from the prediction in
+        predicted σ (``sigma`` per profile, px). Without markings, either polarity as for the edges."""
+        cfg = self.config
+        # weak candidates too: unresolved bars in haze are fainter than the aiming point
+        rows, ks = prof.peaks(-1, per_row=4, relative=0.1)
+        if len(rows) >= need:
+            offsets, stripes = prof.boundary(rows, ks, -1, bars_px[rows], width_free=True)
+            points = centres[rows] + offsets[:, None] * normal
+            band = float(np.clip(bars_px[0], 1.0, 12.0))
+            best, best_score = None, -np.inf
+            free = np.ones(len(points), bool)
+            rng = np.random.default_rng(len(points))
+            need_candidate = max(3.0, 0.25 * len(centres))  # the bars cover half the width
+            for _ in range(4):  # sequential RANSAC: up to four parallel candidates
+                if free.sum() < need_candidate:
+                    break
+                idx = np.flatnonzero(free)
+                inl = np.zeros(len(points), bool)
+                inl[idx] = ransac_line(points[idx], cfg, rng)
+                if inl.sum() < need_candidate:
+                    break
+                free &= ~inl
+                uniq = np.unique(rows[inl])
+                if len(uniq) < need_candidate:
+                    continue
+                # the bars' band against the band outside, the support, and the prior
+                z = float(np.median(offsets[inl] / np.maximum(sigma[rows[inl]], 0.3)))
+                score = (prof.band_contrast(rows[inl], offsets[inl], band) * len(uniq)
+                         * math.exp(-0.5 * z * z))
+                if score > best_score:
+                    best, best_score = inl, score
+            if best is not None:
+                keep = best.copy()
+                # a profile may have put two peaks on the line: keep the first of each
+                _, first = np.unique(rows[keep], return_index=True)
+                idx = np.flatnonzero(keep)[first]
+                mask = np.zeros(len(points), bool)
+                mask[idx] = True
+                return (points[mask], np.ones(mask.sum(), bool), prof.grad[rows[mask], ks[mask]],
+                        stripes[mask])
+        return self._edge_points(prof, centres, normal, need, bars_px)
+
+    def _feature_scale(self, name: str, s: NDArray, corners: NDArray) -> NDArray:
+        """Pixels per runway width at fractions ``s`` along an edge; for the threshold, pixels
+        per 100 m along the runway (projected at the threshold's centre)."""
+        if name == "threshold":
+            c = self.runway.corners_w
+            mid = (c[0] + c[1]) / 2
+            ahead = mid + 100.0 * (c[3] + c[2] - c[0] - c[1]) / 2 / np.linalg.norm(
+                (c[3] + c[2] - c[0] - c[1]) / 2)
+            px = self.camera.project(np.stack([mid, ahead]), *self._pose, distort=False)
+            scale = float(np.hypot(*(px[1] - px[0]))) if np.all(np.isfinite(px)) else 0.0
+            return np.full(len(s), max(scale, 0.0) * 0.5)
+        i, j = (1, 2) if name == "left" else (0, 3)  # the other edge
+        a, b = (corners[0], corners[3]) if name == "left" else (corners[1], corners[2])
+        if not (np.all(np.isfinite(corners[j])) and np.all(np.isfinite(b))):
+            return np.full(len(s), float(np.hypot(*(corners[1] - corners[0]))))
+        here = a + s[:, None] * (b - a)
+        there = corners[i] + s[:, None] * (corners[j] - corners[i])
+        return np.hypot(*(there - here).T)
+
+    def _normal_sigma(self, name: str, s: NDArray, normal: NDArray, corner_cov: NDArray) -> NDArray:
+        """σ of the predicted line's displacement along ``normal`` at fractions ``s`` of it,
+        from the covariance of its two end corners."""
+        i, j = {"left": (0, 3), "right": (1, 2), "threshold": (0, 1)}[name]
+        idx = [2 * i, 2 * i + 1, 2 * j, 2 * j + 1]
+        C = corner_cov[np.ix_(idx, idx)]
+        if not np.all(np.isfinite(C)):
+            C = corner_cov[np.ix_(idx[:2], idx[:2])]
+            var = normal @ C @ normal
+            return np.full(len(s), math.sqrt(max(var, 0.0)))
+        w = np.stack([(1 - s)[:, None] * normal, s[:, None] * normal], axis=1).reshape(len(s), 4)
+        return np.sqrt(np.maximum(np.einsum("ni,ij,nj->n", w, C, w), 0.0))
+
+    def _point_sigma(self, points: NDArray, line: ImageLine) -> float:
+        r = line.distance(points)
+        return 1.4826 * float(np.median(np.abs(r - np.median(r))))
+
+    def _fit_with_covariance(self, points: NDArray, offset_floor: float,
+                             end_floor: float) -> ImageLine:
+        """TLS line with the covariance of correlated, biased point errors: the robust residual
+        spread, inflated by sqrt(correlation length / spacing); then, about the decoupling point,
+        ``offset_floor`` px added to the offset and ``end_floor`` px at the segment's ends to the
+        angle (edge-location biases the scatter does not show)."""
+        cfg = self.config
+        first = fit_line(points)
+        sigma = max(self._point_sigma(points, first), 0.05)
+        spacing = (float(np.median(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+                   if len(points) > 1 else 1.0)
+        inflation = math.sqrt(max(1.0, cfg.correlation_px / max(spacing, 1e-6)))
+        line = fit_line(points, sigma * inflation)
+        point, _, _ = line.local_uncertainty()
+        tangent = np.array([-line.coeffs[1], line.coeffs[0]])
+        half_length = max(float(np.max(np.abs((points - point) @ tangent))), 1.0)
+        t = float(point @ tangent)
+        J = np.array([[1.0, 0.0], [t, 1.0]])  # (angle, offset at point) -> (theta, rho)
+        extra = np.diag([(end_floor / half_length) ** 2, offset_floor**2])
+        return ImageLine(line.coeffs, line.cov + J @ extra @ J.T)
+
+
+
+def _geometry_problem(lines: RunwayLines, corners: NDArray) -> str | None:
+    """Why three fitted lines cannot be a runway seen on approach (None: they can)."""
+    vp = lines.left.intersect(lines.right)
+    tl = lines.left.intersect(lines.threshold)
+    tr = lines.right.intersect(lines.threshold)
+    if abs(tl[2]) < 1e-12 or abs(tr[2]) < 1e-12:
+        return "the threshold is parallel to an edge"
+    tl, tr = tl[:2] / tl[2], tr[:2] / tr[2]
+    if np.linalg.norm(tl - corners[0]) > 50 or np.linalg.norm(tr - corners[1]) > 50:
+        return "the fitted corners are far from the predicted ones"
+    if abs(vp[2]) > 1e-12:
+        v = vp[:2] / vp[2]
+        if v[1] > max(tl[1], tr[1]):  # vanishing point below the threshold
+            return "the edges converge below the threshold"
+    return None
