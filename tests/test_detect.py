@@ -102,8 +102,8 @@ def test_not_found_says_why(approach):
 
 
 def test_acquisition_without_a_prior(approach):
-    """Found without any pose from 800 m in, and right (farther out on this 640 px camera it
-    still takes the taxiway: docs/BENCHMARKS.md has the rates)."""
+    """Found without any pose from 800 m in, and right (farther out it misses or errs in some
+    frames: docs/BENCHMARKS.md has the rates)."""
     found = wrong = 0
     frames = [f for f in approach.frames[::30] if f.position_w[1] - approach.runway.half_length < 800]
     for f in frames:

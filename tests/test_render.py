@@ -129,3 +129,23 @@ def test_renderer_refuses_a_non_finite_pose(bare):
     r = Renderer(bare.camera, bare.runway)
     with pytest.raises(ValueError, match="finite"):
         r.render(np.eye(3), [0.0, np.nan, -100.0])
+
+
+def test_opencv_antialiased_fill_grows_polygons_as_the_renderer_assumes():
+    """The renderer shrinks each pavement polygon by OpenCV's anti-aliased growth
+    (``_AA_GROWTH``): measured here as the area a filled rectangle gains per unit of perimeter,
+    over orientations, so that an OpenCV whose fill changes fails this test, not the edges."""
+    import cv2
+
+    from tools.sim.render import _AA_GROWTH
+
+    rng = np.random.default_rng(0)
+    growth = []
+    for angle in np.radians([0, 10, 20, 30, 45, 60, 80]):
+        c, s = np.cos(angle), np.sin(angle)
+        corners = np.array([[-50, -30], [50, -30], [50, 30], [-50, 30]]) @ np.array([[c, s], [-s, c]])
+        img = np.zeros((300, 300), np.uint8)
+        pts = np.round((corners + 150 + rng.uniform(0, 1, 2)) * 16).astype(np.int32)
+        cv2.fillPoly(img, [pts], 200, cv2.LINE_AA, 4)
+        growth.append((img.astype(float).sum() / 200 - 6000) / 320)
+    assert abs(np.mean(growth) - _AA_GROWTH) < 0.05 and np.ptp(growth) < 0.3, growth

@@ -320,17 +320,22 @@ class ProcessResult:
 
 
 def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
-                progress: Progress | None = None) -> ProcessResult:
+                show_progress: bool = False) -> ProcessResult:
+    """One log end to end (see the module docstring); ``show_progress`` draws the detection's
+    progress bar on stderr."""
     t0 = time.perf_counter()
     runway = config.runway.build()
     log = load_log(path, config.topics.as_request())
     timings = {"read_s": time.perf_counter() - t0}
     notes = list(log.warnings) + list(log.report.warnings)
+    progress = Progress(len(log.images), log.path.name) if show_progress else None
     mounting = config.mounting.matrices() or log.mounting
     rig = None
     if log.camera is not None and mounting is not None:
         rig = CameraRig(log.camera, mounting[0], mounting[1])
-    frames = _lines(log, runway, config, jobs, progress, notes)
+    frames = _lines(log, runway, config, jobs, progress)
+    if progress is not None:
+        progress.update(progress.total)
     timings["detect_s"] = frames.detect_s
     earth = earth_model(config.earth)
     result = free = None
@@ -368,8 +373,8 @@ def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig
                       "detect (guided by the first pass's smoother)", first.detect_s)
 
 
-def _lines(log: LogData, runway: Runway, config: ProcessConfig, jobs: int, progress, notes
-           ) -> FrameLines:
+def _lines(log: LogData, runway: Runway, config: ProcessConfig, jobs: int,
+           progress: Progress | None) -> FrameLines:
     use_log = config.lines == "log" or (config.lines == "auto" and log.log_lines is not None)
     if use_log:
         if log.log_lines is None:
@@ -585,14 +590,14 @@ def _segments(lines: RunwayLines, camera) -> list:
 class Progress:
     """``frames/s`` and an ETA on one line of stderr."""
 
-    def __init__(self, total: int, label: str, enabled: bool = True) -> None:
-        self.total, self.label, self.enabled = max(total, 1), label, enabled
+    def __init__(self, total: int, label: str) -> None:
+        self.total, self.label = max(total, 1), label
         self.start = time.perf_counter()
         self._last = 0.0
 
     def update(self, done: int) -> None:
         now = time.perf_counter()
-        if not self.enabled or (now - self._last < 0.25 and done < self.total):
+        if now - self._last < 0.25 and done < self.total:
             return
         self._last = now
         rate = done / max(now - self.start, 1e-9)
@@ -607,21 +612,7 @@ class Progress:
 
 
 def _one(path: str, config: ProcessConfig, out: Path, jobs: int, quiet: bool) -> dict:
-    from data.mcap_reader import resolve_log_path
-
-    n_frames = _count_frames(resolve_log_path(path))
-    progress = Progress(n_frames, Path(path).name, enabled=not quiet)
-    res = process_log(path, config, jobs, progress)
-    progress.update(progress.total)
-    return write_outputs(res, out)
-
-
-def _count_frames(path: Path) -> int:
-    from data.mcap_reader import inspect_log
-
-    summary = inspect_log(path)
-    return sum(t.count for t in summary.of_kind("image")) or sum(
-        t.count for t in summary.of_kind("runway_lines"))
+    return write_outputs(process_log(path, config, jobs, show_progress=not quiet), out)
 
 
 def _worker(args) -> tuple[str, dict | None, str | None]:

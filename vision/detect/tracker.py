@@ -4,6 +4,7 @@ docstring)."""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -56,6 +57,19 @@ def predicted_corners(camera: Camera, runway: Runway, R_cw: NDArray, position_w:
     return corners, J @ np.asarray(covariance, float) @ J.T
 
 
+@dataclass(frozen=True)
+class _Prediction:
+    """What a predicted pose says of one frame: the pose, the undistorted corners (4, 2) with
+    their 8x8 covariance, the corners' depths and the pixels per 100 m along the runway."""
+
+    R_cw: NDArray[np.float64]
+    position_w: NDArray[np.float64]
+    corners: NDArray[np.float64]
+    corner_cov: NDArray[np.float64]
+    depth: NDArray[np.float64]
+    along_px: float
+
+
 class LineTracker:
     """Fits the runway's lines near predicted ones in a grey image (raw pixels)."""
 
@@ -83,7 +97,6 @@ class LineTracker:
         R_cw, p = np.asarray(R_cw, float), np.asarray(position_w, float)
         cam, cfg = self.camera, self.config
         pose = (R_cw, p)
-        self._pose = pose
         depth = ((self.runway.corners_w - p) @ R_cw.T)[:, 2]
         if np.any(depth[:2] <= 1.0):
             return not_found(OUT_OF_VIEW, pose=pose)
@@ -96,9 +109,10 @@ class LineTracker:
             return not_found(OUT_OF_VIEW, pose=pose)
         if np.linalg.norm(corners[1] - corners[0]) < cfg.min_threshold_width_px:
             return not_found(TOO_SMALL, pose=pose)
+        pred = _Prediction(R_cw, p, corners, corner_cov, depth, self._along_px(R_cw, p))
         fits: dict[str, LineFit] = {}
         for name in LINE_NAMES:
-            fit = self._fit_line(img, name, corners, corner_cov, depth)
+            fit = self._fit_line(img, name, pred)
             if isinstance(fit, str):
                 return not_found(fit, fits, pose)
             fits[name] = fit
@@ -109,12 +123,12 @@ class LineTracker:
         quality = min(f.support for f in fits.values())
         return Detection(lines, float(quality), None, fits, pose)
 
-    def _segment(self, name: str, corners: NDArray, depth: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    def _segment(self, name: str, pred: _Prediction) -> tuple[NDArray, NDArray, NDArray]:
         """Start, end and outward unit normal of line ``name`` in undistorted pixels.
 
         Edges run from the threshold corner toward the far corner (cut at the image border when
         the far corner is behind the camera); the outward normal points away from the runway."""
-        cam = self.camera
+        cam, corners, depth = self.camera, pred.corners, pred.depth
         if name == "threshold":
             a, b = corners[0], corners[1]
             inside = (corners[2] + corners[3]) / 2 if np.all(depth[2:] > 0) else None
@@ -128,7 +142,7 @@ class LineTracker:
                 b = a  # placeholder, replaced below
                 for frac in (0.5, 0.25, 0.1, 0.05, 0.02):
                     X = near + frac * (far - near)
-                    px = cam.project(X, *self._pose, distort=False)[0]
+                    px = cam.project(X, pred.R_cw, pred.position_w, distort=False)[0]
                     if np.all(np.isfinite(px)):
                         b = px
                         break
@@ -144,10 +158,9 @@ class LineTracker:
             normal = -normal
         return a, b, normal
 
-    def _fit_line(self, img: NDArray, name: str, corners: NDArray, corner_cov: NDArray,
-                  depth: NDArray) -> LineFit | str:
+    def _fit_line(self, img: NDArray, name: str, pred: _Prediction) -> LineFit | str:
         cam, cfg = self.camera, self.config
-        a, b, normal = self._segment(name, corners, depth)
+        a, b, normal = self._segment(name, pred)
         # the part of the segment inside the image (undistorted; clipped on raw pixels below)
         length = float(np.hypot(*(b - a)))
         usable = length - 2 * cfg.corner_margin_px
@@ -157,13 +170,13 @@ class LineTracker:
         n = int(min(cfg.max_profiles, max(min(16, 2 * usable), usable / cfg.sample_spacing_px)))
         s = cfg.corner_margin_px / length + (usable / length) * (np.arange(n) + 0.5) / n
         centres = a + s[:, None] * (b - a)
-        sigma = self._normal_sigma(name, s, normal, corner_cov)
+        sigma = self._normal_sigma(name, s, normal, pred.corner_cov)
         # never so wide that the window reaches the runway's other features (centreline,
         # touchdown bars, the shoulder's far side): a prior that uncertain needs acquisition
         half = np.clip(cfg.search_sigmas * sigma + 1.5, cfg.min_search_px, cfg.max_search_px)
+        scale = self._feature_scale(name, s, pred)
         if name != "threshold":  # the threshold's candidates are told apart by their bands
-            half = np.minimum(half, np.maximum(
-                cfg.feature_fraction * self._feature_scale(name, s, corners), 2.0))
+            half = np.minimum(half, np.maximum(cfg.feature_fraction * scale, 2.0))
         reach = float(half.max()) + (14.0 if name == "threshold" else 4.0)  # + the bands
         steps = np.arange(-reach, reach + 1e-9, cfg.step_px)
         grid = centres[:, None, :] + steps[None, :, None] * normal  # (n, m, 2) ideal
@@ -179,7 +192,6 @@ class LineTracker:
         window &= np.all(valid, axis=1)[:, None] | (np.abs(steps)[None, :] <= half[:, None])
         prof = Profiles(profiles, grad, window, steps, cfg)
         need = max(min(cfg.min_inliers, n // 2), cfg.min_inlier_fraction * n)
-        scale = self._feature_scale(name, s, corners)
         if name == "threshold":  # bars 30 m long (Annex 14)
             found = self._threshold_points(prof, centres, normal, s, np.hypot(sigma, 0.5), need,
                                            scale * 30.0 / 50.0)
@@ -190,8 +202,8 @@ class LineTracker:
             return found
         points, inliers, values, stripes = found
         # bias floor: the markings' blur grows as they shrink (px per 100 m along the runway)
-        along = self._feature_scale("threshold", s[:1], corners)[0] * 2.0
-        unresolved = cfg.unresolved_bias[1 if name == "threshold" else 0] / max(along, 0.1) ** 2
+        unresolved = (cfg.unresolved_bias[1 if name == "threshold" else 0]
+                      / max(pred.along_px, 0.1) ** 2)
         floor = math.hypot(cfg.offset_floor_px[1 if name == "threshold" else 0], unresolved)
         end_floor = math.hypot(cfg.end_floor_px, unresolved)
         line = self._fit_with_covariance(points[inliers], floor, end_floor)
@@ -273,17 +285,21 @@ class LineTracker:
                         stripes[mask])
         return self._edge_points(prof, centres, normal, need, bars_px)
 
-    def _feature_scale(self, name: str, s: NDArray, corners: NDArray) -> NDArray:
+    def _along_px(self, R_cw: NDArray, position_w: NDArray) -> float:
+        """Pixels per 100 m along the runway at the threshold's centre (0 if not in front)."""
+        c = self.runway.corners_w
+        mid = (c[0] + c[1]) / 2
+        along = (c[3] + c[2] - c[0] - c[1]) / 2
+        px = self.camera.project(np.stack([mid, mid + 100.0 * along / np.linalg.norm(along)]),
+                                 R_cw, position_w, distort=False)
+        return float(np.hypot(*(px[1] - px[0]))) if np.all(np.isfinite(px)) else 0.0
+
+    def _feature_scale(self, name: str, s: NDArray, pred: _Prediction) -> NDArray:
         """Pixels per runway width at fractions ``s`` along an edge; for the threshold, pixels
-        per 100 m along the runway (projected at the threshold's centre)."""
+        per 50 m along the runway at its centre."""
         if name == "threshold":
-            c = self.runway.corners_w
-            mid = (c[0] + c[1]) / 2
-            ahead = mid + 100.0 * (c[3] + c[2] - c[0] - c[1]) / 2 / np.linalg.norm(
-                (c[3] + c[2] - c[0] - c[1]) / 2)
-            px = self.camera.project(np.stack([mid, ahead]), *self._pose, distort=False)
-            scale = float(np.hypot(*(px[1] - px[0]))) if np.all(np.isfinite(px)) else 0.0
-            return np.full(len(s), max(scale, 0.0) * 0.5)
+            return np.full(len(s), 0.5 * pred.along_px)
+        corners = pred.corners
         i, j = (1, 2) if name == "left" else (0, 3)  # the other edge
         a, b = (corners[0], corners[3]) if name == "left" else (corners[1], corners[2])
         if not (np.all(np.isfinite(corners[j])) and np.all(np.isfinite(b))):
