@@ -14,6 +14,7 @@ from vision.pose import (
     Status,
     lines_from_pose,
     lines_from_pose_batch,
+    position_batch,
     rotation_error,
     solve_attitude,
     solve_pose,
@@ -160,6 +161,23 @@ def test_sloped_runway_closed_form_and_refinement(camera, rng):
     obs = observe(camera, rw, R, p, 1e-3, rng)  # essentially noise free, with covariances
     refined = refine_pose(obs.lines, camera, rw)
     assert np.linalg.norm(refined.pose.position_w - p) < 0.05 * closed_err + 0.05
+
+
+def test_position_batch_is_in_w_like_solve_position(camera, rng):
+    # a runway whose rectangle frame is rotated and shifted from w: the batch must not return
+    # rectangle-frame positions (issue 7, B3)
+    yaw = Rotation.from_euler("z", 0.3).as_matrix()
+    corners = rectangle_corners(1500.0, 22.5) @ yaw.T + np.array([40.0, -25.0, 3.0])
+    rw = Runway.from_corners(corners)
+    R = world_to_camera_matrix(0.02, 0.03, -0.05) @ yaw.T
+    p = yaw @ np.array([10.0, 1500.0 + 1200.0, -65.0]) + np.array([40.0, -25.0, 3.0])
+    lines = lines_from_pose(camera, rw, R, p)
+    single = solve_position(lines, camera, rw, R)
+    np.testing.assert_allclose(single, p, atol=1e-6)
+    batch, status = position_batch(lines_from_pose_batch(camera, rw, R[None], p[None]), camera,
+                                   rw, R[None])
+    assert status.tolist() == [Status.OK]
+    np.testing.assert_allclose(batch[0], p, atol=1e-6)
 
 
 # --- degenerate input -----------------------------------------------------------------------

@@ -390,11 +390,22 @@ def solve_attitude_batch(lines: ArrayLike, camera: Camera, method: AttitudeMetho
     return R, status.astype(np.int64)
 
 
-def position_batch(lines: ArrayLike, camera: Camera, runway: Runway, R_cr: ArrayLike,
+def position_batch(lines: ArrayLike, camera: Camera, runway: Runway, R_cw: ArrayLike,
                    anchor: Anchor = "threshold") -> tuple[NDArray, NDArray]:
-    """Vectorized position in the rectangle frame given ``R_cr`` (N, 3, 3). Returns (p, status)."""
+    """Vectorized :func:`solve_position`: camera centres in ``w`` (N, 3) from ``lines`` (N, 3, 3)
+    and attitudes ``R_cw = C_w^c`` (N, 3, 3) (eqs. 19-21). Returns ``(position_w, status)``; a bad
+    frame's row is NaN and ``status`` says why."""
+    R_cw = np.asarray(R_cw, float)
+    p_r, status = _position_batch_r(lines, camera, runway, R_cw @ runway.R_wr, anchor)
+    p_w = p_r @ runway.R_wr.T + runway.origin_w
+    p_w[status != Status.OK] = np.nan
+    return p_w, status
+
+
+def _position_batch_r(lines: ArrayLike, camera: Camera, runway: Runway, R_cr: NDArray,
+                      anchor: Anchor) -> tuple[NDArray, NDArray]:
+    """:func:`position_batch` in the rectangle frame: ``R_cr = C_r^c`` in, centres in ``r`` out."""
     arr, finite = _batch_lines(lines)
-    R_cr = np.asarray(R_cr, float)
     finite &= np.all(np.isfinite(R_cr.reshape(len(R_cr), -1)), axis=1)
     R_safe = np.where(finite[:, None, None], R_cr, np.eye(3))
     comps = tuple(R_safe[:, i, j] for i in range(3) for j in range(3))
@@ -412,7 +423,7 @@ def solve_pose_batch(lines: ArrayLike, camera: Camera, runway: Runway,
     Never raises for a bad frame: its row is NaN and ``status`` says why.
     """
     R_cr, status = solve_attitude_batch(lines, camera, method)
-    p_r, pstatus = position_batch(lines, camera, runway, R_cr, anchor)
+    p_r, pstatus = _position_batch_r(lines, camera, runway, R_cr, anchor)
     status = np.where(status == Status.OK, pstatus, status)
     R_cw, p_w = runway.from_rectangle_frame(R_cr, p_r)
     bad = status != Status.OK

@@ -102,11 +102,11 @@ def pose_jacobian(lines: RunwayLines, camera: Camera, runway: Runway,
     if nominal is None:
         nominal = solve_pose(lines, camera, runway, method, anchor)
     R_cr, status = solve_attitude_batch(perturbed, camera, method)
-    p_r, pstatus = position_batch(perturbed, camera, runway, R_cr, anchor)
+    R_cw = runway.from_rectangle_frame(R_cr, np.zeros(3))[0]
+    p_w, pstatus = position_batch(perturbed, camera, runway, R_cw, anchor)
     status = np.where(status == Status.OK, pstatus, status)
     for s in status:
         raise_for_status(s)
-    R_cw, p_w = runway.from_rectangle_frame(R_cr, p_r)
     dtheta = Rotation.from_matrix(np.swapaxes(R_cw, 1, 2) @ nominal.R_cw).as_rotvec()
     return _central(np.hstack([dtheta, p_w]), _steps_lines())
 
