@@ -1,35 +1,48 @@
 """Read synchronized sensor logs from MCAP files as one time-ordered stream of typed events.
 
-``LogReader(path)`` inspects the file (topics, types, counts), picks the topics by message type
+``LogReader(path)`` inspects the log (topics, types, counts), picks the topics by message type
 (or as named), then iterates :mod:`data.events` in order of *sensor* time (``header.stamp``),
-through a bounded reorder buffer so memory does not grow with the log. Per topic it counts and
-drops non-finite samples, stamps that go backwards or repeat, and measures gaps and rate jitter
-(:class:`StreamStats`); :class:`ReadReport` says how much of the file was read.
+through a bounded reorder buffer so memory does not grow with the log. ``path`` is one ``.mcap``
+file or a rosbag2 bag folder, whose files are read in order as one log.
+
+Time stamps are checked per topic, in file order, before the reorder buffer (which is there for
+the interleaving *between* topics): an unset (zero) stamp is replaced by the message's log time;
+a stamp that goes backwards or repeats is dropped; a lone stamp more than the reorder window
+ahead of everything else, whose topic then comes back in line, is dropped as stray. Gaps and
+rate jitter (:class:`StreamStats`) are measured from the first interval, jitter without the gaps.
+Each of these gets a :class:`LogWarning` naming the topic and the stamp.
 
 Damaged files are read as far as they are intact (the non-seeking ``StreamReader`` needs no
-summary): a truncated file or a chunk whose CRC or compression fails gives a :class:`LogWarning`
-saying what was lost; a channel whose schema cannot be decoded is skipped with a warning naming
-it. A read that stops early is never silent: the report's ``complete`` is False and a warning
-says so.
+summary). A chunk whose CRC or decompression fails is skipped; a damaged record inside a chunk
+keeps the records before it; a damaged record between chunks ends the read, unless the summary's
+chunk index survives, in which case the read resumes at the next chunk. Messages the summary
+counts but the read did not deliver are reported as lost, which catches damage in files without
+chunk CRCs (rosbag2's writer leaves them 0). A read that loses anything is never silent: the
+report's ``complete`` is False and a warning says what was lost.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import math
 import os
+import re
 import struct
 import warnings
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
+import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Schema
-from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_stream
 
 from data.adapters import KINDS, InvalidCalibration, NonFiniteSample, adapter_for
 from data.decoders import make_factories
@@ -70,79 +83,53 @@ def _channel_kind(schema_name: str) -> str | None:
     return found[0] if found else None
 
 
-def inspect_log(path: str | os.PathLike) -> LogSummary:
-    """Topics of a log with their types and message counts.
-
-    Uses the MCAP summary when present and valid; otherwise scans the file (salvaging what is
-    readable) and counts.
-    """
-    path = resolve_log_path(path)
-    with path.open("rb") as raw:
-        f = BoundedFile(raw)
-        summary = _summary(f) if _summary_is_sane(raw) else None
-        if summary is not None and summary.statistics is not None:
-            counts = summary.statistics.channel_message_counts
-            topics = []
-            for cid, ch in sorted(summary.channels.items()):
-                schema = summary.schemas.get(ch.schema_id)
-                name = schema.name if schema else ""
-                topics.append(TopicInfo(ch.topic, name, ch.message_encoding, counts.get(cid, 0),
-                                        _channel_kind(name)))
-            return LogSummary(path, tuple(topics), True)
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    counts: dict[int, int] = {}
-    with path.open("rb") as f, warnings.catch_warnings(record=True) as damage:
-        warnings.simplefilter("always", LogWarning)
-        for rec in _salvage_records(f, path, validate_crcs=False, report=None):
-            if isinstance(rec, Schema):
-                schemas[rec.id] = rec
-            elif isinstance(rec, Channel):
-                channels[rec.id] = rec
-            elif isinstance(rec, Message):
-                counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
-    # the read reports the damage itself; here one line says why the counts come from a scan
-    warnings.warn(f"{path}: no valid summary (the file is truncated or was not closed); topics "
-                  f"and counts come from a scan of its readable part"
-                  + (f" ({damage[0].message})" if damage else ""), LogWarning, stacklevel=2)
-    topics = []
-    for cid, ch in sorted(channels.items()):
-        name = schemas[ch.schema_id].name if ch.schema_id in schemas else ""
-        topics.append(TopicInfo(ch.topic, name, ch.message_encoding, counts.get(cid, 0),
-                                _channel_kind(name)))
-    return LogSummary(path, tuple(topics), False)
-
-
 MAGIC = b"\x89MCAP0\r\n"
 #: footer record: opcode, length, summary start, summary offset start, summary CRC
 _FOOTER = struct.Struct("<BQQQI")
+#: a message record's fixed fields: channel id, sequence, log time, publish time
+_MESSAGE_HEADER_SIZE = 2 + 4 + 8 + 8
+#: errors the mcap library raises for a damaged record (beside its own McapError)
+_DAMAGE = (McapError, struct.error, ValueError, MemoryError, OverflowError)
 
 
-def resolve_log_path(path: str | os.PathLike) -> Path:
-    """The MCAP file to read: ``path`` itself, or the one ``.mcap`` in a rosbag2 bag folder.
+def _natural_key(path: Path) -> list:
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
 
-    A missing path, an empty or too-short file, or one without the MCAP magic is a
-    :class:`LogFormatError` that says which.
+
+def log_files(path: str | os.PathLike) -> tuple[Path, ...]:
+    """The MCAP files of a log: ``path`` itself, or a rosbag2 bag folder's ``.mcap`` files in
+    the order rosbag2 splits them (``bag_0.mcap``, ``bag_1.mcap``, ... ``bag_10.mcap``).
+
+    A missing path, a folder without ``.mcap`` files, or a file that is empty, shorter than the
+    MCAP magic or without it is a :class:`LogFormatError` that says which.
     """
     path = Path(path)
     if path.is_dir():
-        files = sorted(path.glob("*.mcap"))
-        if len(files) == 1:
-            path = files[0]
-        elif not files:
+        files = sorted(path.glob("*.mcap"), key=_natural_key)
+        if not files:
             raise LogFormatError(f"{path}: a folder with no .mcap file in it")
-        else:
-            raise LogFormatError(f"{path}: a bag folder with {len(files)} .mcap files "
-                                 f"({', '.join(f.name for f in files)}); give them one at a time")
-    if not path.is_file():
-        raise LogFormatError(f"{path}: no such file")
+    elif path.is_file():
+        files = [path]
+    else:
+        raise LogFormatError(f"{path}: no such file or folder")
+    for file in files:
+        _check_magic(file)
+    return tuple(files)
+
+
+def resolve_log_path(path: str | os.PathLike) -> Path:
+    """``path`` checked to be a log (an MCAP file or a bag folder of them, :func:`log_files`)."""
+    log_files(path)
+    return Path(path)
+
+
+def _check_magic(path: Path) -> None:
     with path.open("rb") as f:
         head = f.read(len(MAGIC))
     if len(head) < len(MAGIC) or head[:5] != MAGIC[:5]:
         what = "empty" if not head else ("shorter than the MCAP magic" if len(head) < len(MAGIC)
                                          else "without the MCAP magic")
         raise LogFormatError(f"{path}: not an MCAP file ({what})")
-    return path
 
 
 class BoundedFile:
@@ -155,42 +142,117 @@ class BoundedFile:
 
     def __init__(self, f: BinaryIO) -> None:
         self._f = f
-        self._size = os.fstat(f.fileno()).st_size
+        self.size = os.fstat(f.fileno()).st_size
 
     def read(self, n: int | None = -1) -> bytes:
-        remaining = max(self._size - self._f.tell(), 0)
+        remaining = max(self.size - self._f.tell(), 0)
         return self._f.read(remaining if n is None or n < 0 or n > remaining else n)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._f, name)
 
 
-def _summary_is_sane(f: BinaryIO) -> bool:
-    """Whether the footer points at a summary section that lies inside the file.
+def _detail(exc: BaseException) -> str:
+    """What a library exception says about the damage, never an empty ``(EndOfFile: )``."""
+    if isinstance(exc, EndOfFile | struct.error):  # struct: a short read of a fixed field
+        return "the file ends inside the record"
+    if isinstance(exc, MemoryError | OverflowError):
+        return "a length field larger than the file"
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
-    The library seeks and allocates by the footer's offsets; a truncated file's garbage "footer"
-    or a damaged length would make it read before the start or allocate gigabytes.
+
+def _read_summary(raw: BinaryIO) -> tuple[Any | None, str]:
+    """The file's summary section, or None and why there is none to use.
+
+    The footer's offsets are checked before the library follows them: a truncated file's garbage
+    "footer" or a damaged offset would make it seek before the start or allocate gigabytes.
     """
-    size = os.fstat(f.fileno()).st_size
-    if size < 2 * len(MAGIC) + _FOOTER.size:
-        return False
-    f.seek(size - len(MAGIC) - _FOOTER.size)
+    f = BoundedFile(raw)
+    footer_at = f.size - len(MAGIC) - _FOOTER.size
+    if footer_at < len(MAGIC):
+        return None, "no footer: the file is truncated or was not closed"
+    f.seek(footer_at)
     tail = f.read(_FOOTER.size + len(MAGIC))
     f.seek(0)
     if tail[-len(MAGIC):] != MAGIC:
-        return False
+        return None, "no footer: the file is truncated or was not closed"
     opcode, length, start, offset_start, _ = _FOOTER.unpack(tail[:_FOOTER.size])
-    footer_at = size - len(MAGIC) - _FOOTER.size
-    return (opcode == 0x02 and length == 20 and len(MAGIC) <= start <= footer_at
-            and (offset_start == 0 or start <= offset_start <= footer_at))
-
-
-def _summary(f: BinaryIO) -> Any:
+    if opcode != Opcode.FOOTER or length != _FOOTER.size - 9:
+        return None, "its footer is damaged"
+    if start == 0:
+        return None, "it has no summary section (its writer left it out)"
+    if not (len(MAGIC) <= start <= footer_at
+            and (offset_start == 0 or start <= offset_start <= footer_at)):
+        return None, "its footer's summary offsets lie outside the file"
     try:
-        return make_reader(f).get_summary()
-    except (McapError, EndOfFile, struct.error, ValueError, InvalidMagic, OverflowError,
-            MemoryError, OSError):
-        return None
+        summary = make_reader(f).get_summary()
+    except (*_DAMAGE, OSError) as exc:
+        return None, f"its summary section is damaged ({_detail(exc)})"
+    finally:
+        f.seek(0)
+    if summary is None:
+        return None, "it has no summary section"
+    if summary.statistics is None:
+        return summary, "its summary has no message counts"
+    return summary, ""
+
+
+def inspect_log(path: str | os.PathLike) -> LogSummary:
+    """Topics of a log with their types and message counts (summed over a bag's files).
+
+    Uses the MCAP summary when present and valid; otherwise scans the file (salvaging what is
+    readable) and counts, with a warning that says why.
+    """
+    files = log_files(path)
+    parts = [_inspect_file(file) for file in files]
+    if len(parts) == 1:
+        return parts[0]
+    merged: dict[str, TopicInfo] = {}
+    for part in parts:
+        for t in part.topics:
+            seen = merged.get(t.topic)
+            merged[t.topic] = t if seen is None else dataclasses.replace(
+                seen, count=seen.count + t.count)
+    return LogSummary(Path(path), tuple(merged.values()), all(p.has_summary for p in parts))
+
+
+def _inspect_file(path: Path) -> LogSummary:
+    with path.open("rb") as raw:
+        summary, why = _read_summary(raw)
+    if summary is not None and not why:
+        counts = summary.statistics.channel_message_counts
+        topics = []
+        for cid, ch in sorted(summary.channels.items()):
+            schema = summary.schemas.get(ch.schema_id)
+            name = schema.name if schema else ""
+            topics.append(TopicInfo(ch.topic, name, ch.message_encoding, counts.get(cid, 0),
+                                    _channel_kind(name)))
+        return LogSummary(path, tuple(topics), True)
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    counts: dict[int, int] = {}
+    damage: list[str] = []
+    with path.open("rb") as f:
+        stream = _RecordStream(f, path, validate_crcs=False, warn=damage.append)
+        for rec in stream:
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Message):
+                counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
+    # the read reports the damage itself; here one line says why the counts come from a scan
+    note = f" ({damage[0].removeprefix(f'{path}: ')})" if damage else ""
+    warnings.warn(f"{path}: no summary to use ({why}); topics and counts come from a scan of "
+                  f"{'the file' if stream.complete else 'its readable part'}{note}",
+                  LogWarning, stacklevel=3)
+    topics = []
+    for cid, ch in sorted(channels.items()):
+        name = schemas[ch.schema_id].name if ch.schema_id in schemas else ""
+        topics.append(TopicInfo(ch.topic, name, ch.message_encoding, counts.get(cid, 0),
+                                _channel_kind(name)))
+    return LogSummary(path, tuple(topics), False)
 
 
 #: topics of simulated or surveyed truth; never a measurement unless asked for
@@ -258,15 +320,176 @@ def ambiguous_kinds(summary: LogSummary, chosen: Mapping[str, str]) -> dict[str,
     return out
 
 
+class _RecordStream:
+    """The records of one MCAP file in order, read past damage as far as the file allows.
+
+    Chunks are broken up one at a time: a chunk that fails its CRC or does not decompress is
+    skipped, a damaged record inside a chunk keeps the records before it. A damaged record
+    between chunks ends the read, unless ``summary`` (the file's, when it survives) has a chunk
+    index: the read then resumes at the next chunk, with the summary's schemas and channels, which
+    the lost part may have defined. After the iteration ``complete`` says whether the data
+    section was read to its end and ``bytes_read`` where the last intact record ended.
+    """
+
+    def __init__(self, f: BinaryIO, path: Path, validate_crcs: bool,
+                 warn: Callable[[str], None], summary: Any | None = None) -> None:
+        self._f = f if isinstance(f, BoundedFile) else BoundedFile(f)
+        self.path = path
+        self.validate_crcs = validate_crcs
+        self._warn = warn
+        self._summary = summary
+        self._chunk_starts = sorted({ci.chunk_start_offset for ci in summary.chunk_indexes}
+                                    ) if summary is not None else []
+        self.size = self._f.size
+        self.complete = False
+        self.bytes_read = 0
+
+    def _reader(self, skip_magic: bool) -> Iterator[Any]:
+        return StreamReader(self._f, skip_magic=skip_magic, emit_chunks=True,
+                            validate_crcs=self.validate_crcs).records
+
+    def __iter__(self) -> Iterator[Any]:
+        f, size = self._f, self._f.size
+        records = self._reader(skip_magic=False)
+        data_end = False
+        while True:
+            start = f.tell()
+            try:
+                rec = next(records)
+            except StopIteration:
+                self.complete = True
+                return
+            except InvalidMagic as exc:
+                if start < len(MAGIC):
+                    raise LogFormatError(f"{self.path}: not an MCAP file (bad magic)") from exc
+                self.complete = data_end
+                self._warn(f"{self.path}: the closing magic is damaged (byte {start}); "
+                           + ("every message was read" if data_end else
+                              "the records before it were read"))
+                return
+            except CRCValidationError as exc:  # the data section's CRC, checked at DataEnd
+                self.complete = True
+                self._warn(f"{self.path}: the data section fails its CRC ({exc}): the messages "
+                           "were all read but some may be damaged")
+                return
+            except _DAMAGE as exc:
+                if data_end:  # DataEnd proves the data section complete
+                    self.complete = True
+                    self._warn(f"{self.path}: " + (
+                        "the file ends right after its data section (DataEnd): its summary and "
+                        "footer are missing" if start == size else
+                        f"the summary or footer after the data section is damaged (byte {start} "
+                        f"of {size}: {_detail(exc)})") + "; every message was read")
+                    return
+                resume = next((c for c in self._chunk_starts if c > start), None)
+                if resume is None:
+                    self._warn(f"{self.path}: log truncated or damaged at byte {start} of {size} "
+                               f"({_detail(exc)}); the records before it were read, the rest of "
+                               "the file is lost")
+                    return
+                self._warn(f"{self.path}: damaged record at byte {start} of {size} "
+                           f"({_detail(exc)}); the read resumes at the next chunk (byte "
+                           f"{resume}): bytes {start}-{resume} are lost")
+                f.seek(resume)
+                records = self._reader(skip_magic=True)
+                yield from self._summary.schemas.values()
+                yield from self._summary.channels.values()
+                continue
+            self.bytes_read = f.tell()
+            if isinstance(rec, Chunk):
+                yield from self._chunk(rec, start)
+            elif isinstance(rec, DataEnd):
+                data_end = True
+            elif not isinstance(rec, Footer):
+                yield rec
+
+    def _chunk(self, chunk: Chunk, start: int) -> list[Any]:
+        span = (f"{chunk.message_start_time * 1e-9:.3f}-{chunk.message_end_time * 1e-9:.3f} s "
+                "log time")
+        what = f"the chunk at byte {start}"
+        if chunk.compression and chunk.uncompressed_size > _MAX_UNCOMPRESSED * max(
+                len(chunk.data), 1):
+            self._warn(f"{self.path}: {what} claims {chunk.uncompressed_size} bytes uncompressed "
+                       f"from {len(chunk.data)}: damaged; its messages ({span}) are skipped")
+            return []
+        try:
+            if chunk.compression == "zstd" and zstandard.frame_content_size(
+                    chunk.data) not in (-1, chunk.uncompressed_size):
+                raise McapError("the zstd frame's size disagrees with the chunk's")
+            stream, length = get_chunk_data_stream(chunk, validate_crc=self.validate_crcs)
+        except CRCValidationError:
+            self._warn(f"{self.path}: {what} fails its CRC; its messages ({span}) are skipped")
+            return []
+        except Exception as exc:  # decompression libraries raise their own types
+            self._warn(f"{self.path}: {what} ({chunk.compression}) does not decompress "
+                       f"({_detail(exc)}); its messages ({span}) are skipped")
+            return []
+        records, exc = _chunk_records(stream, length)
+        if exc is not None:
+            self._warn(f"{self.path}: a damaged record inside {what} ({_detail(exc)}): the "
+                       f"{len(records)} records before it were read, the rest of the chunk "
+                       f"({span}) is lost")
+        return records
+
+
+#: the largest compression ratio a chunk may claim (zstd reaches ~1000 on constant data)
+_MAX_UNCOMPRESSED = 4096
+
+
+def _chunk_records(stream: ReadDataStream, length: int) -> tuple[list[Any], Exception | None]:
+    """The records of a chunk's data up to the first damaged one, and the error that ended it.
+
+    ``mcap.stream_reader.breakup_chunk`` does the same but raises, losing the records before
+    the damage; and it trusts a record's length beyond the chunk's end.
+    """
+    records: list[Any] = []
+    try:
+        while stream.count < length:
+            opcode = stream.read1()
+            size = stream.read8()
+            if size > length - stream.count:
+                raise EndOfFile()
+            begin = stream.count
+            if opcode == Opcode.MESSAGE:
+                if size < _MESSAGE_HEADER_SIZE:
+                    raise McapError(f"a message record of {size} bytes")
+                records.append(Message.read(stream, size))
+            elif opcode == Opcode.CHANNEL:
+                records.append(Channel.read(stream))
+            elif opcode == Opcode.SCHEMA:
+                records.append(Schema.read(stream))
+            padding = size - (stream.count - begin)
+            if padding < 0:
+                raise McapError("a record longer than its length field")
+            stream.read(padding)
+    except _DAMAGE as exc:
+        return records, exc
+    return records, None
+
+
+#: intervals that set a stream's nominal interval (their median) before gaps are judged
+STARTUP_INTERVALS = 50
+#: an interval longer than this many nominal intervals is a gap
+GAP_FACTOR = 3.0
+
+
 @dataclass
 class StreamStats:
-    """Timing and quality of one topic's stream, in O(1) memory."""
+    """Timing and quality of one topic's stream, in O(1) memory.
+
+    Intervals are judged against the nominal interval, the median of the first
+    :data:`STARTUP_INTERVALS` (or of all, for a shorter stream), so the first ones are judged
+    too; ``jitter`` is the standard deviation of the intervals that are not gaps.
+    """
 
     topic: str
     count: int = 0
+    received: int = 0  # messages found in the file, before decoding and checks
+    unset_stamps: int = 0  # zero header stamps, replaced by the log time
     dropped_nonfinite: int = 0
     dropped_backwards: int = 0
     dropped_duplicate: int = 0
+    dropped_stray: int = 0  # a lone stamp far ahead of the log
     dropped_late: int = 0  # arrived later than the reorder window allows
     decode_errors: int = 0
     gaps: int = 0
@@ -276,28 +499,41 @@ class StreamStats:
     _n_int: int = 0
     _mean: float = 0.0
     _m2: float = 0.0
-    _startup: list[float] = field(default_factory=list)
+    _startup: list[tuple[float, float]] = field(default_factory=list)
     _nominal: float = math.nan
 
-    def add_interval(self, dt: float) -> None:
+    def add_interval(self, dt: float, stamp: float) -> list[tuple[float, float]]:
+        """Count the interval ``dt`` that ends at ``stamp``; returns the gaps it reveals, as
+        (stamp at the gap's end, length), which may be earlier ones once the nominal is set."""
+        if math.isnan(self._nominal):
+            self._startup.append((dt, stamp))
+            return self._settle() if len(self._startup) == STARTUP_INTERVALS else []
+        return self._judge(dt, stamp)
+
+    def finish(self) -> list[tuple[float, float]]:
+        """Judge the intervals of a stream too short to have set its nominal interval."""
+        return self._settle() if self._startup else []
+
+    def _settle(self) -> list[tuple[float, float]]:
+        self._nominal = float(np.median([dt for dt, _ in self._startup]))
+        startup, self._startup = self._startup, []
+        return [gap for dt, stamp in startup for gap in self._judge(dt, stamp)]
+
+    def _judge(self, dt: float, stamp: float) -> list[tuple[float, float]]:
+        if dt > GAP_FACTOR * self._nominal:
+            self.gaps += 1
+            self.max_gap = max(self.max_gap, dt)
+            return [(stamp, dt)]
         self._n_int += 1
         delta = dt - self._mean
         self._mean += delta / self._n_int
         self._m2 += delta * (dt - self._mean)
-        if math.isnan(self._nominal):
-            self._startup.append(dt)
-            if len(self._startup) == 50:
-                self._nominal = float(np.median(self._startup))
-                self._startup.clear()
-            return
-        if dt > 3.0 * self._nominal:
-            self.gaps += 1
-        self.max_gap = max(self.max_gap, dt)
+        return []
 
     @property
     def nominal_interval(self) -> float:
         return self._nominal if not math.isnan(self._nominal) else (
-            float(np.median(self._startup)) if self._startup else math.nan)
+            float(np.median([dt for dt, _ in self._startup])) if self._startup else math.nan)
 
     @property
     def rate_hz(self) -> float:
@@ -305,15 +541,15 @@ class StreamStats:
 
     @property
     def jitter(self) -> float:
-        """Standard deviation of the sample interval, seconds."""
+        """Standard deviation of the sample interval without the gaps, seconds."""
         return math.sqrt(self._m2 / (self._n_int - 1)) if self._n_int > 1 else math.nan
 
     def describe(self) -> str:
         parts = [f"{self.topic}: {self.count} events"]
         if not math.isnan(self.rate_hz):
             parts.append(f"{self.rate_hz:.2f} Hz, jitter {self.jitter * 1e3:.3f} ms")
-        for name in ("gaps", "dropped_nonfinite", "dropped_backwards", "dropped_duplicate",
-                     "dropped_late", "decode_errors"):
+        for name in ("gaps", "unset_stamps", "dropped_nonfinite", "dropped_backwards",
+                     "dropped_duplicate", "dropped_stray", "dropped_late", "decode_errors"):
             value = getattr(self, name)
             if value:
                 parts.append(f"{name.replace('_', ' ')} {value}")
@@ -324,7 +560,11 @@ class StreamStats:
 
 @dataclass
 class ReadReport:
-    """How a read went: completeness, bytes, per-topic statistics, warnings."""
+    """How a read went: completeness, bytes, per-topic statistics, warnings.
+
+    ``complete`` is True when every file was read to its end and nothing the summary counts
+    was lost; ``lost`` has, per topic, the messages the summary counts that were not read.
+    """
 
     path: Path
     file_size: int
@@ -333,68 +573,144 @@ class ReadReport:
     messages: int = 0
     streams: dict[str, StreamStats] = field(default_factory=dict)
     skipped_channels: dict[str, str] = field(default_factory=dict)
+    lost: dict[str, int] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
     def warn(self, message: str) -> None:
         self.warnings.append(message)
         warnings.warn(message, LogWarning, stacklevel=3)
 
+    def warn_limited(self, count: int, message: str) -> None:
+        """Warn for the first three occurrences of something a stream can repeat."""
+        if count <= 3:
+            self.warn(message)
 
-def _salvage_records(f: BinaryIO, path: Path, validate_crcs: bool,
-                     report: ReadReport | None) -> Iterator[Any]:
-    """Records of the file in order, chunks broken up one by one so that a damaged chunk is
-    skipped and a truncated file ends the read with a warning instead of an exception."""
-    def warn(msg: str) -> None:
-        if report is not None:
-            report.warn(msg)
-        else:
-            warnings.warn(msg, LogWarning, stacklevel=3)
 
-    f = f if isinstance(f, BoundedFile) else BoundedFile(f)
-    reader = StreamReader(f, emit_chunks=True, validate_crcs=validate_crcs)
-    records = reader.records
-    size = os.fstat(f.fileno()).st_size
-    while True:
-        try:
-            rec = next(records)
-        except StopIteration:
-            if report is not None:
-                report.complete = True
-            return
-        except InvalidMagic as exc:
-            if f.tell() <= 8:
-                raise LogFormatError(f"{path}: not an MCAP file (bad magic)") from exc
-            warn(f"{path}: the closing magic is damaged after {f.tell()} of {size} bytes; all "
-                 "records before it were read")
-            return
-        except CRCValidationError as exc:
-            warn(f"{path}: {exc}; the data read so far may be damaged")
-            return
-        except (EndOfFile, struct.error, McapError, ValueError, MemoryError, OverflowError) as exc:
-            warn(f"{path}: log truncated or damaged at byte {f.tell()} of {size} "
-                 f"({type(exc).__name__}: {exc}); the records before it were read, anything "
-                 "after it is lost")
-            return
-        if report is not None:
-            report.bytes_read = f.tell()
-        if isinstance(rec, Chunk):
-            try:
-                inner = breakup_chunk(rec, validate_crc=validate_crcs)
-            except CRCValidationError:
-                warn(f"{path}: chunk at byte {f.tell()} failed its CRC; skipped its messages "
-                     f"({rec.message_start_time * 1e-9:.3f}-{rec.message_end_time * 1e-9:.3f} s "
-                     "log time)")
-                continue
-            except Exception as exc:  # decompression libraries raise their own types
-                warn(f"{path}: chunk at byte {f.tell()} does not decompress ({exc}); skipped "
-                     f"its messages ({rec.message_start_time * 1e-9:.3f}-"
-                     f"{rec.message_end_time * 1e-9:.3f} s log time)")
-                continue
-            yield from inner
-        elif isinstance(rec, DataEnd | Footer):
-            continue
+class _TimeOrder:
+    """Events of all topics into sensor-time order, with the per-topic stamp checks.
+
+    :meth:`add` takes events in file order and returns those ready to deliver; :meth:`finish`
+    the rest. See the module docstring for what is checked.
+    """
+
+    def __init__(self, report: ReadReport, window: float, tf_topics: set[str]) -> None:
+        self._report = report
+        self._window = window
+        self._tf_topics = tf_topics
+        self._heap: list[tuple[float, int, Event]] = []
+        self._seq = 0
+        self._newest = -math.inf
+        self._emitted = -math.inf
+        self._arrived: dict[str, float] = {}  # per topic, the newest stamp in file order
+        self._delivered: dict[str, float] = {}
+        self._held: dict[str, tuple[Event, float]] = {}  # a far-ahead stamp, what preceded it
+
+    def add(self, event: Event, log_time: float) -> list[Event]:
+        if type(event) is TransformEvent and event.static:
+            return self._deliver(event)  # static transforms hold for all time: at once
+        stats = self._report.streams[event.topic]
+        if event.stamp == 0.0:
+            stats.unset_stamps += 1
+            self._report.warn_limited(stats.unset_stamps, (
+                f"{event.topic}: header stamp unset (0) at log time {log_time:.6f} s; the log "
+                "time is used"))
+            event = dataclasses.replace(event, stamp=log_time)
+        out = self._settle_held(event)
+        if not self._in_order(event, stats):
+            return out
+        if event.stamp > self._newest + self._window and self._newest > -math.inf:
+            self._held[event.topic] = (event, self._arrived.get(event.topic, -math.inf))
+            self._arrived[event.topic] = event.stamp
+            return out
+        self._arrived[event.topic] = event.stamp
+        return out + self._push(event)
+
+    def finish(self) -> list[Event]:
+        for topic, (held, _) in self._held.items():
+            stats = self._report.streams[topic]
+            stats.dropped_stray += 1
+            self._report.warn(f"{topic}: its last stamp, {held.stamp:.6f} s, is "
+                              f"{held.stamp - self._newest:.3f} s after every other event of "
+                              "the log and nothing follows it; dropped as a stray stamp")
+        self._held.clear()
+        out: list[Event] = []
+        while self._heap:
+            out += self._deliver(heapq.heappop(self._heap)[2])
+        for stats in self._report.streams.values():
+            self._warn_gaps(stats, stats.finish())
+        return out
+
+    def _settle_held(self, event: Event) -> list[Event]:
+        """A held far-ahead stamp is confirmed by any event near it, or stray when its own
+        topic comes back in line."""
+        out: list[Event] = []
+        for topic, (held, before) in list(self._held.items()):
+            if event.stamp >= held.stamp - self._window:
+                del self._held[topic]
+                out += self._push(held)
+            elif event.topic == topic:
+                del self._held[topic]
+                self._arrived[topic] = before
+                stats = self._report.streams[topic]
+                stats.dropped_stray += 1
+                self._report.warn_limited(stats.dropped_stray, (
+                    f"{topic}: stamp {held.stamp:.6f} s is {held.stamp - event.stamp:.3f} s "
+                    f"ahead of the stream around it (next stamp {event.stamp:.6f} s); dropped as "
+                    "a stray stamp"))
+        return out
+
+    def _in_order(self, event: Event, stats: StreamStats) -> bool:
+        if event.topic in self._tf_topics:  # several broadcasters interleave; one message
+            return True                     # holds many frames with one stamp
+        prev = self._arrived.get(event.topic)
+        if prev is None or event.stamp > prev:
+            return True
+        if event.stamp < prev:
+            stats.dropped_backwards += 1
+            self._report.warn_limited(stats.dropped_backwards, (
+                f"{event.topic}: stamp went backwards from {prev:.6f} to {event.stamp:.6f} s "
+                "(in file order); sample dropped"))
         else:
-            yield rec
+            stats.dropped_duplicate += 1
+            self._report.warn_limited(stats.dropped_duplicate, (
+                f"{event.topic}: duplicate stamp {event.stamp:.6f} s; sample dropped"))
+        return False
+
+    def _push(self, event: Event) -> list[Event]:
+        heapq.heappush(self._heap, (event.stamp, self._seq, event))
+        self._seq += 1
+        self._newest = max(self._newest, event.stamp)
+        out: list[Event] = []
+        while self._heap and self._heap[0][0] <= self._newest - self._window:
+            out += self._deliver(heapq.heappop(self._heap)[2])
+        return out
+
+    def _deliver(self, event: Event) -> list[Event]:
+        stats = self._report.streams[event.topic]
+        static = type(event) is TransformEvent and event.static
+        if not static:
+            if event.stamp < self._emitted:
+                stats.dropped_late += 1
+                self._report.warn_limited(stats.dropped_late, (
+                    f"{event.topic}: event at t = {event.stamp:.6f} s arrived more than "
+                    f"{self._window} s (the reorder window) after later events; dropped"))
+                return []
+            prev = self._delivered.get(event.topic)
+            if prev is not None and event.stamp > prev:
+                self._warn_gaps(stats, stats.add_interval(event.stamp - prev, event.stamp))
+            self._delivered[event.topic] = event.stamp
+            self._emitted = event.stamp
+        if math.isnan(stats.first_stamp):
+            stats.first_stamp = event.stamp
+        stats.last_stamp = event.stamp
+        stats.count += 1
+        return [event]
+
+    def _warn_gaps(self, stats: StreamStats, gaps: list[tuple[float, float]]) -> None:
+        for number, (stamp, dt) in enumerate(gaps, start=stats.gaps - len(gaps) + 1):
+            self._report.warn_limited(number, (
+                f"{stats.topic}: gap of {dt:.3f} s before t = {stamp:.6f} s (nominal interval "
+                f"{stats.nominal_interval * 1e3:.3g} ms)"))
 
 
 class LogReader:
@@ -403,15 +719,16 @@ class LogReader:
     Parameters
     ----------
     path
-        The ``.mcap`` file (a rosbag2 directory's ``.mcap`` or a Foxglove log).
+        The ``.mcap`` file (a rosbag2 bag's or a Foxglove log), or a rosbag2 bag folder, whose
+        files are read in order as one log.
     topics
         Topic per event kind (``imu``, ``image``, ``camera_info``, ``transform``, ``pose``,
         ``runway_lines``); kinds not given are found by message type.
     required
         Kinds that must be present.
     reorder_window
-        Seconds of sensor time events may arrive out of order in the file; later arrivals are
-        dropped and counted as late.
+        Seconds of sensor time by which events of different topics may arrive out of order in
+        the file; later arrivals are dropped and counted as late.
     validate_crcs
         Check chunk and data-section CRCs.
     """
@@ -419,7 +736,8 @@ class LogReader:
     def __init__(self, path: str | os.PathLike, topics: Mapping[str, str | None] | None = None,
                  required: Iterable[str] = ("imu",), reorder_window: float = 1.0,
                  validate_crcs: bool = True) -> None:
-        self.path = resolve_log_path(path)
+        self.path = Path(path)
+        self.files = log_files(path)
         if not reorder_window >= 0:
             raise ValueError("reorder_window must be >= 0")
         self.summary = inspect_log(self.path)
@@ -428,7 +746,7 @@ class LogReader:
                           {t.topic for t in self.summary.of_kind("transform")})
         self.reorder_window = reorder_window
         self.validate_crcs = validate_crcs
-        self.report = ReadReport(self.path, self.path.stat().st_size)
+        self.report = self._new_report()
         for kind, names in ambiguous_kinds(self.summary, self.selection).items():
             self.report.warn(f"{self.path}: several {kind} topics ({', '.join(names)}): none read; "
                              f"choose one (topics={{'{kind}': ...}}, --topic {kind}=TOPIC)")
@@ -437,119 +755,98 @@ class LogReader:
     def wanted_topics(self) -> set[str]:
         return set(self.selection.values()) | self.tf_topics
 
+    def _new_report(self) -> ReadReport:
+        return ReadReport(self.path, sum(file.stat().st_size for file in self.files))
+
     def __iter__(self) -> Iterator[Event]:
         return self.events()
 
     def events(self) -> Iterator[Event]:
-        report = self.report = ReadReport(self.path, self.path.stat().st_size)
-        wanted = self.wanted_topics
-        for topic in wanted:
+        report = self.report = self._new_report()
+        for topic in self.wanted_topics:
             report.streams[topic] = StreamStats(topic)
+        order = _TimeOrder(report, self.reorder_window, self.tf_topics)
         factories = make_factories()
-        schemas: dict[int, Schema] = {}
-        decoders: dict[int, Any] = {}  # channel id -> (topic, decode, adapter) or None (skip)
-        heap: list[tuple[float, int, Event]] = []
-        seq = 0
-        newest = -math.inf
-        emitted = -math.inf
-        last: dict[str, float] = {}
-        window = self.reorder_window
-
-        def emit(event: Event) -> Event | None:
-            nonlocal emitted
-            stats = report.streams[event.topic]
-            prev = last.get(event.topic)
-            static = type(event) is TransformEvent and event.static
-            if event.stamp < emitted and not static:
-                stats.dropped_late += 1
-                if stats.dropped_late <= 3:
-                    report.warn(f"{event.topic}: event at t = {event.stamp:.6f} arrived more than "
-                                f"{window} s (the reorder window) after later events; dropped")
-                return None
-            if prev is not None and not static:
-                if event.stamp < prev:
-                    stats.dropped_backwards += 1
-                    if stats.dropped_backwards <= 3:
-                        report.warn(f"{event.topic}: stamp went backwards from {prev:.6f} to "
-                                    f"{event.stamp:.6f} s; sample dropped")
-                    return None
-                if event.stamp == prev:
-                    if event.topic not in self.tf_topics:  # one TF message holds many frames
-                        stats.dropped_duplicate += 1
-                        if stats.dropped_duplicate <= 3:
-                            report.warn(f"{event.topic}: duplicate stamp {event.stamp:.6f} s; "
-                                        "sample dropped")
-                        return None
-                else:
-                    stats.add_interval(event.stamp - prev)
-            if math.isnan(stats.first_stamp):
-                stats.first_stamp = event.stamp
-            stats.last_stamp = event.stamp
-            stats.count += 1
-            last[event.topic] = event.stamp
-            emitted = max(emitted, event.stamp)
-            return event
-
-        with self.path.open("rb") as f:
-            for rec in _salvage_records(f, self.path, self.validate_crcs, report):
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                    continue
-                if isinstance(rec, Channel):
-                    if rec.id not in decoders:
-                        decoders[rec.id] = self._decoder(rec, schemas, factories, wanted)
-                    continue
-                if not isinstance(rec, Message):
-                    continue
-                entry = decoders.get(rec.channel_id)
-                if entry is None:
-                    continue
-                topic, decode, adapt = entry
-                report.messages += 1
-                stats = report.streams[topic]
-                try:
-                    out = adapt(decode(rec.data), topic)
-                except NonFiniteSample as exc:
-                    stats.dropped_nonfinite += 1
-                    if stats.dropped_nonfinite <= 3:
-                        report.warn(f"{topic}: {exc}; dropped")
-                    continue
-                except InvalidCalibration as exc:  # decoded, but no camera can be made of it
-                    stats.decode_errors += 1
-                    if stats.decode_errors <= 3:
-                        report.warn(f"{topic}: calibration at log time {rec.log_time * 1e-9:.6f} s "
-                                    f"is unusable ({exc}); dropped")
-                    continue
-                except Exception as exc:  # one damaged message must not end the read
-                    stats.decode_errors += 1
-                    if stats.decode_errors <= 3:
-                        report.warn(f"{topic}: message at log time {rec.log_time * 1e-9:.6f} s "
-                                    f"does not decode ({type(exc).__name__}: {exc}); dropped")
-                    continue
-                for event in out if type(out) is list else (out,):
-                    if type(event) is TransformEvent and event.static:
-                        # static transforms hold for all time: deliver at once
-                        got = emit(event)
-                        if got is not None:
-                            yield got
-                        continue
-                    heapq.heappush(heap, (event.stamp, seq, event))
-                    seq += 1
-                    newest = max(newest, event.stamp)
-                    while heap and heap[0][0] <= newest - window:
-                        got = emit(heapq.heappop(heap)[2])
-                        if got is not None:
-                            yield got
-        while heap:
-            got = emit(heapq.heappop(heap)[2])
-            if got is not None:
-                yield got
-        if not report.complete:
+        complete = True
+        offset = 0
+        for file in self.files:
+            with file.open("rb") as f:
+                summary, _ = _read_summary(f)
+                records = _RecordStream(f, file, self.validate_crcs, report.warn, summary)
+                for event, log_time in self._file_events(records, factories):
+                    yield from order.add(event, log_time)
+            complete &= records.complete
+            report.bytes_read = offset + records.bytes_read
+            offset += records.size
+        yield from order.finish()
+        report.complete = complete
+        self._check_counts(report)
+        if not complete:
             reached = "; ".join(f"{s.topic} up to t = {s.last_stamp:.6f} s"
                                 for s in report.streams.values() if s.count)
             report.warn(f"{self.path}: the read stopped before the end of the file: "
                         f"{report.bytes_read} of {report.file_size} bytes, {report.messages} "
                         f"messages of the chosen topics ({reached or 'none delivered'})")
+
+    def _file_events(self, records: _RecordStream, factories: list
+                     ) -> Iterator[tuple[Event, float]]:
+        """Decoded events of one file with their log times, in file order."""
+        report = self.report
+        wanted = self.wanted_topics
+        schemas: dict[int, Schema] = {}
+        decoders: dict[int, Any] = {}  # channel id -> (topic, decode, adapter) or None (skip)
+        for rec in records:
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+                continue
+            if isinstance(rec, Channel):
+                if rec.id not in decoders:
+                    decoders[rec.id] = self._decoder(rec, schemas, factories, wanted)
+                continue
+            if not isinstance(rec, Message):
+                continue
+            entry = decoders.get(rec.channel_id)
+            if entry is None:
+                continue
+            topic, decode, adapt = entry
+            report.messages += 1
+            stats = report.streams[topic]
+            stats.received += 1
+            log_time = rec.log_time * 1e-9
+            try:
+                out = adapt(decode(rec.data), topic)
+            except NonFiniteSample as exc:
+                stats.dropped_nonfinite += 1
+                report.warn_limited(stats.dropped_nonfinite, f"{topic}: {exc}; dropped")
+                continue
+            except InvalidCalibration as exc:  # decoded, but no camera can be made of it
+                stats.decode_errors += 1
+                report.warn_limited(stats.decode_errors, (
+                    f"{topic}: calibration at log time {log_time:.6f} s is unusable ({exc}); "
+                    "dropped"))
+                continue
+            except Exception as exc:  # one damaged message must not end the read
+                stats.decode_errors += 1
+                report.warn_limited(stats.decode_errors, (
+                    f"{topic}: message at log time {log_time:.6f} s does not decode "
+                    f"({_detail(exc)}); dropped"))
+                continue
+            for event in out if type(out) is list else (out,):
+                yield event, log_time
+
+    def _check_counts(self, report: ReadReport) -> None:
+        """Messages the summary counts but the read did not find are lost, even where no CRC
+        or length check noticed the damage."""
+        if not self.summary.has_summary:
+            return
+        counted = {t.topic: t.count for t in self.summary.topics}
+        for topic, stats in sorted(report.streams.items()):
+            missing = counted.get(topic, 0) - stats.received
+            if missing > 0 and topic not in report.skipped_channels:
+                report.lost[topic] = missing
+                report.complete = False
+                report.warn(f"{topic}: {missing} of the {counted[topic]} messages the summary "
+                            f"counts were not found in the file; lost to damage")
 
     def _decoder(self, channel: Channel, schemas: dict[int, Schema], factories: list,
                  wanted: set[str]) -> tuple | None:

@@ -142,12 +142,14 @@ class LogWriter:
         self._channels[topic] = (cid, schema_key)
         return cid
 
-    def write_ros(self, topic: str, typename: str, message: Any, stamp: float) -> None:
-        """Write a rosbags message object; ``stamp`` (s) is also the log time."""
+    def write_ros(self, topic: str, typename: str, message: Any, stamp: float,
+                  log_time: float | None = None) -> None:
+        """Write a rosbags message object at ``log_time`` (s; default ``stamp``, the time the
+        message's header carries)."""
         cid = self._channel(topic, typename, lambda: self._writer.register_schema(
             typename, "ros2msg", msgdef(typename).encode()))
         data = self._store.serialize_cdr(message, typename)
-        ns = _ns(stamp)
+        ns = _ns(stamp if log_time is None else log_time)
         self._writer.add_message(cid, log_time=ns, data=bytes(data), publish_time=ns)
 
     def write_protobuf(self, topic: str, message: Any, stamp: float) -> None:
@@ -163,10 +165,11 @@ class LogWriter:
 
     def imu(self, topic: str, stamp: float, frame_id: str, gyro: ArrayLike, accel: ArrayLike,
             gyro_cov: ArrayLike | None = None, accel_cov: ArrayLike | None = None,
-            orientation: ArrayLike | None = None, orientation_cov: ArrayLike | None = None
-            ) -> None:
+            orientation: ArrayLike | None = None, orientation_cov: ArrayLike | None = None,
+            log_time: float | None = None) -> None:
         """``sensor_msgs/Imu``; without ``orientation`` (x, y, z, w) its covariance[0] is -1, as
-        REP-145 asks, else ``orientation_cov`` (3x3) is written with it."""
+        REP-145 asks, else ``orientation_cov`` (3x3) is written with it. ``log_time`` as in
+        :meth:`write_ros`."""
         if orientation is None:
             orientation_cov = _ZERO9.copy()
             orientation_cov[0] = -1.0
@@ -180,7 +183,7 @@ class LogWriter:
             orientation_covariance=orientation_cov, angular_velocity=vector3(gyro),
             angular_velocity_covariance=_cov(gyro_cov, 3), linear_acceleration=vector3(accel),
             linear_acceleration_covariance=_cov(accel_cov, 3))
-        self.write_ros(topic, "sensor_msgs/msg/Imu", msg, stamp)
+        self.write_ros(topic, "sensor_msgs/msg/Imu", msg, stamp, log_time)
 
     def compressed_image(self, topic: str, stamp: float, frame_id: str, image: np.ndarray,
                          fmt: str = "jpeg", quality: int = 90) -> None:

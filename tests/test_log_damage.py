@@ -17,10 +17,10 @@ from data.transforms import TransformTree
 MAGIC = b"\x89MCAP0\r\n"
 
 
-def _imu_log(path, n=400, chunk_size=16 * 1024):
+def _imu_log(path, n=400, chunk_size=16 * 1024, first=0):
     with LogWriter(path, chunk_size=chunk_size) as log:
-        for k in range(n):
-            log.imu("/imu", 100.0 + 0.005 * k, "imu_link", [0.0, 0.0, 0.0], [0.0, 0.0, -9.8])
+        for k in range(first, first + n):
+            log.imu("/imu", 100.0 + 0.005 * k, "imu_link", [k, 0.0, 0.0], [0.0, 0.0, -9.8])
     return path
 
 
@@ -103,18 +103,21 @@ def test_empty_short_and_foreign_files_are_not_mcap(tmp_path, content, what):
         LogReader(path, required=())
 
 
-def test_a_bag_folder_reads_its_mcap(tmp_path):
+def test_a_split_bag_folder_reads_its_files_in_order(tmp_path):
     bag = tmp_path / "bag"
     bag.mkdir()
-    _imu_log(bag / "bag_0.mcap", n=10)
-    _, events, _ = _read_all(bag)
-    assert len(events) == 10
-    _imu_log(bag / "bag_1.mcap", n=10)
-    with pytest.raises(LogFormatError, match=r"2 \.mcap files"):
-        LogReader(bag)
+    for i in range(11):  # bag_10 comes after bag_9, not after bag_1
+        _imu_log(bag / f"bag_{i}.mcap", n=5, first=5 * i)
+    reader, events, messages = _read_all(bag)
+    assert [e.gyro[0] for e in events] == list(range(55)) and not messages
+    assert reader.report.complete and reader.report.file_size == sum(
+        f.stat().st_size for f in bag.glob("*.mcap"))
+    assert inspect_log(bag).topics[0].count == 55
     (tmp_path / "empty").mkdir()
     with pytest.raises(LogFormatError, match=r"no \.mcap file"):
         LogReader(tmp_path / "empty")
+    with pytest.raises(LogFormatError, match="no such file"):
+        LogReader(tmp_path / "missing")
 
 
 def test_an_unsupported_raw_encoding_is_named():
@@ -173,3 +176,103 @@ def test_a_transform_cycle_is_an_error_and_a_repeat_is_an_update():
     np.testing.assert_allclose(t, [2.0, 0.0, 0.0])
     with pytest.raises(LogError, match="'imu_link' and 'camera' are already connected"):
         tree.add(tf("imu_link", "camera", 5.0))
+
+
+# --- damage that no CRC or length check sees; salvage past a damaged chunk --------------------
+
+def _inner_records(data, chunk):
+    """(offset, opcode, length) of the records inside an uncompressed chunk at ``chunk``."""
+    compression_len = struct.unpack_from("<I", data, chunk + 9 + 28)[0]
+    start = chunk + 9 + 28 + 4 + compression_len + 8
+    end = start + struct.unpack_from("<Q", data, start - 8)[0]
+    pos, out = start, []
+    while pos < end:
+        op, length = data[pos], struct.unpack_from("<Q", data, pos + 1)[0]
+        out.append((pos, op, length))
+        pos += 9 + length
+    return out
+
+
+def test_messages_lost_without_a_crc_to_say_so_are_reported(tmp_path):
+    """rosbag2's writer leaves chunk CRCs 0: a damaged message length inside a chunk is found
+    only by comparing what was read with the summary's counts."""
+    with LogWriter(tmp_path / "log.mcap", chunk_size=16 * 1024, compression="none") as log:
+        for k in range(400):
+            log.imu("/imu", 100.0 + 0.005 * k, "imu_link", [k, 0.0, 0.0], [0.0, 0.0, -9.8])
+    data = bytearray((tmp_path / "log.mcap").read_bytes())
+    chunks = [pos for pos, op, _ in _records(data) if op == 0x06]
+    struct.pack_into("<I", data, chunks[1] + 9 + 24, 0)  # no CRC, as rosbag2 writes them
+    message = next(pos for pos, op, _ in _inner_records(data, chunks[1]) if op == 0x05)
+    length = struct.unpack_from("<Q", data, message + 1)[0]
+    struct.pack_into("<Q", data, message + 1, length - 40)  # a shorter message, then garbage
+    path = tmp_path / "damaged.mcap"
+    path.write_bytes(bytes(data))
+    reader, events, messages = _read_all(path)
+    read = {int(e.gyro[0]) for e in events}
+    assert reader.report.lost["/imu"] == 400 - reader.report.streams["/imu"].received > 0
+    assert not reader.report.complete and len(read) < 400
+    assert any("not found in the file; lost to damage" in m for m in messages)
+    assert not any("decompress" in m for m in messages)  # the chunk is not compressed
+
+
+def test_the_read_resumes_at_the_next_chunk_after_a_damaged_chunk_header(tmp_path):
+    path = _imu_log(tmp_path / "log.mcap", n=400, chunk_size=8 * 1024)
+    data = bytearray(path.read_bytes())
+    chunks = [pos for pos, op, _ in _records(data) if op == 0x06]
+    assert len(chunks) >= 5
+    struct.pack_into("<Q", data, chunks[2] + 1, 2**50)  # the chunk's record length
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    reader, events, messages = _read_all(bad)
+    read = [int(e.gyro[0]) for e in events]
+    # every chunk but the damaged one is read, in order
+    assert read == sorted(read) and read[-1] == 399
+    lost = reader.report.lost["/imu"]
+    assert 0 < lost < 400 / (len(chunks) - 2) and len(read) == 400 - lost
+    assert any(f"damaged record at byte {chunks[2]} of" in m and
+               f"resumes at the next chunk (byte {chunks[3]})" in m for m in messages)
+
+
+def test_a_damaged_chunk_is_named_by_where_it_starts(tmp_path):
+    path = _imu_log(tmp_path / "log.mcap", n=400, chunk_size=8 * 1024)
+    data = bytearray(path.read_bytes())
+    chunks = [pos for pos, op, _ in _records(data) if op == 0x06]
+    data[chunks[1] + 200] ^= 0xFF  # inside its compressed records
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    _, _, messages = _read_all(bad)
+    assert any(f"the chunk at byte {chunks[1]} " in m for m in messages)
+
+
+def test_a_complete_file_without_a_summary_section_is_not_called_truncated(tmp_path):
+    from mcap.writer import IndexType, Writer
+
+    path = tmp_path / "nosummary.mcap"
+    with LogWriter(tmp_path / "ref.mcap") as log:  # for a valid Imu schema and message
+        log.imu("/imu", 1.0, "imu_link", [0.0, 0.0, 0.0], [0.0, 0.0, -9.8])
+    ref = LogReader(tmp_path / "ref.mcap")
+    from mcap.reader import make_reader
+    with (tmp_path / "ref.mcap").open("rb") as fh:
+        schema, channel, message = next(make_reader(fh).iter_messages())
+    with path.open("wb") as fh:
+        w = Writer(fh, use_statistics=False, use_summary_offsets=False, repeat_channels=False,
+                   repeat_schemas=False, index_types=IndexType.NONE)
+        w.start("ros2", "test")
+        sid = w.register_schema(schema.name, schema.encoding, schema.data)
+        cid = w.register_channel("/imu", channel.message_encoding, sid)
+        for k in range(5):
+            w.add_message(cid, k + 1, message.data, k + 1)
+        w.finish()
+    assert ref.summary.has_summary
+    reader, events, messages = _read_all(path)
+    assert len(events) == 1 and reader.report.complete  # five copies of one stamp
+    assert any("no summary section (its writer left it out)" in m for m in messages)
+    assert not any("truncated" in m or "lost" in m for m in messages)
+
+
+def test_a_fuzz_corpus_raises_only_project_errors_within_bounded_memory():
+    """A seeded corpus of every mutation of ``tools.fuzz_logs`` (the long run is its command)."""
+    from tools.fuzz_logs import fuzz
+
+    table, ok = fuzz(mutants=96, seed=1)
+    assert ok, table

@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -199,9 +200,10 @@ def test_nan_and_backward_time_are_dropped_and_reported(tmp_path):
         events = list(reader)
     stats = reader.report.streams["/imu"]
     assert stats.dropped_nonfinite == 4
-    # the 60 samples stamped 10.700-10.995 s a second time are dropped (as late, backwards or
-    # duplicate, depending on what the reorder buffer had already released); the rest is kept
-    assert stats.dropped_backwards + stats.dropped_late + stats.dropped_duplicate == 60
+    # the 60 samples stamped 10.700-10.995 s a second time go backwards in file order: dropped
+    # (the last of them repeats 10.995 s exactly: a duplicate)
+    assert stats.dropped_backwards + stats.dropped_duplicate == 60 and stats.dropped_late == 0
+    assert stats.dropped_backwards >= 59
     assert stats.count == 400 - 4 - 60
     assert np.all(np.diff([e.stamp for e in events]) > 0)
     assert all(np.all(np.isfinite(e.gyro)) for e in events)
@@ -218,12 +220,75 @@ def test_duplicates_gaps_and_jitter(tmp_path):
     _imu_log(path, np.sort(t))
     reader = LogReader(path)
     with pytest.warns(LogWarning, match="duplicate"):
-        list(reader)
+        delivered = np.array([e.stamp for e in reader])
     stats = reader.report.streams["/imu"]
     assert stats.dropped_duplicate == 1
     assert stats.gaps == 1 and stats.max_gap == pytest.approx(0.505, abs=0.002)
     assert stats.rate_hz == pytest.approx(200, rel=0.02)
-    assert stats.jitter > 1e-4
+    # the jitter of the intervals without the gap (it was 15.8 ms with it)
+    intervals = np.diff(delivered)
+    assert stats.jitter == pytest.approx(np.std(intervals[intervals < 0.1], ddof=1), rel=1e-6)
+    assert stats.jitter < 4e-4
+
+
+def _timing_read(tmp_path, stamps, log_times=None, reorder_window=1.0):
+    path = tmp_path / "timing.mcap"
+    with LogWriter(path) as log:
+        for i, t in enumerate(stamps):
+            log.imu("/imu", t, "imu_link", [i, 0.0, 0.0], [0.0, 0.0, -9.8],
+                    log_time=None if log_times is None else log_times[i])
+    reader = LogReader(path, reorder_window=reorder_window)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        events = list(reader)
+    return reader.report.streams["/imu"], events, [str(w.message) for w in caught]
+
+
+def test_an_unset_stamp_takes_the_log_time_with_a_warning(tmp_path):
+    t = 50.0 + np.arange(100) * 0.01
+    stamps = t.copy()
+    stamps[40] = 0.0  # header.stamp never set by the driver
+    stats, events, messages = _timing_read(tmp_path, stamps, log_times=t + 0.002)
+    assert stats.unset_stamps == 1 and len(events) == 100
+    assert events[0].stamp == 50.0 and events[40].stamp == pytest.approx(t[40] + 0.002)
+    assert any("/imu: header stamp unset (0) at log time 50.402000 s" in m for m in messages)
+
+
+def test_an_early_backward_stamp_is_reported_not_re_sorted(tmp_path):
+    stamps = 50.0 + np.arange(200) * 0.01
+    stamps[10] -= 0.055  # inside the reorder window, within the first 50 intervals
+    stats, events, messages = _timing_read(tmp_path, stamps)
+    assert stats.dropped_backwards == 1 and [e.gyro[0] for e in events] == [
+        i for i in range(200) if i != 10]
+    assert any("stamp went backwards from 50.090000 to 50.045000 s" in m for m in messages)
+
+
+def test_gaps_in_the_first_intervals_are_counted(tmp_path):
+    stamps = 50.0 + np.arange(30) * 0.01
+    stamps[5:] += 0.2  # a short stream: its nominal interval comes at the end
+    stats, _, messages = _timing_read(tmp_path, stamps)
+    assert stats.gaps == 1 and stats.max_gap == pytest.approx(0.21)
+    assert stats.jitter < 1e-6  # the gap is not jitter
+    assert any("/imu: gap of 0.210 s before t = 50.250000 s" in m for m in messages)
+
+
+@pytest.mark.parametrize("where", [150, 299])
+def test_a_lone_far_future_stamp_is_dropped_with_a_warning(tmp_path, where):
+    stamps = 50.0 + np.arange(300) * 0.005
+    stamps[where] = 2.0e9  # a corrupted stamp in 2033
+    stats, events, messages = _timing_read(tmp_path, stamps)
+    assert stats.dropped_stray == 1 and stats.dropped_late == stats.dropped_backwards == 0
+    assert [e.gyro[0] for e in events] == [i for i in range(300) if i != where]
+    assert stats.gaps == 0  # its neighbours are 2 intervals apart, not a gap
+    assert any("2000000000.000000 s" in m and "stray stamp" in m for m in messages)
+
+
+def test_a_pause_of_the_whole_log_is_a_gap_not_a_stray_stamp(tmp_path):
+    stamps = 50.0 + np.arange(300) * 0.005
+    stamps[150:] += 5.0  # logging paused for 5 s
+    stats, events, _ = _timing_read(tmp_path, stamps)
+    assert len(events) == 300 and stats.dropped_stray == 0
+    assert stats.gaps == 1 and stats.max_gap == pytest.approx(5.005)
 
 
 def _chunked_log(path, n=2000):
@@ -238,7 +303,7 @@ def test_truncated_file_is_read_as_far_as_intact(tmp_path):
     data = path.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * 0.6)])
-    with pytest.warns(LogWarning, match="no valid summary"):
+    with pytest.warns(LogWarning, match="no summary to use .no footer"):
         reader = LogReader(cut)
     with pytest.warns(LogWarning, match=r"truncated or damaged at byte") as record:
         events = list(reader)
@@ -264,14 +329,17 @@ def test_file_without_summary(tmp_path):
                 break
     nosum = tmp_path / "nosummary.mcap"
     nosum.write_bytes(path.read_bytes()[:end])
-    with pytest.warns(LogWarning, match="no valid summary"):
+    with pytest.warns(LogWarning, match=r"no summary to use .no footer.*a scan of the file "
+                      r"\(the file ends right after its data section"):
         summary = inspect_log(nosum)
     assert summary.has_summary is False and summary.topics[0].count == 500
-    with pytest.warns(LogWarning, match="no valid summary"):
+    with pytest.warns(LogWarning, match="no summary to use"):
         reader = LogReader(nosum)
-    with pytest.warns(LogWarning, match="stopped before the end"):
+    with pytest.warns(LogWarning, match="every message was read") as record:
         events = list(reader)
-    assert len(events) == 500
+    # DataEnd proves the data section complete: nothing is lost and nothing says so
+    assert len(events) == 500 and reader.report.complete
+    assert not any("lost" in str(w.message) or "stopped" in str(w.message) for w in record)
 
 
 def test_corrupt_chunk_is_skipped_with_a_warning(tmp_path):
