@@ -147,8 +147,9 @@ def _line(line: Any) -> LineData:
 
 
 def _runway_lines(m: Any, topic: str) -> RunwayLinesEvent:
+    seen = m.threshold.a != 0.0 or m.threshold.b != 0.0 or m.threshold.c != 0.0
     return RunwayLinesEvent(ros_time(m.header.stamp), topic, m.header.frame_id, _line(m.left),
-                            _line(m.right), _line(m.threshold),
+                            _line(m.right), _line(m.threshold) if seen else None,
                             _line(m.far_end) if m.has_far_end else None, float(m.quality))
 
 

@@ -146,7 +146,8 @@ class LineData:
 
 @dataclass(frozen=True, slots=True)
 class RunwayLinesEvent:
-    """``runway_nav/msg/RunwayLines``: the lines of one image (``far_end`` may be None).
+    """``runway_nav/msg/RunwayLines``: the lines of one image (``threshold`` is None where it is
+    out of view, ``far_end`` where it is not seen).
     ``vision.lines.RunwayLines.from_event`` turns it into the solver's input."""
 
     stamp: float
@@ -154,7 +155,7 @@ class RunwayLinesEvent:
     frame_id: str
     left: LineData
     right: LineData
-    threshold: LineData
+    threshold: LineData | None
     far_end: LineData | None
     quality: float
 

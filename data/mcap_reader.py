@@ -326,9 +326,10 @@ class _RecordStream:
     Chunks are broken up one at a time: a chunk that fails its CRC or does not decompress is
     skipped, a damaged record inside a chunk keeps the records before it. A damaged record
     between chunks ends the read, unless ``summary`` (the file's, when it survives) has a chunk
-    index: the read then resumes at the next chunk, with the summary's schemas and channels, which
-    the lost part may have defined. After the iteration ``complete`` says whether the data
-    section was read to its end and ``bytes_read`` where the last intact record ended.
+    index: the read then resumes at the next chunk. The summary's schemas and channels come
+    first, so that a lost chunk does not take the definitions of later messages with it. After
+    the iteration ``complete`` says whether the data section was read to its end and
+    ``bytes_read`` where the last intact record ended.
     """
 
     def __init__(self, f: BinaryIO, path: Path, validate_crcs: bool,
@@ -351,6 +352,11 @@ class _RecordStream:
     def __iter__(self) -> Iterator[Any]:
         f, size = self._f, self._f.size
         records = self._reader(skip_magic=False)
+        if self._summary is not None:
+            # the channels' definitions first: they live in the first chunk that uses them,
+            # and a damaged chunk must not take every later message of the channel with it
+            yield from self._summary.schemas.values()
+            yield from self._summary.channels.values()
         data_end = False
         while True:
             start = f.tell()
@@ -392,8 +398,6 @@ class _RecordStream:
                            f"{resume}): bytes {start}-{resume} are lost")
                 f.seek(resume)
                 records = self._reader(skip_magic=True)
-                yield from self._summary.schemas.values()
-                yield from self._summary.channels.values()
                 continue
             self.bytes_read = f.tell()
             if isinstance(rec, Chunk):

@@ -84,6 +84,13 @@ def _cov(cov: ArrayLike | None, n: int) -> np.ndarray:
     return c.ravel().copy()
 
 
+#: Chunk size: a damaged chunk loses its messages, so it bounds what one flipped byte costs:
+#: about 1 s of a 200 Hz IMU-only log and one frame (50 ms) of a 20 Hz 720p JPEG log, against
+#: 60 s and 1.4 s with 4 MiB chunks, for 1 % more bytes (IMU only) and 0.2 ms more read time
+#: per frame (docs/BENCHMARKS.md, "Log I/O": ``python -m tools.bench_io chunks``).
+CHUNK_SIZE = 64 * 1024
+
+
 class LogWriter:
     """An MCAP log being written; use as a context manager.
 
@@ -91,7 +98,7 @@ class LogWriter:
     ...     log.imu("/imu", t, "imu_link", gyro, accel)
     """
 
-    def __init__(self, path: str | os.PathLike, chunk_size: int = 4 * 1024 * 1024,
+    def __init__(self, path: str | os.PathLike, chunk_size: int = CHUNK_SIZE,
                  compression: str = "zstd", profile: str = "ros2") -> None:
         self.path = Path(path)
         self._compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
@@ -276,8 +283,9 @@ class LogWriter:
     def runway_lines(self, topic: str, stamp: float, frame_id: str,
                      lines: dict[str, tuple[ArrayLike, ArrayLike | None, int]],
                      quality: float = 1.0) -> None:
-        """``runway_nav/msg/RunwayLines``: ``lines`` maps left/right/threshold[/far_end] to
-        (coefficients a, b, c; 2x2 (theta, rho) covariance or None; number of points)."""
+        """``runway_nav/msg/RunwayLines``: ``lines`` maps left/right[/threshold][/far_end] to
+        (coefficients a, b, c; 2x2 (theta, rho) covariance or None; number of points). A
+        threshold not given (out of view) is written as the zero line."""
         cls = msg_class("runway_nav/msg/RunwayLine")
 
         def line(name: str) -> Any:
@@ -287,9 +295,9 @@ class LogWriter:
             a, b, c = (float(v) for v in np.asarray(coeffs, float))
             return cls(a=a, b=b, c=c, covariance=_cov(cov, 2), num_points=int(n))
 
-        missing = {"left", "right", "threshold"} - set(lines)
+        missing = {"left", "right"} - set(lines)
         if missing:
-            raise LogError(f"runway lines need left, right and threshold; missing {sorted(missing)}")
+            raise LogError(f"runway lines need left and right; missing {sorted(missing)}")
         msg = msg_class("runway_nav/msg/RunwayLines")(
             header=header(stamp, frame_id), left=line("left"), right=line("right"),
             threshold=line("threshold"), has_far_end="far_end" in lines, far_end=line("far_end"),

@@ -35,6 +35,7 @@ RUNWAY_LINES_MSG = """\
 std_msgs/Header header
 runway_nav/RunwayLine left
 runway_nav/RunwayLine right
+# The zero line (a = b = c = 0) where the threshold is out of view (the edges only).
 runway_nav/RunwayLine threshold
 # The far-end line is optional: has_far_end says whether far_end holds one.
 bool has_far_end

@@ -133,6 +133,12 @@ class LinePosition(Measurement):
     themselves, which invents attitude observability at long range (kept for the test that shows
     it). ``noise_scale`` multiplies the lines' σ.
 
+    A frame whose threshold is out of view (the last metres, over the runway) still has its two
+    edges: with the attitude known they place the camera on a line along the runway, so the fix
+    is the cross-track and height part of ``y`` (``P = [x_r z_r]ᵀ`` of the runway's rectangle
+    frame): ``P y, P H, P R Pᵀ``. Exact, because the threshold's columns of ``J_lines`` move
+    the along-track component only (the edges' planes contain the runway's direction).
+
     ``solve="closed-form"`` takes ``z`` from eqs. 19-21 on the measured lines as printed. Beyond
     ~2 km that solve is biased (its second-order term in the line errors) and a filter that
     averages hundreds of fixes ends below the bias (``docs/paper-notes.md``). ``"linearized"``
@@ -167,10 +173,12 @@ class LinePosition(Measurement):
         R_cw, p_cam = self.rig.camera_pose(state)
         C_bw = state.C_bw
         predicted = _predicted_lines(lines, self._K_inv_T @ R_cw, runway, p_cam)
+        edges_only = not lines.has_triangle
         try:
             J_lines, J_att = position_jacobians(
-                lines if self.linearize == "measured" else predicted, camera, runway, R_cw)
-            if self.solve == "closed-form":
+                lines if self.linearize == "measured" and not edges_only else predicted, camera,
+                runway, R_cw)
+            if self.solve == "closed-form" and not edges_only:
                 y = solve_position(lines, camera, runway, R_cw) - p_cam
                 R = J_lines @ lines.line_covariance() @ J_lines.T
             else:
@@ -180,6 +188,10 @@ class LinePosition(Measurement):
         H = np.zeros((3, N_ERROR))
         H[:, POS] = np.eye(3)
         H[:, ATT] = -(_lever_block(C_bw, self.rig.lever_arm_b) + J_att)
+        if edges_only:
+            # the edges place the camera on a line along the runway: cross-track and height
+            P = runway.R_wr[:, [0, 2]].T
+            y, H, R = P @ y, P @ H, P @ R @ P.T
         return MeasurementMatrices(y, H, (self.noise_scale**2) * R)
 
 
@@ -199,6 +211,8 @@ def _linearized_fix(measured: RunwayLines, predicted: RunwayLines, J_lines: NDAr
     R = np.zeros((3, 3))
     for i, name in enumerate(("left", "right", "threshold")):
         m, p = getattr(measured, name), getattr(predicted, name)
+        if m is None:  # out of view: no information (its columns move only the along-track)
+            continue
         c, s_angle, s_offset = m.local_uncertainty()
         n_p = p.coeffs[:2]
         tangent_c = float(np.array([-math.sin(p.theta), math.cos(p.theta)]) @ c)
@@ -221,6 +235,9 @@ def _predicted_lines(measured: RunwayLines, to_image: NDArray, runway: Runway,
         i, j = LINE_CORNERS[name]
         seen = getattr(measured, name)
         l = to_image @ cross(runway.corners_w[i] - p_cam, runway.corners_w[j] - p_cam)
+        if seen is None:  # a threshold out of view: predicted all the same, for the Jacobians
+            out.append(ImageLine(l))
+            continue
         # orient like the measured line so that its (θ, ρ) covariance applies as it is
         if l[:2] @ seen.coeffs[:2] < 0:
             l = -l

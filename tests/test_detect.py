@@ -154,3 +154,30 @@ def test_edges_have_no_shared_bias(approach):
             outward = -np.sign(true.distance(truth.corners_ideal[[inside]])[0])
             errors.append(outward * true.distance(point[None])[0])
     assert abs(np.mean(errors)) < 0.03 and np.std(errors) < 0.1, (np.mean(errors), np.std(errors))
+
+
+def test_the_edges_alone_once_the_threshold_leaves_the_image():
+    """The last 80 m (issue 7, B4): the threshold leaves the bottom of the image, the edges are
+    still tracked, within 0.3 px of the truth where their uncertainty is stated."""
+    sim = simulate(Scenario(seed=3).replace(camera={"width": 640, "height": 360},
+                                            approach={"start_distance_m": 80.0,
+                                                      "end_distance_m": 0.0}))
+    tracker = LineTracker(sim.camera, sim.runway)
+    rng = np.random.default_rng(2)
+    edges_only = 0
+    for f in sim.frames[::3]:
+        truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+        R, p, cov = _prior(f, rng, sim.runway)
+        det = tracker.track(sim.image(f), R, p, cov)
+        assert det.found, det.reason
+        assert (det.lines.threshold is None) == (not f.visible)
+        edges_only += det.lines.threshold is None
+        for name in ("left", "right"):
+            line = getattr(det.lines, name)
+            point, s_angle, _ = line.local_uncertainty()
+            true = getattr(truth.lines, name)
+            assert abs(true.distance(point[None])[0]) < 0.3
+            assert abs((line.theta - true.theta + np.pi / 2) % np.pi - np.pi / 2) < 3.5 * s_angle
+        # the simulator observes the same frames, its lines without a threshold too
+        assert (f.observation.lines.threshold is None) == (det.lines.threshold is None)
+    assert edges_only >= 3

@@ -63,7 +63,7 @@ def _damaged(sim, lines, rng):
     n = len(out)
     wrong = rng.choice(np.arange(60, n), size=n // 10, replace=False)
     for k in wrong:
-        if out[k] is not None:
+        if out[k] is not None and out[k].threshold is not None:
             th = out[k].threshold
             out[k] = RunwayLines(out[k].left, out[k].right,
                                  type(th)(th.coeffs - [0.0, 0.0, 25.0], th.cov), out[k].far_end)

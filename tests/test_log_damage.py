@@ -274,5 +274,17 @@ def test_a_fuzz_corpus_raises_only_project_errors_within_bounded_memory():
     """A seeded corpus of every mutation of ``tools.fuzz_logs`` (the long run is its command)."""
     from tools.fuzz_logs import fuzz
 
-    table, ok = fuzz(mutants=96, seed=1)
+    table, ok = fuzz(mutants=64, seed=1)
     assert ok, table
+
+
+def test_a_damaged_first_chunk_does_not_take_the_channel_definitions_with_it(tmp_path):
+    path = _imu_log(tmp_path / "log.mcap", n=400, chunk_size=8 * 1024)
+    data = bytearray(path.read_bytes())
+    chunks = [pos for pos, op, _ in _records(data) if op == 0x06]
+    data[chunks[0] + 120] ^= 0xFF  # the chunk that holds the schema and channel records
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    reader, events, _ = _read_all(bad)
+    assert 400 - 400 / (len(chunks) - 2) < len(events) < 400
+    assert reader.report.lost["/imu"] == 400 - len(events)

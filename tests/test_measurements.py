@@ -83,6 +83,31 @@ def test_line_models_H_against_numerical_differentiation(geometry, model):
     assert np.abs(at_truth.H[:, 6:9]).max() > 0.1  # the attitude block is there and not tiny
 
 
+@pytest.mark.parametrize("model", [LinePosition, RunwayLineResiduals])
+def test_edges_only_frames_against_numerical_differentiation(geometry, model):
+    """The threshold out of view (issue 7, B4): the edges are still a cross-track and height fix
+    (line-position: 2 rows), or four line residuals (lines)."""
+    _camera, runway, rig, lines, x = geometry
+    edges = RunwayLines(lines.left, lines.right, None)
+    m = model([0.0], [edges], rig, runway)
+    at_truth = m.compute_matrices(0, NominalState.from_vector(0.0, x))
+    assert at_truth.innovation.shape == ((2,) if model is LinePosition else (4,))
+    assert np.abs(at_truth.innovation).max() < 1e-6
+    numerical = _numerical_H(m, x, STEPS)
+    np.testing.assert_allclose(at_truth.H, numerical, rtol=1e-4,
+                               atol=1e-6 * np.abs(numerical).max())
+    # no information along the runway: the along-track position column vanishes
+    along = runway.R_wr[:, 1]
+    assert np.abs(at_truth.H[:, 0:3] @ along).max() < 1e-6 * np.abs(at_truth.H[:, 0:3]).max()
+    if model is LinePosition:  # the cross-track and height rows of the full fix, not a new one
+        full = LinePosition([0.0], [lines], rig, runway).compute_matrices(
+            0, NominalState.from_vector(0.0, x))
+        P = runway.R_wr[:, [0, 2]].T
+        np.testing.assert_allclose(at_truth.H, P @ full.H, atol=1e-9)
+        # and the threshold never carried cross-track or height information
+        np.testing.assert_allclose(at_truth.R, P @ full.R @ P.T, rtol=1e-6)
+
+
 def test_attitude_fix_H_against_numerical_differentiation(geometry):
     *_, x = geometry
     m = AttitudeFixes([0.0], [x[6:10]], [np.eye(3) * 1e-6])

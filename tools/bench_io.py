@@ -3,11 +3,15 @@
     python -m tools.bench_io imu [--messages 200000]
     python -m tools.bench_io jpeg [--frames 400]
     python -m tools.bench_io memory [--gigabytes 2.0]
+    python -m tools.bench_io decoders [--messages 100000]
+    python -m tools.bench_io chunks [--flips 40]
 
 ``imu`` times our reader (file to time-ordered ``ImuEvent``) against mcap-ros2-support's decoder
 in the same run; ``jpeg`` decodes 1280x720 JPEG frames of the simulated runway to grayscale
 through the reader; ``memory`` writes a raw-image log of the given size to a temporary folder
-and reads it, decoding every image, in a fresh process that reports its peak RSS.
+and reads it, decoding every image, in a fresh process that reports its peak RSS;
+``decoders`` times the CDR decoders alone on the same in-memory messages; ``chunks`` weighs the
+writer's chunk size: file size and read/write time against what one flipped byte loses.
 """
 
 from __future__ import annotations
@@ -139,6 +143,110 @@ def memory(gigabytes: float) -> str:
             f"read and decoded in {read_s:.1f} s, written in {write_s:.1f} s |")
 
 
+def decoders(messages: int) -> str:
+    """The CDR decoders alone, on the same serialized ``sensor_msgs/Imu`` messages in memory."""
+    from mcap.records import Schema
+    from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
+    from mcap_ros2_support_fast.decoder import DecoderFactory as FastDecoders
+
+    from data.ros_types import msgdef, typestore
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "imu.mcap"
+        _imu_log(path, messages)
+        from mcap.reader import make_reader
+        with path.open("rb") as fh:
+            raw = [m.data for _, _, m in make_reader(fh).iter_messages()]
+    schema = Schema(id=1, name="sensor_msgs/msg/Imu", encoding="ros2msg",
+                    data=msgdef("sensor_msgs/msg/Imu").encode())
+    store = typestore()
+    cases = {
+        "mcap-ros2-support-fast": FastDecoders().decoder_for("cdr", schema),
+        "rosbags Typestore.deserialize_cdr": lambda b: store.deserialize_cdr(
+            b, "sensor_msgs/msg/Imu"),
+        "mcap-ros2-support": Ros2Decoders().decoder_for("cdr", schema),
+    }
+    rates = {}
+    for name, decode in cases.items():
+        best = np.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for b in raw:
+                decode(b)
+            best = min(best, time.perf_counter() - t0)
+        rates[name] = len(raw) / best
+    base = rates["mcap-ros2-support"]
+    rows = [f"| decoder (same {len(raw)} messages in memory) | messages/s (best of 3) | ratio to "
+            "mcap-ros2-support |", "|---|---|---|"]
+    rows += [f"| {name} | {rate:,.0f} | {rate / base:.1f} |" for name, rate in rates.items()]
+    return "\n".join(rows)
+
+
+def _approach_log(path: Path, seconds: float, chunk_size: int, images: list) -> None:
+    """IMU at 200 Hz, and at 20 Hz the given JPEG frames with their calibration, if any."""
+    from data.mcap_writer import header
+    from data.ros_types import msg_class
+
+    rng = np.random.default_rng(1)
+    with LogWriter(path, chunk_size=chunk_size) as log:
+        for k in range(int(seconds * 200)):
+            t = 100.0 + k * 0.005
+            log.imu("/imu", t, "imu_link", rng.normal(size=3), rng.normal(size=3))
+            if images and k % 10 == 0:
+                data = np.frombuffer(images[k // 10 % len(images)], np.uint8)
+                msg = msg_class("sensor_msgs/msg/CompressedImage")(
+                    header=header(t, "camera"), format="jpeg", data=data)
+                log.write_ros("/camera/image/compressed", "sensor_msgs/msg/CompressedImage",
+                              msg, t)
+
+
+def chunks(flips: int) -> str:
+    """Per chunk size: file size, write and read time, and the IMU time one flipped byte of the
+    data section loses (median and worst over ``flips`` seeded flips), for an IMU-only log and
+    one with 720p JPEG frames at 20 Hz."""
+    import warnings
+
+    import cv2
+
+    from data.mcap_reader import LogWarning
+    from tools.sim.scenario import Scenario
+    from tools.sim.simulator import simulate
+
+    sim = simulate(Scenario().replace(approach={"duration_s": 20.0}), observe_frames=False)
+    # every frame distinct, as in a real log (repeated frames would compress across a chunk)
+    jpegs = [cv2.imencode(".jpg", sim.image(f), [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
+             for f in sim.frames[:400]]
+    rows = ["| log | chunk size | file MB | write s | read s | IMU lost per flipped byte, median "
+            "/ worst s |", "|---|---|---|---|---|---|"]
+    rng = np.random.default_rng(0)
+    for label, seconds, images in (("IMU only, 60 s", 60.0, []),
+                                   ("IMU + 720p JPEG 20 Hz, 20 s", 20.0, jpegs)):
+        for size in (4 << 20, 1 << 20, 256 << 10, 64 << 10):
+            with tempfile.TemporaryDirectory() as tmp:
+                path = Path(tmp) / "log.mcap"
+                t0 = time.perf_counter()
+                _approach_log(path, seconds, size, images)
+                write = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                total = sum(1 for e in LogReader(path, required=()) if e.topic == "/imu")
+                read = time.perf_counter() - t0
+                data = path.read_bytes()
+                data_end = len(data) // 2  # flips land in the first half: the data section
+                lost = []
+                for pos in rng.integers(8, data_end, flips):
+                    bad = bytearray(data)
+                    bad[pos] ^= 0x55
+                    damaged = Path(tmp) / "bad.mcap"
+                    damaged.write_bytes(bytes(bad))
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", LogWarning)
+                        got = sum(1 for e in LogReader(damaged, required=()) if e.topic == "/imu")
+                    lost.append((total - got) / 200.0)
+            rows.append(f"| {label} | {size >> 10} KiB | {len(data) / 1e6:.2f} | {write:.2f} | "
+                        f"{read:.2f} | {np.median(lost):.2f} / {max(lost):.2f} |")
+    return "\n".join(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m tools.bench_io", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -146,11 +254,17 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("imu").add_argument("--messages", type=int, default=200_000)
     sub.add_parser("jpeg").add_argument("--frames", type=int, default=400)
     sub.add_parser("memory").add_argument("--gigabytes", type=float, default=2.0)
+    sub.add_parser("decoders").add_argument("--messages", type=int, default=100_000)
+    sub.add_parser("chunks").add_argument("--flips", type=int, default=40)
     args = parser.parse_args(argv)
     if args.what == "imu":
         print(imu(args.messages))
     elif args.what == "jpeg":
         print(jpeg(args.frames))
+    elif args.what == "decoders":
+        print(decoders(args.messages))
+    elif args.what == "chunks":
+        print(chunks(args.flips))
     else:
         print(memory(args.gigabytes))
     return 0

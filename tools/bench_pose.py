@@ -18,12 +18,14 @@ from dataclasses import replace
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from tools.sim.observer import ApproachEnvelope, observe
 from vision.camera import Camera
 from vision.errors import VisionError
 from vision.frames import relative_angles, world_to_camera_matrix
+from vision.lines import ImageLine, RunwayLines, fit_line
 from vision.pose import (
     lines_from_pose,
     lines_from_pose_batch,
@@ -33,7 +35,7 @@ from vision.pose import (
     solve_position,
 )
 from vision.refine import refine_pose
-from vision.runway import Runway
+from vision.runway import LINE_CORNERS, Runway
 from vision.uncertainty import estimate_pose, position_covariance
 
 BUCKETS = [(300.0, 600.0), (600.0, 1200.0), (1200.0, 2500.0), (2500.0, 5000.0), (5000.0, 8000.0)]
@@ -45,11 +47,14 @@ def default_setup() -> tuple[Camera, Runway]:
     return Camera.from_fov(1280, 720, 60.0), Runway.from_dimensions(3000.0, 45.0)
 
 
-def _pnp(flag: int) -> Callable:
+def _pnp(flag: int, refine: bool = False) -> Callable:
     def solve(camera, runway, corners):
         ok, rvec, tvec = cv2.solvePnP(runway.corners_w, corners, camera.K, None, flags=flag)
         if not ok:
             raise VisionError("solvePnP failed")
+        if refine:
+            rvec, tvec = cv2.solvePnPRefineLM(runway.corners_w, corners, camera.K, None, rvec,
+                                              tvec)
         R = cv2.Rodrigues(rvec)[0]
         return -R.T @ tvec.ravel()
     return solve
@@ -69,51 +74,101 @@ def _p3p(camera, runway, corners):
     return best
 
 
-def accuracy(frames: int, seed: int, sigmas: tuple[float, ...] = (0.5, 1.0)) -> str:
-    """Median absolute position error per axis and range bucket, ours vs OpenCV."""
-    camera, runway = default_setup()
-    methods = {
-        "closed form (exact)": lambda obs: solve_pose(obs.lines, camera, runway).position_w,
-        "refined (4 lines)": lambda obs: refine_pose(obs.lines, camera, runway).pose.position_w,
-        "refined (4 lines + 4 corners)": lambda obs: refine_pose(
-            obs.lines, camera, runway, corners_px=obs.corners_ideal_px,
-            corner_sigma_px=obs_sigma[0]).pose.position_w,
-        "IPPE (4 corners)": lambda obs: _pnp(cv2.SOLVEPNP_IPPE)(camera, runway, obs.corners_ideal_px),
-        "SQPNP (4 corners)": lambda obs: _pnp(cv2.SOLVEPNP_SQPNP)(camera, runway, obs.corners_ideal_px),
-        "P3P (3+1 corners)": lambda obs: _p3p(camera, runway, obs.corners_ideal_px),
+#: OpenCV's planar-target methods, each given the same four corners
+OPENCV_METHODS = {
+    "IPPE": _pnp(cv2.SOLVEPNP_IPPE),
+    "SQPNP": _pnp(cv2.SOLVEPNP_SQPNP),
+    "SQPNP + RefineLM": _pnp(cv2.SOLVEPNP_SQPNP, refine=True),
+    "ITERATIVE": _pnp(cv2.SOLVEPNP_ITERATIVE),
+    "P3P (3+1)": _p3p,
+}
+
+
+def lines_through_corners(corners: NDArray) -> RunwayLines:
+    """The runway's four lines through four image corners (order of ``CORNER_NAMES``)."""
+    line = {name: ImageLine.through(corners[i], corners[j]) for name, (i, j) in
+            LINE_CORNERS.items()}
+    return RunwayLines(line["left"], line["right"], line["threshold"], line["far_end"])
+
+
+def corners_from_lines(lines: RunwayLines) -> NDArray:
+    """The four corners where the fitted lines meet (order of ``CORNER_NAMES``)."""
+    meet = {}
+    for name, (i, j) in LINE_CORNERS.items():
+        for corner in (i, j):
+            meet.setdefault(corner, []).append(name)
+    rows = []
+    for corner in range(4):
+        a, b = (getattr(lines, name) for name in meet[corner])
+        h = a.intersect(b)
+        rows.append(h[:2] / h[2])  # homogeneous
+    return np.array(rows)
+
+
+def _given(fn: Callable, camera: Camera, runway: Runway, corners: Callable) -> Callable:
+    return lambda obs: fn(camera, runway, corners(obs))
+
+
+def _methods(camera: Camera, runway: Runway) -> dict[str, dict[str, Callable]]:
+    """Per input, every method that can use it: the four noisy corners, or the edge points
+    (lines fitted to them; OpenCV gets the corners where those lines meet)."""
+    corners = {"ours: closed form on the lines through the corners": lambda obs: solve_pose(
+        lines_through_corners(obs.corners_ideal_px), camera, runway).position_w}
+    corners |= {f"OpenCV {name}": _given(fn, camera, runway, lambda obs: obs.corners_ideal_px)
+                for name, fn in OPENCV_METHODS.items()}
+    edges = {
+        "ours: closed form (3 lines)": lambda obs: solve_pose(obs.lines, camera,
+                                                              runway).position_w,
+        "ours: refined (4 lines)": lambda obs: refine_pose(obs.lines, camera,
+                                                           runway).pose.position_w,
     }
-    rows = ["| σ px | range m | method | median \\|e_x\\| m | median \\|e_y\\| m | median \\|e_z\\| m "
-            "| failures |", "|---|---|---|---|---|---|---|"]
+    edges |= {f"OpenCV {name} on the lines' corners": _given(
+        fn, camera, runway, lambda obs: corners_from_lines(obs.lines))
+        for name, fn in OPENCV_METHODS.items() if name != "P3P (3+1)"}
+    return {"same 4 corners": corners, "same edge points": edges}
+
+
+def accuracy(frames: int, seed: int, sigmas: tuple[float, ...] = (0.5, 1.0)) -> str:
+    """Median absolute position error per axis and range bucket; every method of an input
+    group sees the same data, and ours is compared with OpenCV's best method of the group."""
+    camera, runway = default_setup()
+    groups = _methods(camera, runway)
+    rows = ["| σ px | range m | input | method | median \\|e_x\\| m | median \\|e_y\\| m | "
+            "median \\|e_z\\| m | failures |", "|---|---|---|---|---|---|---|---|"]
     verdicts = []
-    obs_sigma = [sigmas[0]]
     for sigma in sigmas:
-        obs_sigma[0] = sigma
         for lo, hi in BUCKETS:
             rng = np.random.default_rng([seed, int(lo), int(sigma * 10)])
             env = replace(ApproachEnvelope(), range_m=(lo, hi))
             R, p = env.sample(rng, frames, runway)
-            errors = {name: [] for name in methods}
-            failures = dict.fromkeys(methods, 0)
-            for Ri, pi in zip(R, p, strict=True):
-                obs = observe(camera, runway, Ri, pi, sigma, rng)
+            observations = [(observe(camera, runway, Ri, pi, sigma, rng), pi)
+                            for Ri, pi in zip(R, p, strict=True)]
+            for group, methods in groups.items():
+                medians = {}
                 for name, fn in methods.items():
-                    try:
-                        errors[name].append(np.abs(fn(obs) - pi))
-                    except VisionError:
-                        failures[name] += 1
-            medians = {}
-            for name in methods:
-                e = np.array(errors[name]) if errors[name] else np.full((1, 3), np.nan)
-                medians[name] = np.median(e, axis=0)
-                rows.append(f"| {sigma} | {lo:.0f}-{hi:.0f} | {name} | "
-                            + " | ".join(f"{v:.3g}" for v in medians[name])
-                            + f" | {failures[name]} |")
-            ok = np.all(medians["refined (4 lines)"] <= medians["IPPE (4 corners)"])
-            ratio = medians["refined (4 lines)"] / medians["IPPE (4 corners)"]
-            verdicts.append(f"σ={sigma} {lo:.0f}-{hi:.0f} m: refined/IPPE median ratio "
-                            f"x {ratio[0]:.2f}, y {ratio[1]:.2f}, z {ratio[2]:.2f} "
-                            f"{'(≤ IPPE on every axis)' if ok else '(WORSE than IPPE)'}")
+                    errors, failures = [], 0
+                    for obs, truth in observations:
+                        try:
+                            errors.append(np.abs(fn(obs) - truth))
+                        except (VisionError, cv2.error):
+                            failures += 1
+                    medians[name] = np.median(errors, axis=0) if errors else np.full(3, np.nan)
+                    rows.append(f"| {sigma} | {lo:.0f}-{hi:.0f} | {group} | {name} | "
+                                + " | ".join(f"{v:.3g}" for v in medians[name])
+                                + f" | {failures} |")
+                verdicts.append(_verdict(sigma, lo, hi, group, medians))
     return "\n".join(rows) + "\n\n" + "\n".join(f"- {v}" for v in verdicts)
+
+
+def _verdict(sigma: float, lo: float, hi: float, group: str, medians: dict) -> str:
+    """Our best method against OpenCV's best, by the norm of the per-axis medians."""
+    size = {name: float(np.linalg.norm(m)) for name, m in medians.items()}
+    ours = min((n for n in size if n.startswith("ours")), key=size.get)
+    theirs = min((n for n in size if n.startswith("OpenCV")), key=size.get)
+    ratio = medians[ours] / medians[theirs]
+    return (f"σ={sigma} {lo:.0f}-{hi:.0f} m, {group}: {ours.removeprefix('ours: ')} / "
+            f"OpenCV's best ({theirs.removeprefix('OpenCV ')}) median ratio x {ratio[0]:.2f}, "
+            f"y {ratio[1]:.2f}, z {ratio[2]:.2f}")
 
 
 def _time_per_call(fn: Callable, min_seconds: float = 0.5) -> float:
@@ -138,9 +193,21 @@ def speed(repeats: int = 5) -> str:
     lines = obs.lines
     corners = np.ascontiguousarray(obs.corners_ideal_px)
     ippe = _pnp(cv2.SOLVEPNP_IPPE)
+    sigma = 0.5
+    points = {name: obs.edge_points[name] for name in ("left", "right", "threshold")}
+
+    def fit_and_solve():
+        fitted = {name: fit_line(pts, sigma) for name, pts in points.items()}
+        return solve_pose(RunwayLines(fitted["left"], fitted["right"], fitted["threshold"]),
+                          camera, runway)
+
     cases = {
-        "solve_pose (exact attitude + position)": lambda: solve_pose(lines, camera, runway),
-        "cv2.solvePnP IPPE, 4 corners (baseline)": lambda: ippe(camera, runway, corners),
+        "cv2.solvePnP IPPE, 4 ready corners (baseline)": lambda: ippe(camera, runway, corners),
+        "solve_pose on the lines through the same 4 corners": lambda: solve_pose(
+            lines_through_corners(corners), camera, runway),
+        "solve_pose on 3 ready lines": lambda: solve_pose(lines, camera, runway),
+        f"fit 3 lines to the edge points ({sum(map(len, points.values()))} points) + "
+        "solve_pose": fit_and_solve,
         "solve_attitude seed (eqs. 16-18)": lambda: solve_attitude(lines, camera, "seed"),
         "estimate_pose (solve + 6x6 covariance)": lambda: estimate_pose(lines, camera, runway),
         "position_covariance (INS attitude)": lambda: position_covariance(
@@ -148,18 +215,37 @@ def speed(repeats: int = 5) -> str:
         "refine_pose (4 lines)": lambda: refine_pose(lines, camera, runway),
     }
     best = {name: min(_time_per_call(fn) for _ in range(repeats)) for name, fn in cases.items()}
-    base = best["cv2.solvePnP IPPE, 4 corners (baseline)"]
-    rows = ["| operation | µs per call (best of 5) | ratio to IPPE |", "|---|---|---|"]
+    base = best["cv2.solvePnP IPPE, 4 ready corners (baseline)"]
+    rows = ["| operation | µs per call or per frame (best of 5) | ratio to IPPE |", "|---|---|---|"]
     rows += [f"| {name} | {t * 1e6:.1f} | {t / base:.2f} |" for name, t in best.items()]
-    n = 200_000
-    env = ApproachEnvelope(range_m=(300.0, 8000.0))
-    Rb, pb = env.sample(rng, n, runway)
-    lines_b = lines_from_pose_batch(camera, runway, Rb, pb)
-    t = min(_time_per_call(lambda: solve_pose_batch(lines_b, camera, runway), 0.2)
-            for _ in range(repeats))
-    rows.append(f"| solve_pose_batch, {n} frames | {t / n * 1e6:.3f} per frame "
-                f"({n / t:,.0f} frames/s) | {t / n / base:.3f} |")
+    rows += _batch_rows(camera, runway, rng, repeats, base)
     return "\n".join(rows)
+
+
+def _batch_rows(camera: Camera, runway: Runway, rng: np.random.Generator, repeats: int,
+                base: float) -> list[str]:
+    """Batch against batch: the same frames through ``solve_pose_batch`` and through IPPE in a
+    loop (OpenCV has no vectorized solver), each per frame."""
+    n = 2_000
+    Rb, pb = ApproachEnvelope(range_m=(300.0, 8000.0)).sample(rng, n, runway)
+    lines_b = lines_from_pose_batch(camera, runway, Rb, pb)
+    Xc = np.einsum("nij,nkj->nki", Rb, runway.corners_w[None] - pb[:, None])
+    corners_b = np.ascontiguousarray(
+        (Xc[..., :2] / Xc[..., 2:]) * [camera.fx, camera.fy] + [camera.cx, camera.cy])
+    ippe = _pnp(cv2.SOLVEPNP_IPPE)
+
+    def ippe_loop():
+        for c in corners_b:
+            ippe(camera, runway, c)
+
+    ours = min(_time_per_call(lambda: solve_pose_batch(lines_b, camera, runway), 0.2)
+               for _ in range(repeats)) / n
+    theirs = min(_time_per_call(ippe_loop, 0.2) for _ in range(repeats)) / n
+    return [f"| solve_pose_batch, {n} frames | {ours * 1e6:.3f} per frame ({1 / ours:,.0f} "
+            f"frames/s) | {ours / base:.3f} |",
+            f"| cv2.solvePnP IPPE in a loop over the same {n} frames' corners | "
+            f"{theirs * 1e6:.1f} per frame ({1 / theirs:,.0f} frames/s) | {theirs / base:.2f} |",
+            f"| batch against batch: solve_pose_batch / IPPE loop | | {ours / theirs:.3f} |"]
 
 
 def seed_table(frames: int, seed: int) -> str:

@@ -53,7 +53,7 @@ from tools.logdata import LogData, load_log
 from tools.sim.scenario import EarthConfig
 from vision.detect import Detection, DetectorConfig, LineTracker, acquire, distort_ideal
 from vision.errors import VisionError
-from vision.lines import RunwayLines
+from vision.lines import ImageLine, RunwayLines
 from vision.pose import solve_pose
 from vision.runway import Runway
 
@@ -210,6 +210,10 @@ class FrameDetector:
         distance = float(np.linalg.norm(p - self.runway.corners_w[:2].mean(axis=0)))
         cov = np.diag([2e-3**2] * 3 + [(1.0 + 0.01 * distance) ** 2] * 3)
         det = self.tracker.track(img, R_cw, p, cov)
+        if det.found and not det.lines.has_triangle:
+            # the threshold out of view: no single-frame pose, tracked on from the last one
+            # (a few frames; the guided pass then follows the filter)
+            return det
         pose = self._pose_of(det)
         if pose is None or not self._continuous(self.pose, pose):
             return None
@@ -566,7 +570,10 @@ def _segments(lines: RunwayLines, camera) -> list:
         h = a.intersect(b)
         return None if abs(h[2]) < 1e-12 else h[:2] / h[2]
 
-    tl, tr = meet(lines.left, lines.threshold), meet(lines.right, lines.threshold)
+    # without a threshold (out of view) the edges start at the bottom of the image
+    near = lines.threshold if lines.threshold is not None else ImageLine(
+        np.array([0.0, 1.0, -(camera.height - 1.0)]))
+    tl, tr = meet(lines.left, near), meet(lines.right, near)
     vp = meet(lines.left, lines.right)
     if tl is None or tr is None:
         return []
@@ -574,7 +581,7 @@ def _segments(lines: RunwayLines, camera) -> list:
         meet(lines.left, lines.far_end)
     far_r = vp if lines.far_end is None or meet(lines.right, lines.far_end) is None else \
         meet(lines.right, lines.far_end)
-    segs = [(tl, tr)]
+    segs = [(tl, tr)] if lines.threshold is not None else []
     for a, b in ((tl, far_l), (tr, far_r)):
         if b is not None:
             segs.append((a, a + 0.9 * (b - a)))

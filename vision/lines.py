@@ -167,13 +167,26 @@ class RunwayLines:
     """The runway's lines in one image, in undistorted pixel coordinates.
 
     ``left``, ``right`` and ``threshold`` form the paper's triangle (Fig. 2); ``far_end`` is the
-    optional fourth line, used by the refinement only.
+    optional fourth line, used by the refinement only. ``threshold`` is None in the last metres
+    of an approach and over the runway, where the threshold has left the bottom of the image and
+    only the edges are seen: the solvers need the triangle (:meth:`require_triangle`), the filter
+    takes such a frame as a cross-track and height fix (``fusion.measurements``).
     """
 
     left: ImageLine
     right: ImageLine
-    threshold: ImageLine
+    threshold: ImageLine | None
     far_end: ImageLine | None = None
+
+    @property
+    def has_triangle(self) -> bool:
+        """Whether the threshold is seen too: the paper's triangle, all the solvers need."""
+        return self.threshold is not None
+
+    def require_triangle(self) -> None:
+        if self.threshold is None:
+            raise InvalidInputError("these lines have only the edges (the threshold is out of "
+                                    "view): the pose solvers need the threshold line too")
 
     @classmethod
     def from_event(cls, event) -> RunwayLines:
@@ -184,10 +197,13 @@ class RunwayLines:
 
     def as_array(self) -> NDArray[np.float64]:
         """(3, 3) homogeneous coefficients of left, right, threshold."""
+        self.require_triangle()
         return np.stack([self.left.coeffs, self.right.coeffs, self.threshold.coeffs])
 
     def items(self) -> list[tuple[str, ImageLine]]:
-        named = [("left", self.left), ("right", self.right), ("threshold", self.threshold)]
+        named = [("left", self.left), ("right", self.right)]
+        if self.threshold is not None:
+            named.append(("threshold", self.threshold))
         if self.far_end is not None:
             named.append(("far_end", self.far_end))
         return named
@@ -198,6 +214,7 @@ class RunwayLines:
 
     def line_covariance(self) -> NDArray[np.float64]:
         """6x6 block-diagonal covariance of (theta, rho) of left, right, threshold."""
+        self.require_triangle()
         cov = np.zeros((6, 6))
         for i, line in enumerate((self.left, self.right, self.threshold)):
             if line.cov is None:

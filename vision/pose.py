@@ -287,6 +287,7 @@ def _split(lines: NDArray) -> tuple:
 # --- single-frame API -----------------------------------------------------------------------
 
 def _line_tuples(lines: RunwayLines) -> tuple:
+    lines.require_triangle()
     return tuple(tuple(float(v) for v in line.coeffs)
                  for line in (lines.left, lines.right, lines.threshold))
 

@@ -53,7 +53,8 @@ class NoisyObservation:
     ``corners_px`` are in the raw (distorted) image, ``corners_ideal_px`` undistorted; both (4, 2)
     in the order of :data:`vision.runway.CORNER_NAMES`, NaN where a corner is not seen.
     ``edge_points`` are the raw points per line name; ``lines`` were fitted to the undistorted
-    points, with covariance. ``lines`` is None when a triangle line has too few points in view.
+    points, with covariance. ``lines`` is None when an edge has too few points in view; its
+    ``threshold`` is None when only the threshold has (it has left the bottom of the image).
     """
 
     corners_px: NDArray[np.float64]
@@ -106,7 +107,9 @@ def observe(camera: Camera, runway: Runway, R_cw: NDArray, position_w: NDArray, 
             fitted[name] = fit_line(camera.undistort(px), sigma_px)
     corners_ideal = camera.undistort(np.nan_to_num(noisy_corners))
     corners_ideal[~np.isfinite(noisy_corners).all(axis=1)] = np.nan
-    lines = (RunwayLines(**fitted) if all(k in fitted for k in ("left", "right", "threshold"))
+    # the edges alone once the threshold has left the image (the last metres, over the runway)
+    lines = (RunwayLines(fitted["left"], fitted["right"], fitted.get("threshold"),
+                         fitted.get("far_end")) if "left" in fitted and "right" in fitted
              else None)
     return NoisyObservation(noisy_corners, corners_ideal, points, lines)
 

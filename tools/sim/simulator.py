@@ -53,7 +53,7 @@ class CameraFrame:
     position_w: NDArray[np.float64]
     corners_px: NDArray[np.float64]  # true raw (distorted) corners, NaN behind the camera
     lines: RunwayLines | None  # true lines (undistorted pixels); None if the threshold is behind
-    observation: NoisyObservation | None  # None when the runway is not in view
+    observation: NoisyObservation | None  # None when a corner is behind the camera
     visible: bool  # both threshold corners in the image and the far corners ahead
     R_cw_end: NDArray[np.float64] | None = None  # the pose at the end of the exposure
     position_w_end: NDArray[np.float64] | None = None
@@ -173,7 +173,9 @@ def simulate(scenario: Scenario | None = None, observe_frames: bool = True) -> S
                   & (corners[:2, 1] >= 0) & (corners[:2, 1] <= camera.height - 1))
         visible = bool(np.all(depth > 0) and np.all(inside))
         obs = None
-        if observe_frames and visible:
+        # observed while the runway is ahead: once the threshold leaves the bottom of the image
+        # only the edges are seen (NoisyObservation.lines.threshold is None)
+        if observe_frames and np.all(depth > 0):
             obs = observe(camera, runway, R_cw, p_cam, c.pixel_noise_px, rng_pix,
                           clip_to_image=True)
         frames.append(CameraFrame(k, float(t_e), float(t_e + c.latency_s), R_cw, p_cam, corners,

@@ -68,6 +68,7 @@ class _Prediction:
     corner_cov: NDArray[np.float64]
     depth: NDArray[np.float64]
     along_px: float
+    edges_only: bool = False  # the threshold is out of view: the edges are fitted alone
 
 
 class LineTracker:
@@ -102,22 +103,26 @@ class LineTracker:
             return not_found(OUT_OF_VIEW, pose=pose)
         corners, corner_cov = predicted_corners(cam, self.runway, R_cw, p,
                                                 None if covariance is None else np.asarray(covariance))
-        raw = distort_ideal(cam, corners[:2])
-        margin = 2.0
-        if not np.all((raw[:, 0] >= margin) & (raw[:, 0] <= cam.width - 1 - margin)
-                      & (raw[:, 1] >= margin) & (raw[:, 1] <= cam.height - 1 - margin)):
+        # the threshold out of view (the last metres, over the runway): the edges alone, if
+        # the far end is ahead
+        edges_only = not np.all(self._inside(distort_ideal(cam, corners[:2])))
+        if edges_only and np.any(depth[2:] <= 1.0):
             return not_found(OUT_OF_VIEW, pose=pose)
-        if np.linalg.norm(corners[1] - corners[0]) < cfg.min_threshold_width_px:
+        if not edges_only and np.linalg.norm(corners[1] - corners[0]) < cfg.min_threshold_width_px:
             return not_found(TOO_SMALL, pose=pose)
-        pred = _Prediction(R_cw, p, corners, corner_cov, depth, self._along_px(R_cw, p))
+        pred = _Prediction(R_cw, p, corners, corner_cov, depth, self._along_px(R_cw, p),
+                           edges_only)
         fits: dict[str, LineFit] = {}
-        for name in LINE_NAMES:
+        for name in LINE_NAMES[:2] if edges_only else LINE_NAMES:
             fit = self._fit_line(img, name, pred)
             if isinstance(fit, str):
-                return not_found(fit, fits, pose)
+                return not_found(OUT_OF_VIEW if edges_only and fit == TOO_SMALL else fit,
+                                 fits, pose)
             fits[name] = fit
-        lines = RunwayLines(fits["left"].line, fits["right"].line, fits["threshold"].line)
-        reason = _geometry_problem(lines, corners)
+        lines = RunwayLines(fits["left"].line, fits["right"].line,
+                            None if edges_only else fits["threshold"].line)
+        reason = (_edges_problem(lines, corners, cam.height) if edges_only
+                  else _geometry_problem(lines, corners))
         if reason is not None:
             return not_found(INCONSISTENT, fits, pose)
         quality = min(f.support for f in fits.values())
@@ -158,17 +163,46 @@ class LineTracker:
             normal = -normal
         return a, b, normal
 
+    def _inside(self, raw: NDArray, margin: float = 2.0) -> NDArray[np.bool_]:
+        cam = self.camera
+        return ((raw[:, 0] >= margin) & (raw[:, 0] <= cam.width - 1 - margin)
+                & (raw[:, 1] >= margin) & (raw[:, 1] <= cam.height - 1 - margin))
+
+    def _entry(self, a: NDArray, b: NDArray) -> float | None:
+        """The fraction of the segment ``a b`` (undistorted) at which it enters the image from
+        ``a``'s side (None: it never does), found on raw pixels by bisection."""
+        s = np.linspace(0.0, 1.0, 257)
+        inside = self._inside(distort_ideal(self.camera, a + s[:, None] * (b - a)))
+        if not inside.any():
+            return None
+        k = int(np.argmax(inside))
+        if k == 0:
+            return 0.0
+        lo, hi = s[k - 1], s[k]
+        for _ in range(20):
+            mid = (lo + hi) / 2
+            if self._inside(distort_ideal(self.camera, (a + mid * (b - a))[None]))[0]:
+                hi = mid
+            else:
+                lo = mid
+        return float(hi)
+
     def _fit_line(self, img: NDArray, name: str, pred: _Prediction) -> LineFit | str:
         cam, cfg = self.camera, self.config
         a, b, normal = self._segment(name, pred)
-        # the part of the segment inside the image (undistorted; clipped on raw pixels below)
+        # the part of the segment inside the image (undistorted; clipped on raw pixels below):
+        # from the threshold corner, or where the edge enters the image when that is out of view
         length = float(np.hypot(*(b - a)))
-        usable = length - 2 * cfg.corner_margin_px
+        start = self._entry(a, b) if pred.edges_only else 0.0
+        if start is None:
+            return TOO_SMALL
+        usable = (1.0 - start) * length - 2 * cfg.corner_margin_px
         if usable < 4.0:
             return TOO_SMALL
         # short lines (far away) are sampled more densely, down to a profile per pixel
         n = int(min(cfg.max_profiles, max(min(16, 2 * usable), usable / cfg.sample_spacing_px)))
-        s = cfg.corner_margin_px / length + (usable / length) * (np.arange(n) + 0.5) / n
+        s = (start + cfg.corner_margin_px / length
+             + (usable / length) * (np.arange(n) + 0.5) / n)
         centres = a + s[:, None] * (b - a)
         sigma = self._normal_sigma(name, s, normal, pred.corner_cov)
         # never so wide that the window reaches the runway's other features (centreline,
@@ -346,6 +380,21 @@ class LineTracker:
         extra = np.diag([(end_floor / half_length) ** 2, offset_floor**2])
         return ImageLine(line.coeffs, line.cov + J @ extra @ J.T)
 
+
+
+def _edges_problem(lines: RunwayLines, corners: NDArray, height: int) -> str | None:
+    """Why two fitted edges cannot be a runway's seen from its last metres (None: they can)."""
+    vp = lines.left.intersect(lines.right)
+    if abs(vp[2]) < 1e-12:
+        return "the edges are parallel in the image"
+    v = vp[:2] / vp[2]
+    predicted = np.cross(np.append(corners[0], 1.0), np.append(corners[3], 1.0))
+    predicted = np.cross(predicted, np.cross(np.append(corners[1], 1.0), np.append(corners[2], 1.0)))
+    if v[1] > height:
+        return "the edges converge below the image"
+    if abs(predicted[2]) > 1e-12 and np.linalg.norm(v - predicted[:2] / predicted[2]) > 50:
+        return "the edges meet far from the predicted vanishing point"
+    return None
 
 
 def _geometry_problem(lines: RunwayLines, corners: NDArray) -> str | None:
