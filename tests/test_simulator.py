@@ -7,7 +7,7 @@ from fusion.ins import Strapdown
 from tools.sim.scenario import Scenario, TurbulenceConfig
 from tools.sim.simulator import simulate
 from vision.frames import relative_angles
-from vision.pose import rotation_error, solve_pose
+from vision.pose import rotation_error
 from vision.uncertainty import estimate_pose
 
 
@@ -28,22 +28,59 @@ def test_default_scenario_geometry(sim):
     assert len(sim.frames) == pytest.approx(sim.scenario.duration_s * 20, abs=2)
 
 
-def test_camera_mounting_2m_ahead_half_metre_below(sim):
-    frame = sim.frames[100]
+def test_camera_mounting_2m_ahead_half_metre_below():
+    """Against the configured geometry, not the simulator's formula: on a still 3° path with a
+    2.5° angle of attack the nose is 0.5° below the horizon and the camera, mounted 4° below the
+    nose, looks 4.5° down; it sits 2 m ahead of the IMU along the nose and 0.5 m below it."""
+    still = Scenario(turbulence=TurbulenceConfig(path_sigma_m=0.0, attitude_sigma_deg=0.0)
+                     ).replace(approach={"duration_s": 2.0})
+    sim = simulate(still, observe_frames=False)
+    frame = sim.frames[20]
     i = int(np.argmin(np.abs(sim.truth.t - frame.exposure_time)))
-    C_bw = sim.truth.rotation[i]
-    offset_b = C_bw.inv().apply(frame.position_w - sim.truth.position_w[i])
-    np.testing.assert_allclose(offset_b, [2.0, 0.0, 0.5], atol=1e-9)
-    # camera looks 4° below the body's nose
-    axis_b = C_bw.inv().apply(frame.R_cw[2])
-    assert np.degrees(np.arctan2(axis_b[2], axis_b[0])) == pytest.approx(4.0, abs=1e-9)
+    axis_w = frame.R_cw[2]  # the optical axis in w (x right, y back, z down)
+    assert np.degrees(np.arcsin(axis_w[2])) == pytest.approx(3.0 - 2.5 + 4.0, abs=1e-6)
+    assert axis_w[1] < 0 and abs(axis_w[0]) < 1e-9  # toward the runway, along the centreline
+    offset = frame.position_w - sim.truth.position_w[i]
+    pitch = np.radians(3.0 - 2.5)  # the nose below the horizon
+    nose = np.array([0.0, -np.cos(pitch), np.sin(pitch)])
+    body_down = np.array([0.0, np.sin(pitch), np.cos(pitch)])
+    np.testing.assert_allclose(offset, 2.0 * nose + 0.5 * body_down, atol=1e-9)
 
 
-def test_true_lines_are_the_true_pose(sim):
-    for frame in sim.frames[::97]:
-        pose = solve_pose(frame.lines, sim.camera, sim.runway)
-        np.testing.assert_allclose(pose.position_w, frame.position_w, atol=1e-5)
-        assert np.linalg.norm(rotation_error(pose.R_cw, frame.R_cw)) < 1e-9
+def test_projection_against_opencv():
+    """The frames' distorted corners against cv2.projectPoints from the world with the frame's
+    pose as OpenCV takes it (rvec, tvec = -R p) and the scenario's lens, and the true lines
+    through cv2.undistortPoints of them: the simulator's pose and line conventions checked by
+    OpenCV's."""
+    import cv2
+
+    distortion = (-0.2, 0.05, 0.001, -0.002, 0.0)
+    sim = simulate(Scenario().replace(camera={"distortion": distortion},
+                                      approach={"start_distance_m": 1500.0, "duration_s": 2.0}),
+                   observe_frames=False)
+    K = sim.camera.K
+    for frame in sim.frames[::10]:
+        rvec = cv2.Rodrigues(frame.R_cw)[0]
+        tvec = -frame.R_cw @ frame.position_w
+        raw, _ = cv2.projectPoints(sim.runway.corners_w, rvec, tvec, K, np.array(distortion))
+        np.testing.assert_allclose(frame.corners_px, raw.reshape(4, 2), atol=1e-6)
+        ideal = cv2.undistortPoints(raw, K, np.array(distortion), P=K).reshape(4, 2)
+        for name, (i, j) in (("left", (0, 3)), ("right", (1, 2)), ("threshold", (0, 1))):
+            line = getattr(frame.lines, name)
+            assert np.abs(line.distance(ideal[[i, j]])).max() < 1e-3
+
+
+def test_the_still_path_is_the_configured_glide_path():
+    """Every IMU sample of a still approach on the 3° path through the aim point 300 m past the
+    threshold, on the centreline, at 70 m/s: the configuration, not the trajectory's code."""
+    still = Scenario(turbulence=TurbulenceConfig(path_sigma_m=0.0, attitude_sigma_deg=0.0))
+    sim = simulate(still, observe_frames=False)
+    p = sim.truth.position_w
+    distance = p[:, 1] - sim.runway.half_length
+    np.testing.assert_allclose(-p[:, 2], np.tan(np.radians(3.0)) * (distance + 300.0), atol=1e-6)
+    np.testing.assert_allclose(p[:, 0], 0.0, atol=1e-9)
+    ground = np.hypot(*np.gradient(p[:, :2], sim.truth.t, axis=0).T)
+    np.testing.assert_allclose(ground, 70.0, rtol=1e-6)
 
 
 def test_noisy_observations_are_consistent_with_their_covariance(sim):
@@ -62,11 +99,13 @@ def test_ideal_imu_reproduces_truth(sim):
     assert np.max(np.linalg.norm(tr.position_w - sim.truth.position_w, axis=1)) < 0.01
 
 
-def test_corrupted_imu_differs_by_the_errors(sim):
-    e = sim.imu_errors
-    residual = sim.imu.gyro - sim.imu_ideal.gyro @ e.gyro_matrix.T - sim.gyro_bias
-    # what is left is white noise of the tactical grade's ARW
-    assert np.std(residual) * np.sqrt(1 / 200) == pytest.approx(np.radians(0.1) / 60, rel=0.05)
+def test_corrupted_imu_carries_the_grades_white_noise(sim):
+    """The gyro's measured-minus-ideal rate, differenced sample to sample (which removes the
+    biases and leaves the scale factors' share negligible): its variance is 2 ARW² × rate for
+    the tactical grade's 0.1°/√h, without using what the corruption drew."""
+    d = np.diff(sim.imu.gyro - sim.imu_ideal.gyro, axis=0)
+    arw = np.radians(0.1) / 60.0  # rad/√s
+    np.testing.assert_allclose(np.std(d, axis=0), np.sqrt(2.0 * arw**2 * 200.0), rtol=0.03)
 
 
 def test_deterministic():
