@@ -2,8 +2,9 @@
 
 * ``cdr`` messages with ``ros2msg`` schemas: mcap-ros2-support-fast, which generates a decoder
   from the schema the file itself carries (so a log from another ROS 2 distribution decodes with
-  its own definitions) and runs ~12x faster than mcap-ros2-support and ~2.7x faster than
-  rosbags (``docs/BENCHMARKS.md``); :class:`Ros2DecoderFactory` (rosbags) stays available as the
+  its own definitions) and decodes ~8x faster than mcap-ros2-support and ~3x faster than
+  rosbags (``python -m tools.bench_io decoders``, ``docs/BENCHMARKS.md``);
+  :class:`Ros2DecoderFactory` (rosbags) stays available as the
   fallback and for comparison;
 * ``protobuf`` messages: mcap-protobuf-support, from the file descriptor set in the schema.
 

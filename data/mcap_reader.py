@@ -346,8 +346,8 @@ class _RecordStream:
         self.bytes_read = 0
 
     def _reader(self, skip_magic: bool) -> Iterator[Any]:
-        return StreamReader(self._f, skip_magic=skip_magic, emit_chunks=True,
-                            validate_crcs=self.validate_crcs).records
+        return _LinearReader(self._f, skip_magic=skip_magic, emit_chunks=True,
+                             validate_crcs=self.validate_crcs).records
 
     def __iter__(self) -> Iterator[Any]:
         f, size = self._f, self._f.size
@@ -404,7 +404,7 @@ class _RecordStream:
                 yield from self._chunk(rec, start)
             elif isinstance(rec, DataEnd):
                 data_end = True
-            elif not isinstance(rec, Footer):
+            elif not isinstance(rec, Footer | _Skipped):
                 yield rec
 
     def _chunk(self, chunk: Chunk, start: int) -> list[Any]:
@@ -434,6 +434,33 @@ class _RecordStream:
                        f"{len(records)} records before it were read, the rest of the chunk "
                        f"({span}) is lost")
         return records
+
+
+#: records a linear read never uses: indexes for seeking, attachments
+_SKIPPED = frozenset({Opcode.MESSAGE_INDEX, Opcode.CHUNK_INDEX, Opcode.ATTACHMENT_INDEX,
+                      Opcode.METADATA_INDEX, Opcode.SUMMARY_OFFSET, Opcode.ATTACHMENT})
+
+
+@dataclass(frozen=True)
+class _Skipped:
+    """A record read past (still yielded, so that each record is one step of the read)."""
+
+    opcode: int
+
+
+class _LinearReader(StreamReader):
+    """``StreamReader`` that reads past the records a linear read has no use for instead of
+    parsing them: a message index holds a Python tuple per 16 bytes of file, so a damaged one
+    spanning the file would cost several times its size (``tools.fuzz_logs``). The bytes are
+    still read, in pieces, for the data section's CRC."""
+
+    def _read_record(self, opcode: int, length: int) -> Any:
+        if opcode not in _SKIPPED:
+            return super()._read_record(opcode, length)
+        remaining = length
+        while remaining > 0:
+            remaining -= len(self._stream.read(min(remaining, 1 << 16)))
+        return _Skipped(opcode)
 
 
 #: the largest compression ratio a chunk may claim (zstd reaches ~1000 on constant data)
@@ -593,11 +620,13 @@ class ReadReport:
 class _TimeOrder:
     """Events of all topics into sensor-time order, with the per-topic stamp checks.
 
-    :meth:`add` takes events in file order and returns those ready to deliver; :meth:`finish`
-    the rest. See the module docstring for what is checked.
+    :meth:`add` takes events in file order and appends those ready to deliver to ``ready``
+    (the caller drains it); :meth:`finish` appends the rest. See the module docstring for what
+    is checked.
     """
 
     def __init__(self, report: ReadReport, window: float, tf_topics: set[str]) -> None:
+        self.ready: list[Event] = []
         self._report = report
         self._window = window
         self._tf_topics = tf_topics
@@ -609,9 +638,10 @@ class _TimeOrder:
         self._delivered: dict[str, float] = {}
         self._held: dict[str, tuple[Event, float]] = {}  # a far-ahead stamp, what preceded it
 
-    def add(self, event: Event, log_time: float) -> list[Event]:
+    def add(self, event: Event, log_time: float) -> None:
         if type(event) is TransformEvent and event.static:
-            return self._deliver(event)  # static transforms hold for all time: at once
+            self._deliver(event)  # static transforms hold for all time: at once
+            return
         stats = self._report.streams[event.topic]
         if event.stamp == 0.0:
             stats.unset_stamps += 1
@@ -619,17 +649,18 @@ class _TimeOrder:
                 f"{event.topic}: header stamp unset (0) at log time {log_time:.6f} s; the log "
                 "time is used"))
             event = dataclasses.replace(event, stamp=log_time)
-        out = self._settle_held(event)
+        if self._held:
+            self._settle_held(event)
         if not self._in_order(event, stats):
-            return out
+            return
         if event.stamp > self._newest + self._window and self._newest > -math.inf:
             self._held[event.topic] = (event, self._arrived.get(event.topic, -math.inf))
             self._arrived[event.topic] = event.stamp
-            return out
+            return
         self._arrived[event.topic] = event.stamp
-        return out + self._push(event)
+        self._push(event)
 
-    def finish(self) -> list[Event]:
+    def finish(self) -> None:
         for topic, (held, _) in self._held.items():
             stats = self._report.streams[topic]
             stats.dropped_stray += 1
@@ -637,21 +668,18 @@ class _TimeOrder:
                               f"{held.stamp - self._newest:.3f} s after every other event of "
                               "the log and nothing follows it; dropped as a stray stamp")
         self._held.clear()
-        out: list[Event] = []
         while self._heap:
-            out += self._deliver(heapq.heappop(self._heap)[2])
+            self._deliver(heapq.heappop(self._heap)[2])
         for stats in self._report.streams.values():
             self._warn_gaps(stats, stats.finish())
-        return out
 
-    def _settle_held(self, event: Event) -> list[Event]:
+    def _settle_held(self, event: Event) -> None:
         """A held far-ahead stamp is confirmed by any event near it, or stray when its own
         topic comes back in line."""
-        out: list[Event] = []
         for topic, (held, before) in list(self._held.items()):
             if event.stamp >= held.stamp - self._window:
                 del self._held[topic]
-                out += self._push(held)
+                self._push(held)
             elif event.topic == topic:
                 del self._held[topic]
                 self._arrived[topic] = before
@@ -661,7 +689,6 @@ class _TimeOrder:
                     f"{topic}: stamp {held.stamp:.6f} s is {held.stamp - event.stamp:.3f} s "
                     f"ahead of the stream around it (next stamp {event.stamp:.6f} s); dropped as "
                     "a stray stamp"))
-        return out
 
     def _in_order(self, event: Event, stats: StreamStats) -> bool:
         if event.topic in self._tf_topics:  # several broadcasters interleave; one message
@@ -680,35 +707,37 @@ class _TimeOrder:
                 f"{event.topic}: duplicate stamp {event.stamp:.6f} s; sample dropped"))
         return False
 
-    def _push(self, event: Event) -> list[Event]:
-        heapq.heappush(self._heap, (event.stamp, self._seq, event))
+    def _push(self, event: Event) -> None:
+        heap = self._heap
+        heapq.heappush(heap, (event.stamp, self._seq, event))
         self._seq += 1
-        self._newest = max(self._newest, event.stamp)
-        out: list[Event] = []
-        while self._heap and self._heap[0][0] <= self._newest - self._window:
-            out += self._deliver(heapq.heappop(self._heap)[2])
-        return out
+        if event.stamp > self._newest:
+            self._newest = event.stamp
+        limit = self._newest - self._window
+        while heap and heap[0][0] <= limit:
+            self._deliver(heapq.heappop(heap)[2])
 
-    def _deliver(self, event: Event) -> list[Event]:
+    def _deliver(self, event: Event) -> None:
         stats = self._report.streams[event.topic]
-        static = type(event) is TransformEvent and event.static
-        if not static:
+        if not (type(event) is TransformEvent and event.static):
             if event.stamp < self._emitted:
                 stats.dropped_late += 1
                 self._report.warn_limited(stats.dropped_late, (
                     f"{event.topic}: event at t = {event.stamp:.6f} s arrived more than "
                     f"{self._window} s (the reorder window) after later events; dropped"))
-                return []
+                return
             prev = self._delivered.get(event.topic)
             if prev is not None and event.stamp > prev:
-                self._warn_gaps(stats, stats.add_interval(event.stamp - prev, event.stamp))
+                gaps = stats.add_interval(event.stamp - prev, event.stamp)
+                if gaps:
+                    self._warn_gaps(stats, gaps)
             self._delivered[event.topic] = event.stamp
             self._emitted = event.stamp
-        if math.isnan(stats.first_stamp):
+        if stats.count == 0:
             stats.first_stamp = event.stamp
         stats.last_stamp = event.stamp
         stats.count += 1
-        return [event]
+        self.ready.append(event)
 
     def _warn_gaps(self, stats: StreamStats, gaps: list[tuple[float, float]]) -> None:
         for number, (stamp, dt) in enumerate(gaps, start=stats.gaps - len(gaps) + 1):
@@ -777,12 +806,18 @@ class LogReader:
             with file.open("rb") as f:
                 summary, _ = _read_summary(f)
                 records = _RecordStream(f, file, self.validate_crcs, report.warn, summary)
+                ready = order.ready
                 for event, log_time in self._file_events(records, factories):
-                    yield from order.add(event, log_time)
+                    order.add(event, log_time)
+                    if ready:
+                        yield from ready
+                        ready.clear()
             complete &= records.complete
             report.bytes_read = offset + records.bytes_read
             offset += records.size
-        yield from order.finish()
+        order.finish()
+        yield from order.ready
+        order.ready.clear()
         report.complete = complete
         self._check_counts(report)
         if not complete:

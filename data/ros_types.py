@@ -1,8 +1,8 @@
 """ROS 2 message types: the rosbags type store with the standard messages and our own.
 
 rosbags (``rosbags.typesys``) provides the ROS 2 message classes, their ``ros2msg`` definitions
-(what an MCAP schema record holds) and a generated CDR (de)serializer that decodes about four
-times faster than mcap-ros2-support's dynamic one (``docs/BENCHMARKS.md``). Its message classes
+(what an MCAP schema record holds) and a generated CDR (de)serializer that decodes about three
+times faster than mcap-ros2-support's dynamic one (``python -m tools.bench_io decoders``). Its message classes
 are dataclasses: building one with a misspelled or a missing field raises, so nothing is ever
 written with a silent default.
 

@@ -39,8 +39,15 @@ def _draw(lines, rng, n):
 
 
 def _compare(empirical, predicted):
+    """Variances within 10 %, and every cross-covariance with its sign: the correlations within
+    0.06 (their Monte Carlo standard error is below 0.013)."""
     ratio = np.diag(empirical) / np.diag(predicted)
     assert np.all(np.abs(ratio - 1.0) < 0.10), ratio
+    corr = lambda C: C / np.sqrt(np.outer(np.diag(C), np.diag(C)))  # noqa: E731
+    gap = np.abs(corr(empirical) - corr(predicted))
+    assert gap.max() < 0.06, np.round(corr(predicted), 2)
+    strong = np.abs(corr(predicted)) > 0.2
+    assert np.all(np.sign(corr(empirical))[strong] == np.sign(corr(predicted))[strong])
 
 
 @pytest.mark.parametrize("geometry", GEOMETRIES)

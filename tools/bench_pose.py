@@ -4,6 +4,8 @@
     python -m tools.bench_pose speed
     python -m tools.bench_pose seed [--frames 2000]
     python -m tools.bench_pose anchor
+    python -m tools.bench_pose consistency [--seed 0]
+    python -m tools.bench_pose tails [--draws 6000]
 
 Each prints a Markdown table for ``docs/BENCHMARKS.md`` / ``docs/paper-notes.md``. All noise is
 seeded; the same command reproduces the same figures (speed aside).
@@ -29,6 +31,7 @@ from vision.lines import ImageLine, RunwayLines, fit_line
 from vision.pose import (
     lines_from_pose,
     lines_from_pose_batch,
+    rotation_error,
     solve_attitude,
     solve_pose,
     solve_pose_batch,
@@ -309,6 +312,69 @@ def anchor_table(seed: int) -> str:
     return "\n".join(rows)
 
 
+def consistency_table(seed: int) -> str:
+    """NEES of every observed frame's 6-DOF pose (``estimate_pose``) on the default approach,
+    by range before the threshold: 6 expected (χ²(6) median 5.35)."""
+    from tools.sim.scenario import Scenario
+    from tools.sim.simulator import simulate
+
+    sim = simulate(Scenario(seed=seed))
+    buckets = ((0, 500), (500, 1000), (1000, 2000), (2000, 3000), (3000, 4100))
+    nees: dict[tuple[int, int], list[float]] = {b: [] for b in buckets}
+    for frame in sim.frames:
+        obs = frame.observation
+        if obs is None or obs.lines is None or not obs.lines.has_triangle:
+            continue
+        try:
+            est = estimate_pose(obs.lines, sim.camera, sim.runway)
+        except VisionError:
+            continue
+        e = np.concatenate([-rotation_error(est.pose.R_cw, frame.R_cw),
+                            est.pose.position_w - frame.position_w])
+        distance = frame.position_w[1] - sim.runway.half_length
+        for lo, hi in buckets:
+            if lo <= distance < hi:
+                nees[(lo, hi)].append(float(e @ np.linalg.solve(est.covariance, e)))
+    rows = ["| range before threshold m | frames | mean NEES | median NEES |", "|---|---|---|---|"]
+    for (lo, hi), values in nees.items():
+        if values:
+            rows.append(f"| {lo}-{hi} | {len(values)} | {np.mean(values):.2f} | "
+                        f"{np.median(values):.2f} |")
+    return "\n".join(rows)
+
+
+def tails_table(draws: int, seed: int) -> str:
+    """Sample and robust variance of the along-track solve against the first-order prediction,
+    roll 3°, heading 2°, pitch -3° on a 3° path. Two Monte Carlos: the lines drawn from their own
+    covariances (the model's assumption), and the whole measurement redrawn (new noise on every
+    edge point, lines refitted): the real process."""
+    from tools.sim.observer import perturb_lines
+
+    camera, runway = default_setup()
+    rng = np.random.default_rng(seed)
+    R = world_to_camera_matrix(np.radians(3.0), np.radians(2.0), np.radians(-3.0))
+    rows = ["| range m | σ px | σ_y / range | draws of | sample var / predicted, y | robust var "
+            "/ predicted, y | rejected |", "|---|---|---|---|---|---|---|"]
+    for distance, sigma in ((1500.0, 0.5), (3000.0, 1.0), (4000.0, 1.0), (7000.0, 0.5),
+                            (7000.0, 1.0)):
+        p = np.array([0.0, runway.half_length + distance, -distance * np.tan(np.radians(3.0))])
+        first = observe(camera, runway, R, p, sigma, rng).lines
+        predicted = estimate_pose(first, camera, runway).covariance[4, 4]
+        samples = {
+            "the lines' covariances": [perturb_lines(first, rng) for _ in range(draws)],
+            "the edge points": [observe(camera, runway, R, p, sigma, rng).lines
+                                for _ in range(draws)],
+        }
+        for what, drawn in samples.items():
+            batch = solve_pose_batch(np.stack([d.as_array() for d in drawn]), camera, runway)
+            y = batch.position_w[batch.ok, 1] - p[1]
+            robust = (1.4826 * np.median(np.abs(y - np.median(y)))) ** 2
+            rows.append(f"| {distance:,.0f} | {sigma} | {np.sqrt(predicted) / distance:.3f} | "
+                        f"{what} | {np.var(y) / predicted:.3g} | {robust / predicted:.3g} | "
+                        f"{100 * (1 - batch.ok.mean()):.2g} % |")
+    return "\n".join(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m tools.bench_pose", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -321,6 +387,11 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--frames", type=int, default=2000)
     s.add_argument("--seed", type=int, default=1)
     sub.add_parser("anchor", help="position sensitivity to attitude error, by anchoring")
+    c = sub.add_parser("consistency", help="NEES of single-frame poses by range, default approach")
+    c.add_argument("--seed", type=int, default=0)
+    t = sub.add_parser("tails", help="sample vs robust variance of the along-track solve")
+    t.add_argument("--draws", type=int, default=6000)
+    t.add_argument("--seed", type=int, default=1)
     args = parser.parse_args(argv)
     if args.what == "accuracy":
         print(accuracy(args.frames, args.seed))
@@ -328,6 +399,10 @@ def main(argv: list[str] | None = None) -> int:
         print(speed())
     elif args.what == "seed":
         print(seed_table(args.frames, args.seed))
+    elif args.what == "consistency":
+        print(consistency_table(args.seed))
+    elif args.what == "tails":
+        print(tails_table(args.draws, args.seed))
     else:
         print(anchor_table(1))
     return 0

@@ -190,6 +190,22 @@ def _read(path: Path) -> tuple[str, int, set[int]]:
         tracemalloc.stop()
 
 
+def _warm_up(folder: Path, intact: dict, seed: int) -> None:
+    """Read a few mutants of every kind unmeasured: the first damaged read imports modules
+    (numpy.ma and the like) whose allocation is not the read's."""
+    rng = np.random.default_rng([seed, 1])
+    path = folder / "warm-up.mcap"
+    for data, *_ in intact.values():
+        for mutate in MUTATIONS.values():
+            for _ in range(3):
+                path.write_bytes(mutate(data, rng))
+                try:
+                    _read(path)
+                except Exception:  # the measured run reports it
+                    pass
+    path.unlink()
+
+
 def fuzz(mutants: int, seed: int) -> tuple[str, bool]:
     """Run ``mutants`` mutants; returns the table and whether every one passed."""
     rng = np.random.default_rng(seed)
@@ -198,6 +214,7 @@ def fuzz(mutants: int, seed: int) -> tuple[str, bool]:
         folder = Path(tmp)
         logs = _base_logs(folder)
         intact = {name: (path.read_bytes(), *_read(path)[1:]) for name, path in logs.items()}
+        _warm_up(folder, intact, seed)
         names = list(MUTATIONS)
         for i in range(mutants):
             kind = names[i % len(names)]
@@ -213,15 +230,19 @@ def fuzz(mutants: int, seed: int) -> tuple[str, bool]:
             except Exception:  # what the fuzz is for: anything that is not a LogError
                 outcome.failures.append(f"mutant {i} ({kind} of {base}): "
                                         + traceback.format_exc(limit=3))
-                continue
-            finally:
                 path.unlink()
+                continue
+            if peak - base_peak > MEMORY_FACTOR * len(mutant):
+                # read again: a one-time cost of the process (a lazy import, a cache filled on
+                # first use) is not the read's, an allocation that the file causes repeats
+                peak = _read(path)[1]
             setattr(outcome, what, getattr(outcome, what) + 1)
             if what == "read_whole" and events != base_events:
                 outcome.silent_changes += 1
                 if base in CRC_PROTECTED:
                     outcome.failures.append(f"mutant {i} ({kind} of {base}): read without a "
                                             "warning, but its events differ from the intact log's")
+            path.unlink()
             excess = max(peak - base_peak, 0) / max(len(mutant), 1)
             outcome.worst_memory = max(outcome.worst_memory, excess)
             if excess > MEMORY_FACTOR:
