@@ -379,6 +379,7 @@ class _RecordStream:
                            "were all read but some may be damaged")
                 return
             except _DAMAGE as exc:
+                start = max(start, len(MAGIC))  # the first step reads the magic too
                 if data_end:  # DataEnd proves the data section complete
                     self.complete = True
                     self._warn(f"{self.path}: " + (
