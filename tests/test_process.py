@@ -178,3 +178,24 @@ def test_several_logs_in_parallel(log_with_lines, tmp_path):
     assert (out / "approach-2" / "summary.json").exists()
     with (out / "summary.csv").open() as fh:
         assert len(list(csv.DictReader(fh))) == 2
+
+
+def test_a_damaged_log_is_processed_as_far_as_intact_and_the_summary_says_what_was_lost(
+        log_with_lines, tmp_path):
+    data = bytearray(log_with_lines.read_bytes())
+    pos, chunks = 8, []  # the top-level records after the magic: find the chunks
+    while data[pos] != 0x0F:  # up to DataEnd
+        if data[pos] == 0x06:
+            chunks.append(pos)
+        pos += 9 + int.from_bytes(data[pos + 1:pos + 9], "little")
+    middle = chunks[len(chunks) // 2]
+    data[middle + 300] ^= 0xFF  # inside its compressed records: the chunk fails its CRC
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    out = tmp_path / "out"
+    assert main(["process", str(damaged), "--out", str(out), "-q", *_RUNWAY]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert not summary["complete"]
+    lost = {topic: s["lost_to_damage"] for topic, s in summary["streams"].items()}
+    assert sum(lost.values()) > 0, lost
+    assert any("lost to damage" in w for w in summary["warnings"])

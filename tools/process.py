@@ -444,10 +444,14 @@ def _json_default(value):
 def _summary(res: ProcessResult) -> dict:
     log = res.log
     reasons = Counter(res.frames.reasons)
-    streams = {topic: {"messages": s.count, "dropped_nonfinite": s.dropped_nonfinite,
+    streams = {topic: {"messages": s.count, "unset_stamps": s.unset_stamps,
+                       "dropped_nonfinite": s.dropped_nonfinite,
                        "dropped_backwards": s.dropped_backwards,
-                       "dropped_duplicate": s.dropped_duplicate, "dropped_late": s.dropped_late,
-                       "decode_errors": s.decode_errors, "gaps": s.gaps, "max_gap_s": s.max_gap}
+                       "dropped_duplicate": s.dropped_duplicate, "dropped_stray": s.dropped_stray,
+                       "dropped_late": s.dropped_late, "decode_errors": s.decode_errors,
+                       "lost_to_damage": log.report.lost.get(topic, 0), "gaps": s.gaps,
+                       "max_gap_s": s.max_gap,
+                       "jitter_s": s.jitter if math.isfinite(s.jitter) else None}
                for topic, s in log.report.streams.items()}
     out = {
         "log": str(log.path), "complete": log.report.complete,
