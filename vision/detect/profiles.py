@@ -5,7 +5,6 @@ The measurement under :class:`vision.detect.tracker.LineTracker` (see the packag
 from __future__ import annotations
 
 import functools
-import itertools
 import math
 
 import numpy as np
@@ -118,28 +117,29 @@ class Profiles:
             return out
         rows, crests, widths = rows[ok], crests[ok], widths[ok]
         win = self.profile[rows[:, None], crests[:, None] + np.arange(-half, half + 1)[None, :]]
-        np.arange(-half, half + 1) * self.dt  # relative to the crest sample
         crest_t = self.steps[crests]
         best_res = np.full(len(rows), np.inf)
         best_t0 = np.zeros(len(rows))
         factors = (0.5, 0.75, 1.0, 1.5, 2.0) if width_free else (1.0,)
-        for sigma, factor in itertools.product(self._FIT_SIGMAS, factors):
+        offsets = np.tile(self._FIT_OFFSETS, len(self._FIT_SIGMAS))  # every σ's candidates
+        for factor in factors:
             bins = np.round(widths * factor, 1)
             for w_bin in np.unique(bins):
                 sel = bins == w_bin
-                pinv, proj = _stripe_basis(float(sigma), max(float(w_bin), 0.05), half, self.dt)
+                stripe_row, basis = _stripe_basis(max(float(w_bin), 0.05), half, self.dt)
                 y = win[sel]  # (r, n_t)
-                # residual of the least-squares fit: |y|² - yᵀ P y, per candidate t0
-                res = (np.sum(y * y, axis=1)[None, :]
-                       - np.sum(np.matmul(y[None], proj) * y[None], axis=-1)).T
-                stripe_level = y @ pinv[:, 2, :].T
+                # residual of the least-squares fit per candidate (σ, t0): |y|² - |Qᵀy|², Q an
+                # orthonormal basis of the model's columns
+                coef = np.matmul(y[None], basis)  # (k, r, 3)
+                res = (np.sum(y * y, axis=1)[None, :] - np.sum(coef * coef, axis=-1)).T
+                stripe_level = y @ stripe_row.T
                 res[stripe_level <= 0] = np.inf  # a stripe is brighter than the pavement inside
                 j = np.argmin(res, axis=1)
                 r_best = res[np.arange(len(j)), j]
                 better = r_best < best_res[sel]
                 idx = np.flatnonzero(sel)[better]
                 best_res[idx] = r_best[better]
-                best_t0[idx] = self._FIT_OFFSETS[j[better]]
+                best_t0[idx] = offsets[j[better]]
         fitted = np.isfinite(best_res)
         good = np.flatnonzero(ok)[fitted]
         out[good] = crest_t[fitted] + best_t0[fitted]
@@ -159,18 +159,20 @@ class Profiles:
 
 
 @functools.lru_cache(maxsize=256)
-def _stripe_basis(sigma: float, width: float, half: int, dt: float) -> tuple[NDArray, NDArray]:
-    """Pseudo-inverses (k, 3, n) and projections (k, n, n) of the stripe model's basis
-    ``[1, Φ((t - t0)/σ), Φ((t - t0 + W)/σ) - Φ((t - t0)/σ)]`` for every candidate ``t0``."""
+def _stripe_basis(width: float, half: int, dt: float) -> tuple[NDArray, NDArray]:
+    """For every candidate ``(σ, t0)`` (σ-major, :attr:`Profiles._FIT_SIGMAS` by
+    :attr:`Profiles._FIT_OFFSETS`), the stripe level's row of the pseudo-inverse (k, n) and an
+    orthonormal basis (k, n, 3) of the stripe model's columns
+    ``[1, Φ((t - t0)/σ), Φ((t - t0 + W)/σ) - Φ((t - t0)/σ)]``."""
     from scipy.special import ndtr
 
     t = np.arange(-half, half + 1) * dt
-    t0 = Profiles._FIT_OFFSETS[:, None]
+    t0 = np.tile(Profiles._FIT_OFFSETS, len(Profiles._FIT_SIGMAS))[:, None]
+    sigma = np.repeat(Profiles._FIT_SIGMAS, len(Profiles._FIT_OFFSETS))[:, None]
     step = ndtr((t[None, :] - t0) / sigma)
     stripe = ndtr((t[None, :] - t0 + width) / sigma) - step
     B = np.stack([np.ones_like(step), step, stripe], axis=-1)  # (k, n, 3)
-    pinv = np.linalg.pinv(B)
-    return pinv, B @ pinv
+    return np.linalg.pinv(B)[:, 2, :], np.linalg.qr(B)[0]
 
 
 def _vertex(y0: NDArray, y1: NDArray, y2: NDArray) -> NDArray[np.float64]:
