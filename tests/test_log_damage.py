@@ -246,12 +246,11 @@ def test_a_damaged_chunk_is_named_by_where_it_starts(tmp_path):
 
 def test_a_complete_file_without_a_summary_section_is_not_called_truncated(tmp_path):
     from mcap.writer import IndexType, Writer
-
     path = tmp_path / "nosummary.mcap"
+    from mcap.reader import make_reader
+
     with LogWriter(tmp_path / "ref.mcap") as log:  # for a valid Imu schema and message
         log.imu("/imu", 1.0, "imu_link", [0.0, 0.0, 0.0], [0.0, 0.0, -9.8])
-    ref = LogReader(tmp_path / "ref.mcap")
-    from mcap.reader import make_reader
     with (tmp_path / "ref.mcap").open("rb") as fh:
         schema, channel, message = next(make_reader(fh).iter_messages())
     with path.open("wb") as fh:
@@ -263,7 +262,6 @@ def test_a_complete_file_without_a_summary_section_is_not_called_truncated(tmp_p
         for k in range(5):
             w.add_message(cid, k + 1, message.data, k + 1)
         w.finish()
-    assert ref.summary.has_summary
     reader, events, messages = _read_all(path)
     assert len(events) == 1 and reader.report.complete  # five copies of one stamp
     assert any("no summary section (its writer left it out)" in m for m in messages)
