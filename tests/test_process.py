@@ -199,3 +199,38 @@ def test_a_damaged_log_is_processed_as_far_as_intact_and_the_summary_says_what_w
     lost = {topic: s["lost_to_damage"] for topic, s in summary["streams"].items()}
     assert sum(lost.values()) > 0, lost
     assert any("lost to damage" in w for w in summary["warnings"])
+
+
+def test_acquisition_backs_off_while_it_keeps_failing(monkeypatch):
+    """Far out the runway cannot be acquired for tens of seconds: the tries thin out (4, 8,
+    then every 16 frames) instead of costing every fourth frame, and a success resets them."""
+    import tools.process as process
+    from vision.camera import Camera
+    from vision.detect import DetectorConfig
+    from vision.detect.detection import not_found
+    from vision.runway import Runway
+
+    calls = []
+    monkeypatch.setattr(process, "acquire",
+                        lambda img, *args: calls.append(1) or not_found("runway too small"))
+
+    class Image:
+        def gray(self):
+            return np.zeros((36, 64), np.uint8)
+
+    detector = process.FrameDetector(Camera.from_fov(64, 36, 60.0),
+                                     Runway.from_dimensions(3000.0, 45.0), DetectorConfig())
+    for _ in range(100):
+        detector(Image())
+    # tries at frames 0, 4, 12, 28, 44, 60, 76, 92 (was every 4th: 25)
+    assert len(calls) == 8
+    while detector.skip:  # up to the next try, which finds a pose: the tries start over
+        detector(Image())
+    real_pose_of = detector._pose_of
+    detector._pose_of = lambda det: (np.eye(3), np.zeros(3))
+    detector(Image())
+    detector._pose_of = real_pose_of
+    calls.clear()
+    for _ in range(13):
+        detector(Image())
+    assert len(calls) == 3  # the next frame, then 4 and 12 frames later

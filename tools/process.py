@@ -165,8 +165,11 @@ class FrameDetector:
 
     CONFIRM = 3
     #: after a failed acquisition, frames skipped before the next try (acquisition costs ten
-    #: tracking steps; a runway not found in one frame is rarely found in the next)
+    #: tracking steps; a runway not found in one frame is rarely found in the next), doubled
+    #: after each further failure up to MAX_RETRY_EVERY: far out, where the runway is too small
+    #: to acquire for tens of seconds, the tries would cost most of the pass
     RETRY_EVERY = 4
+    MAX_RETRY_EVERY = 16
 
     def __init__(self, camera, runway: Runway, config: DetectorConfig) -> None:
         self.camera, self.runway, self.config = camera, runway, config
@@ -174,6 +177,7 @@ class FrameDetector:
         self.pose: tuple[NDArray, NDArray] | None = None
         self.confirmations = 0
         self.skip = 0
+        self.failures = 0  # consecutive failed acquisitions
 
     def __call__(self, image) -> tuple[RunwayLines | None, str, float]:
         if image is None:
@@ -196,8 +200,10 @@ class FrameDetector:
         pose = self._pose_of(det)
         if pose is None:
             self.pose, self.confirmations = None, 0
-            self.skip = self.RETRY_EVERY - 1
+            self.skip = min(self.RETRY_EVERY << self.failures, self.MAX_RETRY_EVERY) - 1
+            self.failures += 1
             return None, det.reason or "no pose", 0.0
+        self.failures = 0
         agree = self.pose is not None and self._continuous(self.pose, pose)
         self.confirmations = self.confirmations + 1 if agree else 1
         self.pose = pose
