@@ -47,8 +47,9 @@ BANDS = ((0, 1000), (1000, 2000), (2000, 3000), (3000, 4500))
 
 def _corner_errors(lines, truth) -> np.ndarray:
     c = truth.corners_ideal
+    threshold = [] if lines.threshold is None else [np.abs(lines.threshold.distance(c[:2]))]
     return np.concatenate([np.abs(lines.left.distance(c[[0]])), np.abs(lines.right.distance(c[[1]])),
-                           np.abs(lines.threshold.distance(c[:2]))])
+                           *threshold])
 
 
 def _normalized(lines, truth) -> list[float]:
