@@ -204,22 +204,30 @@ def inspect_log(path: str | os.PathLike) -> LogSummary:
     Uses the MCAP summary when present and valid; otherwise scans the file (salvaging what is
     readable) and counts, with a warning that says why.
     """
-    files = log_files(path)
-    parts = [_inspect_file(file) for file in files]
+    return _inspect(log_files(path), Path(path))[0]
+
+
+def _inspect(files: tuple[Path, ...], path: Path) -> tuple[LogSummary, dict[Path, Any | None]]:
+    """:func:`inspect_log`, and each file's summary section (None where there is none to use),
+    which the read then needs for its chunk index."""
+    parts, sections = [], {}
+    for file in files:
+        with file.open("rb") as raw:
+            sections[file], why = _read_summary(raw)
+        parts.append(_file_topics(file, sections[file], why))
     if len(parts) == 1:
-        return parts[0]
+        return parts[0], sections
     merged: dict[str, TopicInfo] = {}
     for part in parts:
         for t in part.topics:
             seen = merged.get(t.topic)
             merged[t.topic] = t if seen is None else dataclasses.replace(
                 seen, count=seen.count + t.count)
-    return LogSummary(Path(path), tuple(merged.values()), all(p.has_summary for p in parts))
+    return LogSummary(path, tuple(merged.values()), all(p.has_summary for p in parts)), sections
 
 
-def _inspect_file(path: Path) -> LogSummary:
-    with path.open("rb") as raw:
-        summary, why = _read_summary(raw)
+def _file_topics(path: Path, summary: Any | None, why: str) -> LogSummary:
+    """One file's topics: from its summary's statistics, else from a scan."""
     if summary is not None and not why:
         counts = summary.statistics.channel_message_counts
         topics = []
@@ -774,7 +782,7 @@ class LogReader:
         self.files = log_files(path)
         if not reorder_window >= 0:
             raise ValueError("reorder_window must be >= 0")
-        self.summary = inspect_log(self.path)
+        self.summary, self._sections = _inspect(self.files, self.path)
         self.selection = select_topics(self.summary, topics, tuple(required))
         self.tf_topics = ({topics["transform"]} if topics and topics.get("transform") else
                           {t.topic for t in self.summary.of_kind("transform")})
@@ -805,8 +813,8 @@ class LogReader:
         offset = 0
         for file in self.files:
             with file.open("rb") as f:
-                summary, _ = _read_summary(f)
-                records = _RecordStream(f, file, self.validate_crcs, report.warn, summary)
+                records = _RecordStream(f, file, self.validate_crcs, report.warn,
+                                        self._sections[file])
                 ready = order.ready
                 for event, log_time in self._file_events(records, factories):
                     order.add(event, log_time)
