@@ -99,10 +99,13 @@ def run(scenario: Scenario | None = None, out: Path | None = None) -> str:
                   f"{res.timings.get('detect_guided_s', 0.0):.1f} s, filters:)", *timings, "",
                   f"plots, trajectories and the report: {folder / 'out'}",
                   "NEES is the mean normalised squared error: about 3 when the covariance tells "
-                  "the truth. On these detected lines it does not yet: their small biases are the",
-                  "same in every frame, which the filter takes as independent (docs/BENCHMARKS.md, "
-                  "'Rendering and runway line detection'); on the simulated detector's white-noise "
-                  "lines it is near 3 (tools/bench_filter accuracy)."]
+                  "the truth. On these detected lines it does not yet: in the last 700 m the",
+                  "threshold is at times taken a fraction of a pixel toward the approach for tens "
+                  "of frames in a row, an error the filter takes as independent from frame to",
+                  "frame (docs/BENCHMARKS.md, 'Rendering and runway line detection'); and this "
+                  "seed draws a 3.5-sigma z-gyro bias, whose heading error the paper's design sees",
+                  "only through the lateral position. Over 20 seeds of the simulated detector's "
+                  "white-noise lines it is near 3 (tools/bench_filter accuracy)."]
     return "\n".join(out_lines)
 
 
