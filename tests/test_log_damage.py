@@ -13,6 +13,7 @@ from data.events import ImageEvent, TransformEvent
 from data.mcap_reader import LogReader, LogWarning, inspect_log
 from data.mcap_writer import LogWriter
 from data.transforms import TransformTree
+from tools.fuzz_logs import top_level_records
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -22,16 +23,6 @@ def _imu_log(path, n=400, chunk_size=16 * 1024, first=0):
         for k in range(first, first + n):
             log.imu("/imu", 100.0 + 0.005 * k, "imu_link", [k, 0.0, 0.0], [0.0, 0.0, -9.8])
     return path
-
-
-def _records(data):
-    """(offset, opcode, length) of the top-level records after the magic."""
-    pos, out = len(MAGIC), []
-    while pos + 9 <= len(data) - len(MAGIC):
-        op, length = data[pos], struct.unpack_from("<Q", data, pos + 1)[0]
-        out.append((pos, op, length))
-        pos += 9 + length
-    return out
 
 
 def _read_all(path):
@@ -55,7 +46,7 @@ def _peak_bytes(fn):
 def test_a_chunk_records_length_of_2_63_is_damage_not_overflow(tmp_path):
     path = _imu_log(tmp_path / "big_len.mcap")
     data = bytearray(path.read_bytes())
-    chunk = next(pos for pos, op, _ in _records(data) if op == 0x06)
+    chunk = next(pos for pos, op, _ in top_level_records(data) if op == 0x06)
     compression_len = struct.unpack_from("<I", data, chunk + 9 + 28)[0]
     records_length_at = chunk + 9 + 28 + 4 + compression_len
     struct.pack_into("<Q", data, records_length_at, 2**63 + 5)
@@ -200,7 +191,7 @@ def test_messages_lost_without_a_crc_to_say_so_are_reported(tmp_path):
         for k in range(400):
             log.imu("/imu", 100.0 + 0.005 * k, "imu_link", [k, 0.0, 0.0], [0.0, 0.0, -9.8])
     data = bytearray((tmp_path / "log.mcap").read_bytes())
-    chunks = [pos for pos, op, _ in _records(data) if op == 0x06]
+    chunks = [pos for pos, op, _ in top_level_records(data) if op == 0x06]
     struct.pack_into("<I", data, chunks[1] + 9 + 24, 0)  # no CRC, as rosbag2 writes them
     message = next(pos for pos, op, _ in _inner_records(data, chunks[1]) if op == 0x05)
     length = struct.unpack_from("<Q", data, message + 1)[0]
@@ -218,7 +209,7 @@ def test_messages_lost_without_a_crc_to_say_so_are_reported(tmp_path):
 def test_the_read_resumes_at_the_next_chunk_after_a_damaged_chunk_header(tmp_path):
     path = _imu_log(tmp_path / "log.mcap", n=400, chunk_size=8 * 1024)
     data = bytearray(path.read_bytes())
-    chunks = [pos for pos, op, _ in _records(data) if op == 0x06]
+    chunks = [pos for pos, op, _ in top_level_records(data) if op == 0x06]
     assert len(chunks) >= 5
     struct.pack_into("<Q", data, chunks[2] + 1, 2**50)  # the chunk's record length
     bad = tmp_path / "bad.mcap"
@@ -236,7 +227,7 @@ def test_the_read_resumes_at_the_next_chunk_after_a_damaged_chunk_header(tmp_pat
 def test_a_damaged_chunk_is_named_by_where_it_starts(tmp_path):
     path = _imu_log(tmp_path / "log.mcap", n=400, chunk_size=8 * 1024)
     data = bytearray(path.read_bytes())
-    chunks = [pos for pos, op, _ in _records(data) if op == 0x06]
+    chunks = [pos for pos, op, _ in top_level_records(data) if op == 0x06]
     data[chunks[1] + 200] ^= 0xFF  # inside its compressed records
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
@@ -279,7 +270,7 @@ def test_a_fuzz_corpus_raises_only_project_errors_within_bounded_memory():
 def test_a_damaged_first_chunk_does_not_take_the_channel_definitions_with_it(tmp_path):
     path = _imu_log(tmp_path / "log.mcap", n=400, chunk_size=8 * 1024)
     data = bytearray(path.read_bytes())
-    chunks = [pos for pos, op, _ in _records(data) if op == 0x06]
+    chunks = [pos for pos, op, _ in top_level_records(data) if op == 0x06]
     data[chunks[0] + 120] ^= 0xFF  # the chunk that holds the schema and channel records
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))

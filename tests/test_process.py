@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 from data.mcap_reader import LogReader
 from data.mcap_writer import LogWriter
 from tools.cli import main
+from tools.fuzz_logs import top_level_records
 from tools.process import ProcessConfig, load_config, print_config
 from tools.sim.log import DEFAULT_EPOCH, write_simulation
 from tools.sim.scenario import Scenario
@@ -183,11 +184,7 @@ def test_several_logs_in_parallel(log_with_lines, tmp_path):
 def test_a_damaged_log_is_processed_as_far_as_intact_and_the_summary_says_what_was_lost(
         log_with_lines, tmp_path):
     data = bytearray(log_with_lines.read_bytes())
-    pos, chunks = 8, []  # the top-level records after the magic: find the chunks
-    while data[pos] != 0x0F:  # up to DataEnd
-        if data[pos] == 0x06:
-            chunks.append(pos)
-        pos += 9 + int.from_bytes(data[pos + 1:pos + 9], "little")
+    chunks = [pos for pos, op, _ in top_level_records(data) if op == 0x06]
     middle = chunks[len(chunks) // 2]
     data[middle + 300] ^= 0xFF  # inside its compressed records: the chunk fails its CRC
     damaged = tmp_path / "damaged.mcap"

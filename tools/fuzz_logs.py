@@ -52,7 +52,7 @@ def _base_logs(folder: Path) -> dict[str, Path]:
         logs[name] = path
     if "none" in logs:  # rosbag2 leaves chunk CRCs 0: damage inside is found only by counts
         data = bytearray(logs["none"].read_bytes())
-        for pos, op, _ in _records(data):
+        for pos, op, _ in top_level_records(data):
             if op == 0x06:
                 struct.pack_into("<I", data, pos + 9 + 24, 0)
         logs["none"].write_bytes(bytes(data))
@@ -83,8 +83,9 @@ def _base_logs(folder: Path) -> dict[str, Path]:
     return logs
 
 
-def _records(data: bytes | bytearray) -> list[tuple[int, int, int]]:
-    """(offset, opcode, length) of the top-level records of an intact file."""
+def top_level_records(data: bytes | bytearray) -> list[tuple[int, int, int]]:
+    """(offset, opcode, length) of the top-level records of an intact MCAP file, after the
+    magic (what a mutation aims at; the tests find chunks with it too)."""
     pos, out = len(MAGIC), []
     while pos + 9 <= len(data) - len(MAGIC):
         op, length = data[pos], struct.unpack_from("<Q", data, pos + 1)[0]
@@ -130,7 +131,7 @@ def _damage_magic(data: bytes, rng: np.random.Generator) -> bytes:
 
 def _length_field(value: Callable[[np.random.Generator], int]) -> Callable:
     def mutate(data: bytes, rng: np.random.Generator) -> bytes:
-        records = _records(data)
+        records = top_level_records(data)
         pos = records[int(rng.integers(0, len(records)))][0]
         out = bytearray(data)
         struct.pack_into("<Q", out, pos + 1, value(rng))
