@@ -358,7 +358,7 @@ class _RecordStream:
                              validate_crcs=self.validate_crcs).records
 
     def __iter__(self) -> Iterator[Any]:
-        f, size = self._f, self._f.size
+        f, size = self._f, self.size
         records = self._reader(skip_magic=False)
         if self._summary is not None:
             # the channels' definitions first: they live in the first chunk that uses them,

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion.imu_model import preset
 from fusion.metrics import summarize, truth_at
 from fusion.pipeline import run_filter, vision_fixes
 from tools.process import ProcessConfig, RunwaySpec, history_subset, process_log, write_outputs
@@ -36,6 +37,22 @@ def _row(name: str, rmse: np.ndarray, nees: tuple[float, float, float] | None) -
     cells = " ".join(f"{v:9.3f}" for v in rmse)
     tail = "" if nees is None else " ".join(f"{v:6.2f}" for v in nees)
     return f"{name:<52} {cells}   {tail}"
+
+
+def _nees_note(sim, scenario: Scenario) -> list[str]:
+    """Why NEES is not 3 here, with this run's own gyro turn-on biases in σ of the grade."""
+    z = sim.imu_errors.gyro_turn_on / preset(scenario.imu.grade).gyro_turn_on_bias
+    return ["NEES is the mean normalised squared error: about 3 when the covariance tells the "
+            "truth. On detected lines it does not",
+            "yet: their errors are correlated from frame to frame (a threshold taken a fraction "
+            "of a pixel off for tens of frames",
+            "in a row near its markings), which the filter takes as independent (docs/BENCHMARKS.md, "
+            "'Rendering and runway line",
+            "detection'). And the paper's design sees the heading only through the lateral "
+            "position: this run's gyro turn-on",
+            f"biases are {z[0]:+.1f} / {z[1]:+.1f} / {z[2]:+.1f} sigma of the grade (x, y, z of "
+            "the IMU). Over 20 seeds of the simulated detector's",
+            "white-noise lines NEES is near 3 (python -m tools.bench_filter accuracy)."]
 
 
 def run(scenario: Scenario | None = None, out: Path | None = None) -> str:
@@ -98,14 +115,7 @@ def run(scenario: Scenario | None = None, out: Path | None = None) -> str:
                   f"(detection {res.timings.get('detect_s', 0.0):.1f} s, guided pass "
                   f"{res.timings.get('detect_guided_s', 0.0):.1f} s, filters:)", *timings, "",
                   f"plots, trajectories and the report: {folder / 'out'}",
-                  "NEES is the mean normalised squared error: about 3 when the covariance tells "
-                  "the truth. On these detected lines it does not yet: in the last 700 m the",
-                  "threshold is at times taken a fraction of a pixel toward the approach for tens "
-                  "of frames in a row, an error the filter takes as independent from frame to",
-                  "frame (docs/BENCHMARKS.md, 'Rendering and runway line detection'); and this "
-                  "seed draws a 3.5-sigma z-gyro bias, whose heading error the paper's design sees",
-                  "only through the lateral position. Over 20 seeds of the simulated detector's "
-                  "white-noise lines it is near 3 (tools/bench_filter accuracy)."]
+                  *_nees_note(sim, scenario)]
     return "\n".join(out_lines)
 
 
