@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.signal import lfilter
 
 from fusion.errors import FusionError
@@ -157,13 +157,30 @@ def _triad_matrix(scale: float, misalignment: float, rng: np.random.Generator) -
     return M
 
 
-def corrupt(samples: ImuSamples, grade: ImuGrade, rng: np.random.Generator
+def _fixed(drawn: NDArray, sigmas: ArrayLike | None, sigma: float) -> NDArray:
+    if sigmas is None:
+        return drawn
+    values = np.asarray(sigmas, float).reshape(-1)
+    if values.shape != (3,) or not np.all(np.isfinite(values)):
+        raise FusionError(f"turn-on biases in sigma need three finite numbers, got {sigmas!r}")
+    return values * sigma
+
+
+def corrupt(samples: ImuSamples, grade: ImuGrade, rng: np.random.Generator,
+            turn_on_sigmas: tuple[ArrayLike | None, ArrayLike | None] = (None, None)
             ) -> tuple[ImuSamples, ImuErrors]:
-    """Apply ``grade``'s errors to ideal samples; returns the measured samples and the errors."""
+    """Apply ``grade``'s errors to ideal samples; returns the measured samples and the errors.
+
+    ``turn_on_sigmas`` (gyro, accel) fix the turn-on biases per axis in σ of the grade instead of
+    drawing them (a stratified Monte Carlo); the draws are made all the same, so every other error
+    of the run is the one its generator gives without them.
+    """
     dt = _intervals(samples.t)
     tau = grade.bias_correlation_time
     gyro_to = rng.normal(0.0, grade.gyro_turn_on_bias, 3)
     accel_to = rng.normal(0.0, grade.accel_turn_on_bias, 3)
+    gyro_to = _fixed(gyro_to, turn_on_sigmas[0], grade.gyro_turn_on_bias)
+    accel_to = _fixed(accel_to, turn_on_sigmas[1], grade.accel_turn_on_bias)
     gyro_b = gyro_to + _bias_process(dt, grade.gyro_bias_instability, tau, grade.bias_model, rng)
     accel_b = accel_to + _bias_process(dt, grade.accel_bias_instability, tau, grade.bias_model, rng)
     Mg = _triad_matrix(grade.gyro_scale_factor, grade.gyro_misalignment, rng)

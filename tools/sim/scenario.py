@@ -117,8 +117,16 @@ class ImuConfig:
     rate_hz: float = 200.0
     stamp_jitter_s: float = 0.0  # σ of the sample times around the nominal grid
     bias_correlation_time_s: float | None = None  # default: the grade's
+    # turn-on bias per axis (x, y, z of the body) in σ of the grade; empty: drawn from the seed.
+    # A Monte Carlo sets them from a stratified design (tools.sim.monte_carlo)
+    gyro_turn_on_sigmas: tuple[float, ...] = ()
+    accel_turn_on_sigmas: tuple[float, ...] = ()
 
     def validate(self, key: str) -> None:
+        for name in ("gyro_turn_on_sigmas", "accel_turn_on_sigmas"):
+            values = getattr(self, name)
+            check(len(values) in (0, 3) and all(np.isfinite(values)), f"{key}.{name}",
+                  "takes three finite numbers (x, y, z) or none")
         check(self.grade in PRESETS, f"{key}.grade", f"unknown grade {self.grade!r}; presets: "
                f"{', '.join(PRESETS)}")
         check(self.rate_hz > 0, f"{key}.rate_hz", "must be positive")

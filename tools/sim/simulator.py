@@ -153,7 +153,8 @@ def simulate(scenario: Scenario | None = None, observe_frames: bool = True) -> S
     grade = preset(scenario.imu.grade)
     if scenario.imu.bias_correlation_time_s is not None:
         grade = replace(grade, bias_correlation_time=scenario.imu.bias_correlation_time_s)
-    imu_meas, errors = corrupt(imu_true, grade, rng_imu)
+    fixed = (scenario.imu.gyro_turn_on_sigmas or None, scenario.imu.accel_turn_on_sigmas or None)
+    imu_meas, errors = corrupt(imu_true, grade, rng_imu, fixed)
     traj = Trajectory(t_imu, truth.position_w, truth.velocity_w, truth.rotation.as_quat())
 
     c = scenario.camera
