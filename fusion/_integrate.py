@@ -1,4 +1,4 @@
-"""The strapdown hot loop, compiled with numba (the only compiled module of the package).
+"""The strapdown hot loop, compiled with numba.
 
 Kept apart, as pyins keeps ``_numba_integrate.py``, so that everything else stays readable numpy.
 The algorithm is documented in :mod:`fusion.ins`; quaternions are Hamilton, scalar last
@@ -46,6 +46,24 @@ def _gravity(px, py, pz, earth):
     r = math.sqrt(rx * rx + ry * ry + rz * rz)
     k = g0 * radius * radius / (r * r * r)
     return k * rx, k * ry, k * rz
+
+
+@njit(cache=True)
+def gravity_jacobian(px, py, pz, earth):
+    """``∂g/∂p`` (3x3) of :func:`_gravity` (derivation: :func:`fusion.error_state.gravity_jacobian`)."""
+    J = np.zeros((3, 3))
+    g0, grad, spherical, radius = earth[0], earth[1], earth[2], earth[3]
+    if spherical == 0.0:
+        J[2, 2] = grad
+        return J
+    rx, ry, rz = -px, -py, radius - pz
+    r = math.sqrt(rx * rx + ry * ry + rz * rz)
+    u = (rx / r, ry / r, rz / r)
+    k = g0 * radius * radius / (r * r * r)
+    for i in range(3):
+        for j in range(3):
+            J[i, j] = -k * ((1.0 if i == j else 0.0) - 3.0 * u[i] * u[j])
+    return J
 
 
 @njit(cache=True, inline="always")
@@ -135,13 +153,14 @@ def integrate(t, gyro, accel, p0, v0, q0, earth, w_ie, pos, vel, quat):
 
 
 @njit(cache=True, inline="always")
-def _apply_F(C, f_w, grav_jac, w, X, out):
+def _apply_F(C, f_w, grav_jac, w, X, out, full_gravity, rotating):
     """``out = F X`` for the error state [δp, δv, δθ, δb_a, δb_g, ...] (docs/conventions.md).
 
-    F is sparse: the products are written block by block (about 1/4 of a dense product).
+    F is sparse: the products are written block by block (about 1/4 of a dense product). Flat
+    gravity has only ``∂g_z/∂z`` (``full_gravity`` False) and a runway without latitude no Earth
+    rate (``rotating`` False): their terms are then skipped, not multiplied by zero.
     """
     n = X.shape[1]
-    out[:] = 0.0
     for j in range(n):
         # δp' = δv
         out[0, j] = X[3, j]
@@ -149,39 +168,42 @@ def _apply_F(C, f_w, grav_jac, w, X, out):
         out[2, j] = X[5, j]
         t0, t1, t2 = X[6, j], X[7, j], X[8, j]
         # δv' = -[f_w]x δθ - C δb_a + (∂g/∂p) δp - 2 [ω_ie]x δv
-        out[3, j] = -(f_w[1] * t2 - f_w[2] * t1)
-        out[4, j] = -(f_w[2] * t0 - f_w[0] * t2)
-        out[5, j] = -(f_w[0] * t1 - f_w[1] * t0)
-        for r in range(3):
-            s = 0.0
-            for c in range(3):
-                s -= C[r, c] * X[9 + c, j]
-                s += grav_jac[r, c] * X[c, j]
-            out[3 + r, j] += s
-        v0, v1, v2 = X[3, j], X[4, j], X[5, j]
-        out[3, j] -= 2.0 * (w[1] * v2 - w[2] * v1)
-        out[4, j] -= 2.0 * (w[2] * v0 - w[0] * v2)
-        out[5, j] -= 2.0 * (w[0] * v1 - w[1] * v0)
+        a0, a1, a2 = X[9, j], X[10, j], X[11, j]
+        out[3, j] = -(f_w[1] * t2 - f_w[2] * t1) - (C[0, 0] * a0 + C[0, 1] * a1 + C[0, 2] * a2)
+        out[4, j] = -(f_w[2] * t0 - f_w[0] * t2) - (C[1, 0] * a0 + C[1, 1] * a1 + C[1, 2] * a2)
+        out[5, j] = -(f_w[0] * t1 - f_w[1] * t0) - (C[2, 0] * a0 + C[2, 1] * a1 + C[2, 2] * a2)
+        if full_gravity:
+            for r in range(3):
+                out[3 + r, j] += (grav_jac[r, 0] * X[0, j] + grav_jac[r, 1] * X[1, j]
+                                  + grav_jac[r, 2] * X[2, j])
+        else:
+            out[5, j] += grav_jac[2, 2] * X[2, j]
         # δθ' = -[ω_ie]x δθ - C δb_g
-        out[6, j] = -(w[1] * t2 - w[2] * t1)
-        out[7, j] = -(w[2] * t0 - w[0] * t2)
-        out[8, j] = -(w[0] * t1 - w[1] * t0)
-        for r in range(3):
-            s = 0.0
-            for c in range(3):
-                s -= C[r, c] * X[12 + c, j]
-            out[6 + r, j] += s
+        g0, g1, g2 = X[12, j], X[13, j], X[14, j]
+        out[6, j] = -(C[0, 0] * g0 + C[0, 1] * g1 + C[0, 2] * g2)
+        out[7, j] = -(C[1, 0] * g0 + C[1, 1] * g1 + C[1, 2] * g2)
+        out[8, j] = -(C[2, 0] * g0 + C[2, 1] * g1 + C[2, 2] * g2)
+        if rotating:
+            v0, v1, v2 = X[3, j], X[4, j], X[5, j]
+            out[3, j] -= 2.0 * (w[1] * v2 - w[2] * v1)
+            out[4, j] -= 2.0 * (w[2] * v0 - w[0] * v2)
+            out[5, j] -= 2.0 * (w[0] * v1 - w[1] * v0)
+            out[6, j] -= w[1] * t2 - w[2] * t1
+            out[7, j] -= w[2] * t0 - w[0] * t2
+            out[8, j] -= w[0] * t1 - w[1] * t0
+        for r in range(9, out.shape[0]):
+            out[r, j] = 0.0
 
 
 @njit(cache=True)
-def propagate(t, gyro, accel, p0, v0, q0, earth, w_ie, grav_jac, q_psd, P, Phi,
+def propagate(t, gyro, accel, p0, v0, q0, earth, w_ie, grav_jac, q_psd, P, Phi, with_phi,
               pos, vel, quat, p_diag):
     """Nominal state and error covariance over ``t`` (bias-corrected samples).
 
     Per step ``Φ = I + F dt`` and ``Q = diag(q_psd) dt`` (white noise densities and bias random
-    walks, docs/conventions.md); ``P`` and the accumulated ``Phi`` are updated in place
-    (``P ← Φ P Φᵀ + Q``, ``Phi ← Φ Phi``). ``pos, vel, quat`` and ``p_diag`` (diagonal of P) receive
-    every sample's values, row 0 being the start.
+    walks, docs/conventions.md); ``P`` is updated in place (``P ← Φ P Φᵀ + Q``) and, with
+    ``with_phi``, the accumulated ``Phi ← Φ Phi`` that the smoother needs. ``pos, vel, quat`` and
+    ``p_diag`` (diagonal of P) receive every sample's values, row 0 being the start.
     """
     n = t.shape[0]
     m = P.shape[0]
@@ -198,6 +220,12 @@ def propagate(t, gyro, accel, p0, v0, q0, earth, w_ie, grav_jac, q_psd, P, Phi,
     quat[0, 0], quat[0, 1], quat[0, 2], quat[0, 3] = q
     for i in range(m):
         p_diag[0, i] = P[i, i]
+    full_gravity = False
+    for i in range(3):
+        for j in range(3):
+            if (i != 2 or j != 2) and grav_jac[i, j] != 0.0:
+                full_gravity = True
+    rotating = w[0] != 0.0 or w[1] != 0.0 or w[2] != 0.0
     for k in range(1, n):
         dt = t[k] - t[k - 1]
         # C_b^w at the start of the step, with the step's mean specific force
@@ -209,21 +237,25 @@ def propagate(t, gyro, accel, p0, v0, q0, earth, w_ie, grav_jac, q_psd, P, Phi,
                              (gyro[k, 0], gyro[k, 1], gyro[k, 2]),
                              (accel[k - 1, 0], accel[k - 1, 1], accel[k - 1, 2]),
                              (accel[k, 0], accel[k, 1], accel[k, 2]), p, v, q, earth, w)
-        # P ← (I + F dt) P (I + F dt)ᵀ + Q dt = P + dt (A + Aᵀ) + dt² F Aᵀ + Q dt, A = F P
-        _apply_F(C, f_w, grav_jac, w, P, A)
+        # P ← (I + F dt) P (I + F dt)ᵀ + Q dt = P + dt (A + Aᵀ) + dt² F Aᵀ + Q dt, A = F P;
+        # F Aᵀ = F P Fᵀ is symmetric, as is the sum: the upper triangle is computed and mirrored
+        _apply_F(C, f_w, grav_jac, w, P, A, full_gravity, rotating)
         for i in range(m):
             for j in range(m):
                 At[i, j] = A[j, i]
-        _apply_F(C, f_w, grav_jac, w, At, B)
+        _apply_F(C, f_w, grav_jac, w, At, B, full_gravity, rotating)
         for i in range(m):
-            for j in range(m):
-                P[i, j] += dt * (A[i, j] + A[j, i]) + dt * dt * B[i, j]
+            for j in range(i, m):
+                value = P[i, j] + dt * (A[i, j] + A[j, i]) + dt * dt * B[i, j]
+                P[i, j] = value
+                P[j, i] = value
             P[i, i] += q_psd[i] * dt
-        # Phi ← (I + F dt) Phi
-        _apply_F(C, f_w, grav_jac, w, Phi, A)
-        for i in range(m):
-            for j in range(m):
-                Phi[i, j] += dt * A[i, j]
+        if with_phi:
+            # Phi ← (I + F dt) Phi
+            _apply_F(C, f_w, grav_jac, w, Phi, A, full_gravity, rotating)
+            for i in range(m):
+                for j in range(m):
+                    Phi[i, j] += dt * A[i, j]
         pos[k, 0], pos[k, 1], pos[k, 2] = p
         vel[k, 0], vel[k, 1], vel[k, 2] = v
         quat[k, 0], quat[k, 1], quat[k, 2], quat[k, 3] = q
@@ -240,5 +272,5 @@ def warm_up() -> None:
     integrate(t, z3, z3, np.zeros(3), np.zeros(3), q0, earth, np.zeros(3), np.zeros((2, 3)),
               np.zeros((2, 3)), np.zeros((2, 4)))
     propagate(t, z3, z3, np.zeros(3), np.zeros(3), q0, earth, np.zeros(3), np.zeros((3, 3)),
-              np.zeros(15), np.eye(15), np.eye(15), np.zeros((2, 3)), np.zeros((2, 3)),
+              np.zeros(15), np.eye(15), np.eye(15), True, np.zeros((2, 3)), np.zeros((2, 3)),
               np.zeros((2, 4)), np.zeros((2, 15)))

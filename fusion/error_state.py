@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from fusion import _integrate
 from fusion.earth import EarthModel
 from fusion.errors import FusionError
 from fusion.imu_model import ImuGrade
@@ -210,21 +211,13 @@ class ImuNoise:
 def gravity_jacobian(earth: EarthModel, position_w: ArrayLike) -> NDArray[np.float64]:
     """``∂g/∂p`` (3x3, 1/s²) of :meth:`EarthModel.gravity` at ``position_w``.
 
-    Flat gravity has only the free-air gradient ``∂g_z/∂z``; spherical gravity adds the
-    horizontal ``-g/r`` terms (Groves eq. 14.48's ``2g/r`` vertical term included).
+    Flat gravity has only the free-air gradient ``∂g_z/∂z``; spherical gravity
+    ``g = g0 R² u / r²`` (``u`` toward the centre, ``∂r_vec/∂p = -I``) gives
+    ``-(g0 R²/r³) (I - 3 u uᵀ)`` (Groves eq. 14.48's ``2g/r`` vertical term included). Compiled
+    (:func:`fusion._integrate.gravity_jacobian`), as the filter loop calls it.
     """
-    p = np.asarray(position_w, float)
-    g0, grad = earth.gravity_at_origin, earth.gravity_gradient
-    if not earth.spherical:
-        J = np.zeros((3, 3))
-        J[2, 2] = grad
-        return J
-    r_vec = np.array([0.0, 0.0, earth.radius]) - p
-    r = float(np.linalg.norm(r_vec))
-    u = r_vec / r
-    # g = g0 R² u / r², u = r_vec / r, ∂r_vec/∂p = -I
-    k = g0 * earth.radius**2 / r**2
-    return -k / r * (np.eye(3) - 3.0 * np.outer(u, u))
+    p = np.asarray(position_w, float).reshape(3)
+    return _integrate.gravity_jacobian(float(p[0]), float(p[1]), float(p[2]), earth.parameters())
 
 
 def error_dynamics(quaternion: ArrayLike, specific_force_b: ArrayLike, earth: EarthModel,

@@ -19,9 +19,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
-from fusion import _integrate
+from fusion import _filter_loop, _update
 from fusion.earth import EarthModel
-from fusion.error_state import ATT, N_ERROR, ImuNoise, NominalState, gravity_jacobian, inject, reset_jacobian
+from fusion.error_state import N_ERROR, ImuNoise, NominalState
 from fusion.errors import FusionError
 from fusion.measurements import MeasurementMatrices
 
@@ -46,16 +46,50 @@ class UpdateOutcome:
     log_det_S: float = math.nan
 
 
-def symmetric_positive_definite(P: NDArray[np.float64], floor: float = 1e-18
-                                ) -> tuple[NDArray[np.float64], bool]:
-    """``P`` symmetrised; if not positive definite, eigenvalues clipped to ``floor`` (repaired)."""
-    P = 0.5 * (P + P.T)
-    try:
-        np.linalg.cholesky(P)
-        return P, False
-    except np.linalg.LinAlgError:
-        w, V = np.linalg.eigh(P)
-        return (V * np.maximum(w, floor)) @ V.T, True
+@dataclass(frozen=True)
+class ImuGrid:
+    """IMU samples ``t, gyro, accel`` on the filter's grid (measurement epochs inserted) and the
+    per-sample outputs that propagation fills: nominal position, velocity, quaternion, biases and
+    the covariance diagonal.
+
+    An interval of the *recorded* samples longer than ``gap_s`` is an IMU gap; ``gap_from[k],
+    gap_to[k]`` say how far into its gap grid step ``k`` (from sample ``k - 1`` to ``k``) starts
+    and ends (zero outside gaps), and ``gap`` = (rate σ rad/s, acceleration σ m/s²) of the
+    motion that the gap left unmeasured (:func:`fusion._filter_loop.propagate_span`).
+    """
+
+    t: NDArray[np.float64]
+    gyro: NDArray[np.float64]
+    accel: NDArray[np.float64]
+    gap_from: NDArray[np.float64]
+    gap_to: NDArray[np.float64]
+    gap: NDArray[np.float64]
+    pos: NDArray[np.float64]
+    vel: NDArray[np.float64]
+    quat: NDArray[np.float64]
+    p_diag: NDArray[np.float64]
+    b_a: NDArray[np.float64]
+    b_g: NDArray[np.float64]
+
+    @classmethod
+    def on(cls, recorded: NDArray, t: NDArray, gyro: NDArray, accel: NDArray, gap_s: float,
+           rate_sigma: float, accel_sigma: float) -> ImuGrid:
+        """The grid ``t`` (with its rate and specific force) of the ``recorded`` sample times,
+        outputs not yet filled."""
+        t = np.ascontiguousarray(t, float)
+        n = len(t)
+        # the recorded interval each grid step lies in: [recorded[j - 1], recorded[j]]
+        j = np.clip(np.searchsorted(recorded, t, side="left"), 1, len(recorded) - 1)
+        start = recorded[j - 1]
+        in_gap = np.zeros(n, bool)
+        in_gap[1:] = (recorded[j] - start)[1:] > gap_s
+        gap_to = np.where(in_gap, t - start, 0.0)
+        gap_from = np.zeros(n)
+        gap_from[1:] = np.where(in_gap[1:], t[:-1] - start[1:], 0.0)
+        return cls(t, np.ascontiguousarray(gyro, float), np.ascontiguousarray(accel, float),
+                   gap_from, gap_to, np.array([rate_sigma, accel_sigma], float),
+                   np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4)), np.empty((n, N_ERROR)),
+                   np.empty((n, 3)), np.empty((n, 3)))
 
 
 class ErrorStateKalmanFilter:
@@ -67,8 +101,8 @@ class ErrorStateKalmanFilter:
         P = np.array(covariance, float)
         if P.shape != (N_ERROR, N_ERROR) or not np.all(np.isfinite(P)):
             raise FusionError(f"the initial covariance must be a finite {N_ERROR}x{N_ERROR} matrix")
-        P, repaired = symmetric_positive_definite(P)
-        if repaired:
+        P = np.ascontiguousarray(P)
+        if _update.symmetric_positive_definite(P, 1e-18):
             raise FusionError("the initial covariance is not positive definite")
         self.x = state.vector()
         self.P = P
@@ -83,43 +117,36 @@ class ErrorStateKalmanFilter:
     def state(self) -> NominalState:
         return NominalState.from_vector(self.time, self.x)
 
-    def propagate(self, t: NDArray, gyro: NDArray, accel: NDArray, pos: NDArray, vel: NDArray,
-                  quat: NDArray, p_diag: NDArray) -> NDArray[np.float64]:
-        """Propagate over raw IMU samples ``t[0] = self.time .. t[-1]`` (interpolated at the ends
-        as needed); fills the per-sample outputs and returns the transition matrix ``Φ``."""
-        if t[0] != self.time:
-            raise FusionError(f"propagation starts at t = {t[0]!r}, the filter is at {self.time!r}")
-        b_a, b_g = self.x[10:13], self.x[13:16]
-        Phi = np.eye(N_ERROR)
-        _integrate.propagate(t, gyro - b_g, accel - b_a, self.x[0:3], self.x[3:6], self.x[6:10],
-                             self._earth_params, self._omega_ie,
-                             gravity_jacobian(self.earth, self.x[0:3]), self._q_psd, self.P, Phi,
-                             pos, vel, quat, p_diag)
-        self.x[0:3], self.x[3:6], self.x[6:10] = pos[-1], vel[-1], quat[-1]
-        self.time = float(t[-1])
-        return Phi
+    def propagate(self, grid: ImuGrid, i0: int, i1: int, with_phi: bool = True
+                  ) -> tuple[NDArray[np.float64], int]:
+        """Propagate from grid sample ``i0`` (the filter's time) to ``i1``; fills the grid's
+        per-sample outputs and returns the transition matrix ``Φ`` and the number of IMU gaps begun
+        (over which ``P`` grows by the unmeasured motion: :class:`ImuGrid`). Without ``with_phi``
+        ``Φ`` is not accumulated (the identity is returned): only the smoother needs it."""
+        if grid.t[i0] != self.time:
+            raise FusionError(f"propagation starts at t = {grid.t[i0]!r}, the filter is at "
+                              f"{self.time!r}")
+        Phi = np.empty((N_ERROR, N_ERROR))
+        gaps = _filter_loop.propagate_span(
+            grid.t, grid.gyro, grid.accel, grid.gap_from, grid.gap_to, i0, i1, self.x, self.P, Phi,
+            with_phi, self._earth_params, self._omega_ie, self._q_psd, grid.gap, grid.pos, grid.vel,
+            grid.quat, grid.p_diag, grid.b_a, grid.b_g)
+        self.time = float(grid.t[i1])
+        return Phi, gaps
 
     def update(self, m: MeasurementMatrices, gate_probability: float = 1.0) -> UpdateOutcome:
-        """Gate on the NIS, then the Joseph-form update, injection and reset."""
-        y, H, R = m.innovation, m.H, m.R
-        P = self.P
-        HP = H @ P
-        S = HP @ H.T + R
-        try:
-            # one solve for both S⁻¹ y and S⁻¹ H P
-            solved = np.linalg.solve(S, np.column_stack([y, HP]))
-        except np.linalg.LinAlgError:
-            return UpdateOutcome(math.inf, len(y), False, np.zeros(N_ERROR), False)
-        nis = float(y @ solved[:, 0])
-        sign, log_det = np.linalg.slogdet(S)
-        log_det = float(log_det) if sign > 0 else math.inf
-        if not (math.isfinite(nis) and nis <= gate_threshold(gate_probability, len(y))):
-            return UpdateOutcome(nis, len(y), False, np.zeros(N_ERROR), False, log_det)
-        K = solved[:, 1:].T  # P Hᵀ S⁻¹ (S symmetric)
-        dx = K @ y
-        I_KH = np.eye(N_ERROR) - K @ H
-        P = I_KH @ P @ I_KH.T + K @ R @ K.T
-        self.x = inject(self.x, dx)
-        G = reset_jacobian(dx[ATT])
-        self.P, repaired = symmetric_positive_definite(G @ P @ G.T)
-        return UpdateOutcome(nis, len(y), True, dx, repaired, log_det)
+        """Gate on the NIS, then the Joseph-form update, injection and reset (compiled:
+        :func:`fusion._update.update`).
+
+        ``S = H P Hᵀ + R``; rejected when ``S`` is not positive definite or
+        ``NIS = yᵀ S⁻¹ y`` exceeds the gate. Otherwise ``K = P Hᵀ S⁻¹``, ``δx = K y``,
+        ``P ← (I - K H) P (I - K H)ᵀ + K R Kᵀ``, ``x ← x ⊞ δx`` and ``P ← G P Gᵀ`` with the reset
+        Jacobian ``G`` (:func:`fusion.error_state.reset_jacobian`), kept symmetric positive
+        definite (repairs counted).
+        """
+        y = np.ascontiguousarray(m.innovation, float)
+        dx = np.empty(N_ERROR)
+        nis, log_det, accepted, repaired = _update.update(
+            self.x, self.P, y, np.ascontiguousarray(m.H, float), np.ascontiguousarray(m.R, float),
+            gate_threshold(gate_probability, len(y)), dx)
+        return UpdateOutcome(nis, len(y), accepted, dx, repaired, log_det)

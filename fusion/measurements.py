@@ -20,7 +20,6 @@ Derivations: ``docs/conventions.md`` § "Error-state filter".
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -30,14 +29,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from fusion.error_state import ATT, N_ERROR, POS, NominalState, cross, skew
+from fusion import _line_position
+from fusion.error_state import ATT, N_ERROR, POS, NominalState, skew
 from fusion.errors import FusionError
 from vision.camera import Camera
 from vision.errors import VisionError
-from vision.lines import ImageLine, RunwayLines
-from vision.pose import solve_position
+from vision.lines import RunwayLines
+from vision.pose import MESSAGES, Status
 from vision.runway import LINE_CORNERS, Runway
-from vision.uncertainty import position_jacobians
 
 
 class MeasurementUnavailable(Exception):
@@ -158,91 +157,65 @@ class LinePosition(Measurement):
         if solve not in ("linearized", "closed-form"):
             raise FusionError(f"solve must be 'linearized' or 'closed-form', got {solve!r}")
         self.solve = solve
-        self._K_inv_T = np.linalg.inv(rig.camera.K).T
         self.times = _times(times, len(lines), "line-position")
         self.lines = list(lines)
         self.rig, self.runway = rig, runway
         self.linearize = linearize
         self.noise_scale = float(noise_scale)
+        self.unpacked = _UnpackedLines(self.lines)
+        camera = rig.camera
+        #: the camera, mounting and runway as the compiled model takes them
+        self.geometry = (
+            rig.R_cb, rig.lever_arm_b,
+            np.array([camera.fx, camera.fy, camera.cx, camera.cy], float),
+            np.ascontiguousarray(np.linalg.inv(camera.K).T), np.ascontiguousarray(runway.corners_w),
+            np.array([LINE_CORNERS[name] for name in ("left", "right", "threshold")], np.int64),
+            np.ascontiguousarray(runway.R_wr), np.asarray(runway.origin_w, float),
+            float(runway.half_length), float(runway.half_width))
+        self._y, self._H, self._R = np.empty(3), np.empty((3, N_ERROR)), np.empty((3, 3))
 
     def compute_matrices(self, index: int, state: NominalState) -> MeasurementMatrices:
-        lines = self.lines[index]
-        if lines is None:
-            raise MeasurementUnavailable("no runway lines in this frame")
-        camera, runway = self.rig.camera, self.runway
-        R_cw, p_cam = self.rig.camera_pose(state)
-        C_bw = state.C_bw
-        predicted = _predicted_lines(lines, self._K_inv_T @ R_cw, runway, p_cam)
-        edges_only = not lines.has_triangle
-        try:
-            J_lines, J_att = position_jacobians(
-                lines if self.linearize == "measured" and not edges_only else predicted, camera,
-                runway, R_cw)
-            if self.solve == "closed-form" and not edges_only:
-                y = solve_position(lines, camera, runway, R_cw) - p_cam
-                R = J_lines @ lines.line_covariance() @ J_lines.T
-            else:
-                y, R = _linearized_fix(lines, predicted, J_lines)
-        except VisionError as exc:
-            raise MeasurementUnavailable(str(exc)) from exc
-        H = np.zeros((3, N_ERROR))
-        H[:, POS] = np.eye(3)
-        H[:, ATT] = -(_lever_block(C_bw, self.rig.lever_arm_b) + J_att)
-        if edges_only:
-            # the edges place the camera on a line along the runway: cross-track and height
-            P = runway.R_wr[:, [0, 2]].T
-            y, H, R = P @ y, P @ H, P @ R @ P.T
-        return MeasurementMatrices(y, H, (self.noise_scale**2) * R)
+        f = self.unpacked
+        if f.reason[index]:
+            raise MeasurementUnavailable(f.reason[index])
+        y, H, R = self._y, self._H, self._R
+        status, rows = _line_position.matrices(
+            state.vector(), *self.geometry, f.coeffs[index], f.cov[index], f.reference[index],
+            f.sigmas[index], f.seen[index], self.linearize == "measured",
+            self.solve == "closed-form", y, H, R)
+        if status:
+            raise MeasurementUnavailable(MESSAGES[Status(status)])
+        return MeasurementMatrices(y[:rows].copy(), H[:rows].copy(),
+                                   (self.noise_scale**2) * R[:rows, :rows])
 
 
-def _linearized_fix(measured: RunwayLines, predicted: RunwayLines, J_lines: NDArray
-                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``y = Σ_i J_i Δ_i`` and its covariance, line by line in the decoupled parameters.
+class _UnpackedLines:
+    """A log's line observations as the arrays the compiled model takes, and per frame the reason
+    it has no measurement ("" when it has one)."""
 
-    Each measured line is described about its reference point ``c`` (where its angle and offset
-    errors are independent, :meth:`vision.lines.ImageLine.local_uncertainty`) by its angle and its
-    offset there. ``(θ, ρ)`` from the image origin would not do: for a short segment far from the
-    origin ``ρ`` is second order in the angle error (``|c| Δθ²/2``, about a pixel for the threshold
-    at 4 km), which biases the fix exactly as the closed form is biased. With
-    ``ρ = n(θ)·c + s``, ``∂(θ, ρ)/∂(θ, s) = [[1, 0], [t·c, 1]]`` (``t`` the line's direction), so
-    ``J_i = J_lines[:, i] [[1, 0], [t·c, 1]]``; ``Δ_i = (θ_m - θ_p, n_p·c - ρ_p)``.
-    """
-    y = np.zeros(3)
-    R = np.zeros((3, 3))
-    for i, name in enumerate(("left", "right", "threshold")):
-        m, p = getattr(measured, name), getattr(predicted, name)
-        if m is None:  # out of view: no information (its columns move only the along-track)
-            continue
-        c, s_angle, s_offset = m.local_uncertainty()
-        n_p = p.coeffs[:2]
-        tangent_c = float(np.array([-math.sin(p.theta), math.cos(p.theta)]) @ c)
-        J = J_lines[:, 2 * i: 2 * i + 2] @ np.array([[1.0, 0.0], [tangent_c, 1.0]])
-        y += J @ np.array([math.remainder(m.theta - p.theta, 2.0 * math.pi), n_p @ c - p.rho])
-        R += (J * np.array([s_angle**2, s_offset**2])) @ J.T
-    return y, R
-
-
-def _predicted_lines(measured: RunwayLines, to_image: NDArray, runway: Runway,
-                     p_cam: NDArray) -> RunwayLines:
-    """The runway's triangle under the predicted pose, each line with the measured covariance.
-
-    A segment ``X_1 X_2`` images as ``l = to_image ((X_1 - p) x (X_2 - p))`` with
-    ``to_image = K^-T R_cw`` (the same lines as :func:`vision.pose.lines_from_pose`, without its
-    checks: the filter calls this every frame).
-    """
-    out = []
-    for name in ("left", "right", "threshold"):
-        i, j = LINE_CORNERS[name]
-        seen = getattr(measured, name)
-        l = to_image @ cross(runway.corners_w[i] - p_cam, runway.corners_w[j] - p_cam)
-        if seen is None:  # a threshold out of view: predicted all the same, for the Jacobians
-            out.append(ImageLine(l))
-            continue
-        # orient like the measured line so that its (θ, ρ) covariance applies as it is
-        if l[:2] @ seen.coeffs[:2] < 0:
-            l = -l
-        out.append(ImageLine(l, seen.cov))
-    return RunwayLines(*out)
+    def __init__(self, lines: Sequence[RunwayLines | None]) -> None:
+        n = len(lines)
+        self.coeffs = np.zeros((n, 3, 3))
+        self.cov = np.zeros((n, 3, 2, 2))
+        self.reference = np.zeros((n, 3, 2))
+        self.sigmas = np.zeros((n, 3, 2))
+        self.seen = np.zeros((n, 3), np.bool_)
+        self.reason = [""] * n
+        for k, frame in enumerate(lines):
+            if frame is None:
+                self.reason[k] = "no runway lines in this frame"
+                continue
+            for i, line in enumerate((frame.left, frame.right, frame.threshold)):
+                if line is None:  # a threshold out of view
+                    continue
+                try:
+                    point, s_angle, s_offset = line.local_uncertainty()
+                except VisionError as exc:
+                    self.reason[k] = str(exc)
+                    break
+                self.coeffs[k, i], self.cov[k, i] = line.coeffs, line.cov
+                self.reference[k, i], self.sigmas[k, i] = point, (s_angle, s_offset)
+                self.seen[k, i] = True
 
 
 class RunwayLineResiduals(Measurement):

@@ -22,11 +22,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from fusion import _filter_loop
 from fusion.config import FilterConfig
 from fusion.earth import EarthModel
-from fusion.error_state import ATT, N_ERROR, N_NOMINAL, POS, VEL, ImuNoise
+from fusion.error_state import N_ERROR, N_NOMINAL, ImuNoise
 from fusion.errors import FusionError
-from fusion.eskf import ErrorStateKalmanFilter
+from fusion.eskf import ErrorStateKalmanFilter, ImuGrid, gate_threshold
 from fusion.initialisation import Initialisation, imu_fix, initialise_from_lines
 from fusion.ins import ImuSamples
 from fusion.measurements import (
@@ -40,6 +41,7 @@ from fusion.measurements import (
 from fusion.results import FilterResult, StateHistory, UpdateLog
 from fusion.smoother import NavigationSpace, rts_smooth
 from vision.lines import RunwayLines
+from vision.pose import MESSAGES, Status
 from vision.runway import Runway
 
 
@@ -112,13 +114,19 @@ def run_filter(imu: ImuSamples, frame_stamps: ArrayLike, lines: Sequence[RunwayL
 
 
 class _FilterLoop:
-    """One pass of the filter over the merged IMU grid; collects what the result needs."""
+    """One pass of the filter over the merged IMU grid; collects what the result needs.
+
+    Every mode runs through the measurement interface (:meth:`_run_generic`); the paper's design
+    alone (one :class:`LinePosition`) runs the same steps compiled (:meth:`_run_compiled`,
+    :mod:`fusion._filter_loop`), unless ``compiled=False``.
+    """
 
     def __init__(self, imu: ImuSamples, measurements: list[Measurement], earth: EarthModel,
                  config: FilterConfig, noise: ImuNoise, initial: Initialisation,
-                 frame_mask: NDArray) -> None:
+                 frame_mask: NDArray, compiled: bool = True) -> None:
         self.config = config
         self.measurements = measurements
+        self.compiled = compiled and len(measurements) == 1 and type(measurements[0]) is LinePosition
         self.filter = ErrorStateKalmanFilter(initial.state, initial.covariance, noise, earth)
         t0 = initial.state.time
         if not (imu.t[0] <= t0 < imu.t[-1]):
@@ -134,64 +142,58 @@ class _FilterLoop:
         self.epochs = epochs
         t, gyro, accel, index = imu.with_times([t0] + [e[0] for e in epochs] + [imu.t[-1]])
         start = index[0]
-        self.t, self.gyro, self.accel = t[start:], gyro[start:], accel[start:]
-        self.index = index - start
-        n = len(self.t)
-        self.pos, self.vel = np.empty((n, 3)), np.empty((n, 3))
-        self.quat, self.p_diag = np.empty((n, 4)), np.empty((n, N_ERROR))
-        self.b_a, self.b_g = np.empty((n, 3)), np.empty((n, 3))
+        self.grid = ImuGrid.on(imu.t, t[start:], gyro[start:], accel[start:], config.gap_s,
+                               config.gap_rate_sigma, config.gap_accel_sigma)
+        self.index = (index - start).astype(np.int64)
         m = len(epochs) + 1
-        self.epoch_t = np.empty(m)
+        self.epoch_t = np.array([t0] + [e[0] for e in epochs])
         self.epoch_x, self.pred_x = np.empty((m, N_NOMINAL)), np.empty((m, N_NOMINAL))
         self.epoch_P, self.pred_P = np.empty((m, N_ERROR, N_ERROR)), np.empty((m, N_ERROR, N_ERROR))
         self.Phi = np.empty((m, N_ERROR, N_ERROR))
-        self.kind, self.status, self.reason, self.innovation = [], [], [], []
+        # epoch 0 is the start: its prediction is the initial state itself
+        self.pred_x[0], self.pred_P[0], self.Phi[0] = self.filter.x, self.filter.P, np.eye(N_ERROR)
+        self.kind = [measurements[e[1]].kind for e in epochs]
+        self.status, self.reason, self.innovation = [], [], []
         self.nis, self.dof = np.full(len(epochs), np.nan), np.zeros(len(epochs), np.int64)
         self.log_det_S = np.full(len(epochs), np.nan)
         self.correction = np.zeros((len(epochs), N_ERROR))
         self.repairs = 0
         self.gaps = 0
 
-    def _propagate(self, i0: int, i1: int) -> NDArray:
-        """From grid index ``i0`` to ``i1`` (inclusive); returns Φ."""
-        f = self.filter
-        if i1 == i0:
-            return np.eye(N_ERROR)
-        s = slice(i0, i1 + 1)
-        Phi = f.propagate(self.t[s], self.gyro[s], self.accel[s], self.pos[s], self.vel[s],
-                          self.quat[s], self.p_diag[s])
-        gaps = np.diff(self.t[s])
-        gaps = gaps[gaps > self.config.gap_s]
-        if len(gaps):
-            # unmeasured motion over each gap: rate and acceleration errors of the interpolation
-            c = self.config
-            f.P[ATT, ATT] += np.eye(3) * np.sum((c.gap_rate_sigma * gaps) ** 2)
-            f.P[VEL, VEL] += np.eye(3) * np.sum((c.gap_accel_sigma * gaps) ** 2)
-            f.P[POS, POS] += np.eye(3) * np.sum((c.gap_accel_sigma * gaps**2 / 2.0) ** 2)
-            self.gaps += len(gaps)
-        self.b_a[s], self.b_g[s] = f.x[10:13], f.x[13:16]
-        return Phi
+    def run(self) -> _FilterLoop:
+        if self.compiled:
+            self._run_compiled()
+        else:
+            self._run_generic()
+        return self
+
+    def _mark(self, cursor: int) -> None:
+        """The grid's outputs at ``cursor`` after an update."""
+        f, g = self.filter, self.grid
+        g.pos[cursor], g.vel[cursor], g.quat[cursor] = f.x[0:3], f.x[3:6], f.x[6:10]
+        g.b_a[cursor], g.b_g[cursor], g.p_diag[cursor] = f.x[10:13], f.x[13:16], np.diag(f.P)
 
     def _store_epoch(self, k: int) -> None:
-        f = self.filter
-        self.epoch_t[k], self.epoch_x[k], self.epoch_P[k] = f.time, f.x, f.P
+        self.epoch_x[k], self.epoch_P[k] = self.filter.x, self.filter.P
 
-    def run(self) -> _FilterLoop:
+    def _propagate(self, i0: int, i1: int) -> NDArray:
+        Phi, gaps = self.filter.propagate(self.grid, i0, i1, self.config.smooth)
+        self.gaps += gaps
+        return Phi
+
+    def _run_generic(self) -> None:
         f = self.filter
         cursor = int(self.index[0])
         self._store_epoch(0)
-        self.pos[0], self.vel[0], self.quat[0] = f.x[0:3], f.x[3:6], f.x[6:10]
-        self.b_a[0], self.b_g[0], self.p_diag[0] = f.x[10:13], f.x[13:16], np.diag(f.P)
+        self._mark(cursor)
         gate = self.config.gate_probability
         for k, (_, source, i) in enumerate(self.epochs):
             target = int(self.index[k + 1])
             self.Phi[k + 1] = self._propagate(cursor, target)
             cursor = target
             self.pred_x[k + 1], self.pred_P[k + 1] = f.x, f.P
-            m = self.measurements[source]
-            self.kind.append(m.kind)
             try:
-                matrices = m.compute_matrices(i, f.state)
+                matrices = self.measurements[source].compute_matrices(i, f.state)
             except MeasurementUnavailable as exc:
                 self.status.append("unavailable")
                 self.reason.append(exc.reason)
@@ -207,15 +209,45 @@ class _FilterLoop:
             self.correction[k] = outcome.correction
             self.repairs += outcome.repaired
             self._store_epoch(k + 1)
-            self.pos[cursor], self.vel[cursor], self.quat[cursor] = f.x[0:3], f.x[3:6], f.x[6:10]
-            self.b_a[cursor], self.b_g[cursor], self.p_diag[cursor] = (f.x[10:13], f.x[13:16],
-                                                                        np.diag(f.P))
-        self._propagate(cursor, len(self.t) - 1)
-        return self
+            self._mark(cursor)
+        self._propagate(cursor, len(self.grid.t) - 1)
+
+    def _run_compiled(self) -> None:
+        f, g, m = self.filter, self.grid, self.measurements[0]
+        frames = m.unpacked
+        n = len(self.epochs)
+        status = np.zeros(n, np.int64)
+        innovation = np.zeros((n, 3))
+        gates = np.array([gate_threshold(self.config.gate_probability, d) if d else 0.0
+                          for d in range(4)])
+        available = np.array([not r for r in frames.reason], np.bool_)
+        self.repairs, self.gaps = _filter_loop.run(
+            g.t, g.gyro, g.accel, g.gap_from, g.gap_to, self.index,
+            np.array([e[2] for e in self.epochs], np.int64),
+            f.x, f.P, self.config.smooth, f._earth_params, f._omega_ie, f._q_psd, g.gap,
+            *m.geometry, frames.coeffs, frames.cov, frames.reference, frames.sigmas, frames.seen, available,
+            m.linearize == "measured", m.solve == "closed-form", m.noise_scale**2, gates,
+            g.pos, g.vel, g.quat, g.p_diag, g.b_a, g.b_g, self.epoch_x, self.epoch_P, self.pred_x,
+            self.pred_P, self.Phi, status, self.nis, self.dof, self.log_det_S, innovation,
+            self.correction)
+        f.time = float(g.t[-1])
+        for k, code in enumerate(status):
+            if code in (_filter_loop.ACCEPTED, _filter_loop.GATED):
+                self.status.append("accepted" if code == _filter_loop.ACCEPTED else "gated")
+                self.reason.append("")
+                self.innovation.append(innovation[k, :self.dof[k]].copy())
+                continue
+            self.status.append("unavailable")
+            frame = self.epochs[k][2]
+            self.reason.append(frames.reason[frame] if code == _filter_loop.UNAVAILABLE
+                               else MESSAGES[Status(int(code) - _filter_loop.UNSOLVABLE)])
+            self.innovation.append(np.zeros(0))
+            self.nis[k] = np.nan
 
     def filtered(self) -> StateHistory:
-        return StateHistory(self.t, self.pos, self.vel, self.quat, self.b_a, self.b_g,
-                            np.sqrt(np.maximum(self.p_diag, 0.0)))
+        g = self.grid
+        return StateHistory(g.t, g.pos, g.vel, g.quat, g.b_a, g.b_g,
+                            np.sqrt(np.maximum(g.p_diag, 0.0)))
 
     def log(self) -> UpdateLog:
         return UpdateLog(np.array([e[0] for e in self.epochs]), self.kind, self.status, self.nis,

@@ -14,26 +14,29 @@ from fusion.error_state import (
     inject,
     reset_jacobian,
 )
-from fusion.eskf import ErrorStateKalmanFilter
+from fusion.eskf import ErrorStateKalmanFilter, ImuGrid
 from tools.sim.scenario import Scenario
 from tools.sim.simulator import simulate
 
 NO_NOISE = ImuNoise(0.0, 0.0, 0.0, 0.0, 1.0, 1.0)
 
 
-@pytest.fixture(scope="module")
-def approach():
-    """2 s of the default approach's corrupted IMU, Earth rotation and spherical gravity on."""
-    scenario = Scenario(seed=5).replace(
-        approach={"start_distance_m": 600.0},
-        earth={"latitude_deg": 50.0, "earth_rotation": True, "spherical": True})
+@pytest.fixture(scope="module", params=["rotating, spherical", "flat"])
+def approach(request):
+    """2 s of the default approach's corrupted IMU, Earth rotation and spherical gravity on, or
+    flat gravity with its free-air gradient and no Earth rate (the compiled propagation skips the
+    terms that are zero there)."""
+    earth = {"latitude_deg": 50.0, "earth_rotation": request.param != "flat",
+             "spherical": request.param != "flat"}
+    scenario = Scenario(seed=5).replace(approach={"start_distance_m": 600.0}, earth=earth)
     return simulate(scenario, observe_frames=False)
 
 
 def _propagate(sim, x, n):
     f = ErrorStateKalmanFilter(NominalState.from_vector(0.0, x), np.eye(15), NO_NOISE, sim.earth)
-    out = [np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 15))]
-    Phi = f.propagate(sim.imu.t[:n], sim.imu.gyro[:n], sim.imu.accel[:n], *out)
+    t = sim.imu.t[:n]
+    grid = ImuGrid.on(t, t, sim.imu.gyro[:n], sim.imu.accel[:n], 1.0, 0.0, 0.0)
+    Phi, _ = f.propagate(grid, 0, n - 1)
     return f.x, Phi
 
 

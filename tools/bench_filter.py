@@ -11,6 +11,8 @@
 * ``python -m tools.bench_filter initialisation [--seeds N]``: how honest the vision
   initialisation is: mean NEES of its position, velocity and attitude against the truth at the
   start epoch, and the mean normalised attitude error per axis (0 when unbiased).
+* The Monte Carlo commands stratify the runs' turn-on biases (``tools.sim.monte_carlo``; each
+  run's draw is still the grade's normal); ``--plain-draws`` takes them from each seed instead.
 * ``python -m tools.bench_filter speed``: IMU samples per second of the filter on the default
   approach, in one run with two peers fed the same IMU samples and the same 20 Hz vision
   position fixes: a straightforward filterpy-hosted loop (``KalmanFilter.predict`` per sample on
@@ -37,15 +39,24 @@ from fusion.initialisation import Initialisation, bias_covariance
 from fusion.measurements import CameraRig
 from fusion.metrics import errors, summarize, truth_at
 from fusion.pipeline import run_filter, vision_fixes
+from tools.sim.monte_carlo import stratified_scenarios
 from tools.sim.scenario import Scenario
 from tools.sim.simulator import attitude_fixes, simulate
 
 MODES = ("line-position", "lines", "ins-attitude")
 
 
-def _one(args: tuple[int, str]) -> dict[str, tuple]:
-    seed, grade = args
-    sim = simulate(Scenario(seed=seed).replace(imu={"grade": grade}))
+def scenarios(seeds: int, plain: bool = False) -> list[Scenario]:
+    """The Monte Carlo's default approaches: seeds 0..N-1 with the turn-on biases stratified
+    over the runs (``tools.sim.monte_carlo``), or drawn from each seed (``plain``)."""
+    if plain:
+        return [Scenario(seed=k) for k in range(seeds)]
+    return stratified_scenarios(Scenario(), seeds)
+
+
+def _one(args: tuple[Scenario, str]) -> dict[str, tuple]:
+    scenario, grade = args
+    sim = simulate(scenario.replace(imu={"grade": grade}))
     rig = CameraRig(sim.camera, sim.R_cb, sim.lever_arm_b)
     stamps = np.array([f.stamp for f in sim.frames])
     lines = [f.observation.lines if f.observation is not None else None for f in sim.frames]
@@ -86,12 +97,15 @@ ABLATIONS = {
 }
 
 
-def _diagnose_one(args: tuple[int, str]) -> tuple[float, float, float]:
-    seed, name = args
+def _diagnose_one(args: tuple[Scenario, str]) -> tuple[float, float, float]:
+    scenario, name = args
+    seed = scenario.seed
     changes, attitude_sigma = ABLATIONS[name]
-    sim = simulate(Scenario(seed=seed))
+    sim = simulate(scenario)
     grade = dataclasses.replace(preset("tactical"), **changes)
-    imu, _ = corrupt(sim.imu_ideal, grade, np.random.default_rng([seed, 11]))
+    imu, _ = corrupt(sim.imu_ideal, grade, np.random.default_rng([seed, 11]),
+                     (scenario.imu.gyro_turn_on_sigmas or None,
+                      scenario.imu.accel_turn_on_sigmas or None))
     noise = ImuNoise.from_grade(grade)
     # a filter told that a term is absent still needs a positive variance
     noise = dataclasses.replace(noise, **{k: max(v, 1e-12) for k, v in
@@ -119,22 +133,23 @@ def _diagnose_one(args: tuple[int, str]) -> tuple[float, float, float]:
             float(np.mean(e.nees_attitude)))
 
 
-def diagnose(seeds: int) -> None:
+def diagnose(seeds: int, plain: bool = False) -> None:
     print(f"line-position mode, {seeds} seeds of the default approach; mean NEES (3 when "
           "consistent)\n")
+    runs = scenarios(seeds, plain)
     print("| case | NEES pos | NEES vel | NEES att |")
     print("|---|---|---|---|")
     with ProcessPoolExecutor(max_workers=2) as pool:
         for name in ABLATIONS:
-            nees = np.mean(list(pool.map(_diagnose_one, [(s, name) for s in range(seeds)])),
+            nees = np.mean(list(pool.map(_diagnose_one, [(s, name) for s in runs])),
                            axis=0)
             print(f"| {name} | " + " | ".join(f"{v:.2f}" for v in nees) + " |")
 
 
-def _initialisation_one(seed: int) -> NDArray:
+def _initialisation_one(scenario: Scenario) -> NDArray:
     from fusion.initialisation import initialise_from_lines
 
-    sim = simulate(Scenario(seed=seed))
+    sim = simulate(scenario)
     rig = CameraRig(sim.camera, sim.R_cb, sim.lever_arm_b)
     stamps = np.array([f.stamp for f in sim.frames])
     lines = [f.observation.lines if f.observation is not None else None for f in sim.frames]
@@ -148,18 +163,18 @@ def _initialisation_one(seed: int) -> NDArray:
     return np.array([*nees, *(e[6:9] / np.sqrt(np.diag(P)[6:9]))])
 
 
-def initialisation(seeds: int) -> None:
+def initialisation(seeds: int, plain: bool = False) -> None:
     with ProcessPoolExecutor(max_workers=2) as pool:
-        rows = np.array(list(pool.map(_initialisation_one, range(seeds))))
+        rows = np.array(list(pool.map(_initialisation_one, scenarios(seeds, plain))))
     print(f"vision initialisation of the default approach (4 km), {seeds} seeds\n")
     print("| NEES pos | NEES vel | NEES att | mean z att x | mean z att y | mean z att z |")
     print("|---|---|---|---|---|---|")
     print("| " + " | ".join(f"{v:.2f}" for v in rows.mean(axis=0)) + " |")
 
 
-def accuracy(seeds: int, grade: str) -> None:
+def accuracy(seeds: int, grade: str, plain: bool = False) -> None:
     with ProcessPoolExecutor(max_workers=2) as pool:
-        runs = list(pool.map(_one, [(s, grade) for s in range(seeds)]))
+        runs = list(pool.map(_one, [(s, grade) for s in scenarios(seeds, plain)]))
     print(f"{grade} IMU, {seeds} seeds; RMSE over the final 30 s, NEES over the run "
           "(3 when consistent)\n")
     print("| method | cross-track m | along-track m | height m | NEES pos | NEES vel | NEES att "
@@ -182,11 +197,14 @@ def _speed_inputs():
     return sim, rig, stamps, lines
 
 
-def _time_ours(sim, rig, stamps, lines) -> tuple[float, int]:
-    config = FilterConfig(smooth=False)
+def _time_ours(sim, rig, stamps, lines, smooth: bool = False) -> tuple[float, int]:
+    """The filter loop alone (best of 3); with ``smooth`` it also accumulates the transition
+    matrices that the smoother needs (the smoother itself is not timed)."""
+    config = FilterConfig(smooth=smooth)
     run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth, config)  # compile, warm up
-    result = run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth, config)
-    return result.timings["filter_s"], len(result.filtered)
+    runs = [run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth, config)
+            for _ in range(3)]
+    return min(r.timings["filter_s"] for r in runs), len(runs[0].filtered)
 
 
 def _time_filterpy(sim, rig, stamps, lines, start) -> tuple[float, int]:
@@ -227,6 +245,7 @@ def _time_filterpy(sim, rig, stamps, lines, start) -> tuple[float, int]:
         except MeasurementUnavailable:  # a frame without a measurement, as in the filter
             continue
         kf.x = np.zeros(15)
+        kf.dim_z = len(m.innovation)  # 2 on the frames whose threshold is out of view
         kf.update(m.innovation, R=m.R, H=m.H)
         x = inject(x, kf.x)
         G = reset_jacobian(kf.x[ATT])
@@ -266,16 +285,19 @@ def _time_smsfusion(sim, rig, stamps, lines, start) -> tuple[float, int] | None:
         warm.update(sim.imu.accel[k], sim.imu.gyro[k], pos=camera_p[0],
                     pos_var=np.diag(fixes.covariance[0][3:6, 3:6]))
         warm.update(sim.imu.accel[k], sim.imu.gyro[k])
-    ains = make()
-    started = time.perf_counter()
-    for k in range(first + 1, len(sim.imu.t)):
-        j = at.get(k)
-        if j is None:
-            ains.update(sim.imu.accel[k], sim.imu.gyro[k])
-        else:
-            ains.update(sim.imu.accel[k], sim.imu.gyro[k], pos=camera_p[j],
-                        pos_var=np.diag(fixes.covariance[j][3:6, 3:6]))
-    return time.perf_counter() - started, len(sim.imu.t) - first
+    best = np.inf
+    for _ in range(3):  # best of 3, as ours
+        ains = make()
+        started = time.perf_counter()
+        for k in range(first + 1, len(sim.imu.t)):
+            j = at.get(k)
+            if j is None:
+                ains.update(sim.imu.accel[k], sim.imu.gyro[k])
+            else:
+                ains.update(sim.imu.accel[k], sim.imu.gyro[k], pos=camera_p[j],
+                            pos_var=np.diag(fixes.covariance[j][3:6, 3:6]))
+        best = min(best, time.perf_counter() - started)
+    return best, len(sim.imu.t) - first
 
 
 def speed() -> None:
@@ -285,6 +307,8 @@ def speed() -> None:
     start = initialise_from_lines(stamps, lines, sim.imu, rig, sim.runway, sim.earth,
                                   FilterConfig().noise())
     rows = [("runway-nav line-position (filter loop)", *_time_ours(sim, rig, stamps, lines)),
+            ("runway-nav line-position, with the smoother's transition matrices",
+             *_time_ours(sim, rig, stamps, lines, smooth=True)),
             ("filterpy-hosted loop, same model and measurement",
              *_time_filterpy(sim, rig, stamps, lines, start))]
     peer = _time_smsfusion(sim, rig, stamps, lines, start)
@@ -306,15 +330,18 @@ def main() -> None:
     parser.add_argument("what", choices=("accuracy", "diagnose", "initialisation", "speed"))
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--grade", default="tactical")
+    parser.add_argument("--plain-draws", action="store_true",
+                        help="draw the turn-on biases from each seed instead of stratifying them "
+                             "over the runs")
     args = parser.parse_args()
     if args.what == "accuracy":
-        accuracy(args.seeds, args.grade)
+        accuracy(args.seeds, args.grade, args.plain_draws)
     elif args.what == "speed":
         speed()
     elif args.what == "initialisation":
-        initialisation(args.seeds)
+        initialisation(args.seeds, args.plain_draws)
     else:
-        diagnose(args.seeds)
+        diagnose(args.seeds, args.plain_draws)
 
 
 if __name__ == "__main__":

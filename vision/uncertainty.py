@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from vision._position_kernel import solve_position_jacobians
 from vision.camera import Camera
 from vision.errors import InvalidInputError
 from vision.lines import RunwayLines
@@ -30,7 +31,6 @@ from vision.pose import (
     raise_for_status,
     solve_attitude_batch,
     solve_pose,
-    solve_position,
 )
 from vision.runway import Runway
 
@@ -141,44 +141,20 @@ def position_jacobians(lines: RunwayLines, camera: Camera, runway: Runway, R_cw:
     R_cw = np.asarray(R_cw, float)
     if R_cw.shape != (3, 3) or not np.all(np.isfinite(R_cw)):
         raise InvalidInputError("R_cw must be a finite 3x3 rotation matrix")
-    p_w = solve_position(lines, camera, runway, R_cw, anchor)
+    if anchor not in ("threshold", "paper"):
+        raise InvalidInputError(f"unknown anchor {anchor!r}: use 'threshold' or 'paper'")
+    lines.require_triangle()
+    coeffs = np.array([lines.left.coeffs, lines.right.coeffs, lines.threshold.coeffs])
+    if not np.all(np.isfinite(coeffs)):
+        raise_for_status(Status.NOT_FINITE)
     R_wr = runway.R_wr
-    p_r = R_wr.T @ (p_w - runway.origin_w)
-    L, l = runway.half_length, runway.half_width
-    anchors = np.array([[-l, L, 0.0], [l, L, 0.0], [0.0, L, 0.0]])
-    # the components eqs. (19)-(20) keep: all (threshold anchoring) or not n_y of the edges and
-    # n_x of the threshold (paper)
-    keep = np.ones((3, 3))
-    if anchor == "paper":
-        keep[0, 1] = keep[1, 1] = keep[2, 0] = 0.0
-    K = camera.K
-    R_cr = R_cw @ R_wr
-    A = np.empty((3, 3))
-    lever_r = np.empty((3, 3))  # masked (p - X0_i) in the rectangle frame
-    dn_dline = np.zeros((3, 6))  # row i: dn_r,i . (p - X0_i) per (θ, ρ) of line i
-    M_att = np.empty((3, 3))
-    for i, line in enumerate((lines.left, lines.right, lines.threshold)):
-        n_c = K.T @ line.coeffs
-        n_r = R_cr.T @ n_c
-        A[i] = keep[i] * n_r
-        lever_r[i] = keep[i] * (p_r - anchors[i])
-        theta = line.theta
-        dn_theta = R_cr.T @ (K.T @ np.array([-np.sin(theta), np.cos(theta), 0.0]))
-        dn_rho = R_cr.T @ (K.T @ np.array([0.0, 0.0, -1.0]))
-        dn_dline[i, 2 * i] = dn_theta @ lever_r[i]
-        dn_dline[i, 2 * i + 1] = dn_rho @ lever_r[i]
-        # dn_w = ε x n_w  ->  dn_r . d_r = (ε x n_w) . d_w = ε . (n_w x d_w)
-        n_w, d_w = R_cw.T @ n_c, R_wr @ lever_r[i]
-        M_att[i] = (n_w[1] * d_w[2] - n_w[2] * d_w[1], n_w[2] * d_w[0] - n_w[0] * d_w[2],
-                    n_w[0] * d_w[1] - n_w[1] * d_w[0])
-    try:
-        A_inv = np.linalg.inv(A)
-    except np.linalg.LinAlgError as exc:
-        raise_for_status(Status.SINGULAR_POSITION)
-        raise exc
-    J_lines = -R_wr @ A_inv @ dn_dline
-    J_att = -R_wr @ A_inv @ M_att
-    return J_lines, J_att
+    p_r, J_lines_r, J_att_r = np.empty(3), np.empty((3, 6)), np.empty((3, 3))
+    status = solve_position_jacobians(camera.fx, camera.fy, camera.cx, camera.cy, R_cw @ R_wr,
+                                      coeffs, runway.half_length, runway.half_width,
+                                      anchor == "paper", p_r, J_lines_r, J_att_r)
+    raise_for_status(status)
+    # ε_r = R_wrᵀ ε_w
+    return R_wr @ J_lines_r, R_wr @ J_att_r @ R_wr.T
 
 
 def position_covariance(lines: RunwayLines, camera: Camera, runway: Runway, R_cw: ArrayLike,
