@@ -81,7 +81,8 @@ def symmetric_positive_definite(P, floor):
 
 @njit(cache=True)
 def update(x, P, y, H, R, gate, dx):
-    """One update of the nominal vector ``x`` (16) and covariance ``P`` (15x15) in place.
+    """One update of the nominal vector ``x`` (16, or 17 with the time offset) and covariance ``P``
+    (15x15 or 16x16) in place.
 
     Returns ``(nis, log det S, accepted, repaired)``; ``dx`` receives the correction (zero when
     the NIS is above ``gate`` or ``S`` is not positive definite, and then nothing changes).
@@ -150,7 +151,7 @@ def update(x, P, y, H, R, gate, dx):
     # x ⊞ δx, then P ← G P Gᵀ with G = I + [δθ/2]x on the attitude block (global error)
     for i in range(6):
         x[i] += dx[i]
-    for i in range(6):
+    for i in range(n - 9):  # biases, and the time offset when it is estimated
         x[10 + i] += dx[9 + i]
     b0, b1, b2, b3 = _rotvec_quat(dx[6], dx[7], dx[8])
     q0, q1, q2, q3 = _quat_mul(b0, b1, b2, b3, x[6], x[7], x[8], x[9])

@@ -52,9 +52,13 @@ class FilterConfig:
     smooth
         Run the RTS smoother after the filter.
     gap_s, gap_rate_sigma, gap_accel_sigma
-        An IMU interval longer than ``gap_s`` is a gap: the motion in it was not measured, so the
-        covariance grows by the unknown angular rate (rad/s, 1σ) and acceleration (m/s², 1σ)
-        over the gap's length.
+        An interval of the recorded IMU samples longer than ``gap_s`` is a gap: the motion in it
+        was not measured, so the covariance grows by the unknown angular rate (rad/s, 1σ) and
+        acceleration (m/s², 1σ) over the time into the gap.
+    estimate_time_offset, time_offset_sigma_s
+        Estimate the camera-IMU time offset beyond ``latency_s`` as a 16th error state, constant,
+        with a prior of 0 ± ``time_offset_sigma_s`` (:mod:`fusion.time_offset`). Observable
+        through the aircraft's rotation (the tightly coupled ``lines`` mode sees it best).
     """
 
     mode: Mode = "line-position"
@@ -73,6 +77,8 @@ class FilterConfig:
     gap_s: float = 0.05
     gap_rate_sigma: float = 0.1
     gap_accel_sigma: float = 3.0
+    estimate_time_offset: bool = False
+    time_offset_sigma_s: float = 0.02
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -87,10 +93,14 @@ class FilterConfig:
             raise FusionError(f"imu_grade: unknown {self.imu_grade!r}; presets: "
                               f"{', '.join(PRESETS)}")
         for name in ("noise_scale", "bias_scale", "line_noise_scale", "init_window_s",
-                     "init_covariance_scale", "gap_s", "gap_rate_sigma", "gap_accel_sigma"):
+                     "init_covariance_scale", "gap_s", "gap_rate_sigma", "gap_accel_sigma",
+                     "time_offset_sigma_s"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise FusionError(f"{name}: must be a positive number, got {value!r}")
+        if not isinstance(self.estimate_time_offset, bool):
+            raise FusionError(f"estimate_time_offset: must be true or false, got "
+                              f"{self.estimate_time_offset!r}")
         if not (0.0 < self.gate_probability <= 1.0):
             raise FusionError(f"gate_probability: must be in (0, 1], got {self.gate_probability!r}")
         if not (math.isfinite(self.latency_s) and abs(self.latency_s) < 1.0):

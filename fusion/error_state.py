@@ -42,6 +42,10 @@ POS, VEL, ATT, BA, BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), sli
 N_ERROR = 15
 #: Nominal-state vector layout: p (3), v (3), quaternion C_b^w (4, scalar last), b_a (3), b_g (3).
 N_NOMINAL = 16
+#: With the camera-IMU time offset estimated (``fusion.time_offset``) it is the 16th error
+#: component and the 17th nominal one: additive like the biases. Vectors and matrices longer than
+#: ``N_ERROR`` / ``N_NOMINAL`` carry it; the algebra below passes such trailing components through.
+TIME_OFFSET, NOMINAL_TIME_OFFSET = 15, 16
 
 
 def skew(v: ArrayLike) -> NDArray[np.float64]:
@@ -119,12 +123,12 @@ def inject(x: NDArray[np.float64], dx: NDArray[np.float64]) -> NDArray[np.float6
     if x.ndim == 1 and dx.ndim == 1:
         # one state (every filter update): the same operation without building Rotations
         out[0:6] += dx[0:6]
-        out[10:16] += dx[9:15]
+        out[10:] += dx[9:]
         q = _quaternion_product(_rotvec_quaternion(dx[6:9]), x[6:10])
         out[6:10] = q / math.sqrt(float(q @ q))
         return out
     out[..., 0:6] += dx[..., 0:6]
-    out[..., 10:16] += dx[..., 9:15]
+    out[..., 10:] += dx[..., 9:]
     q = (Rotation.from_rotvec(dx[..., 6:9]) * Rotation.from_quat(x[..., 6:10])).as_quat()
     out[..., 6:10] = q
     return out
@@ -135,9 +139,9 @@ def difference(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.flo
     a = np.asarray(a, float)
     b = np.asarray(b, float)
     shape = np.broadcast_shapes(a.shape, b.shape)[:-1]
-    out = np.empty((*shape, N_ERROR))
+    out = np.empty((*shape, a.shape[-1] - 1))
     out[..., 0:6] = a[..., 0:6] - b[..., 0:6]
-    out[..., 9:15] = a[..., 10:16] - b[..., 10:16]
+    out[..., 9:] = a[..., 10:] - b[..., 10:]
     dq = Rotation.from_quat(np.broadcast_to(a[..., 6:10], (*shape, 4)).reshape(-1, 4)) * \
         Rotation.from_quat(np.broadcast_to(b[..., 6:10], (*shape, 4)).reshape(-1, 4)).inv()
     out[..., 6:9] = dq.as_rotvec().reshape(*shape, 3)

@@ -21,7 +21,7 @@ from scipy.stats import chi2
 
 from fusion import _filter_loop, _update
 from fusion.earth import EarthModel
-from fusion.error_state import N_ERROR, ImuNoise, NominalState
+from fusion.error_state import N_ERROR, TIME_OFFSET, ImuNoise, NominalState
 from fusion.errors import FusionError
 from fusion.measurements import MeasurementMatrices
 
@@ -73,9 +73,9 @@ class ImuGrid:
 
     @classmethod
     def on(cls, recorded: NDArray, t: NDArray, gyro: NDArray, accel: NDArray, gap_s: float,
-           rate_sigma: float, accel_sigma: float) -> ImuGrid:
+           rate_sigma: float, accel_sigma: float, n_error: int = N_ERROR) -> ImuGrid:
         """The grid ``t`` (with its rate and specific force) of the ``recorded`` sample times,
-        outputs not yet filled."""
+        outputs not yet filled (``n_error`` components of the covariance diagonal)."""
         t = np.ascontiguousarray(t, float)
         n = len(t)
         # the recorded interval each grid step lies in: [recorded[j - 1], recorded[j]]
@@ -88,7 +88,7 @@ class ImuGrid:
         gap_from[1:] = np.where(in_gap[1:], t[:-1] - start[1:], 0.0)
         return cls(t, np.ascontiguousarray(gyro, float), np.ascontiguousarray(accel, float),
                    gap_from, gap_to, np.array([rate_sigma, accel_sigma], float),
-                   np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4)), np.empty((n, N_ERROR)),
+                   np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4)), np.empty((n, n_error)),
                    np.empty((n, 3)), np.empty((n, 3)))
 
 
@@ -97,19 +97,31 @@ class ErrorStateKalmanFilter:
     covariance ``P`` (15x15) at ``time``."""
 
     def __init__(self, state: NominalState, covariance: NDArray[np.float64], noise: ImuNoise,
-                 earth: EarthModel) -> None:
+                 earth: EarthModel, time_offset: tuple[float, float] | None = None) -> None:
+        """``time_offset = (t_d, σ)`` adds the camera-IMU time offset to the state
+        (:mod:`fusion.time_offset`), uncorrelated with the rest at the start."""
         P = np.array(covariance, float)
         if P.shape != (N_ERROR, N_ERROR) or not np.all(np.isfinite(P)):
             raise FusionError(f"the initial covariance must be a finite {N_ERROR}x{N_ERROR} matrix")
+        self.x = state.vector()
+        q_psd = noise.psd()
+        if time_offset is not None:
+            value, sigma = (float(v) for v in time_offset)
+            if not (math.isfinite(value) and math.isfinite(sigma) and sigma > 0):
+                raise FusionError(f"the time offset prior must be finite with σ > 0, got "
+                                  f"{time_offset!r}")
+            P = np.pad(P, ((0, 1), (0, 1)))
+            P[TIME_OFFSET, TIME_OFFSET] = sigma**2
+            self.x = np.append(self.x, value)
+            q_psd = np.append(q_psd, 0.0)  # a constant
         P = np.ascontiguousarray(P)
         if _update.symmetric_positive_definite(P, 1e-18):
             raise FusionError("the initial covariance is not positive definite")
-        self.x = state.vector()
         self.P = P
         self.time = state.time
         self.noise = noise
         self.earth = earth
-        self._q_psd = noise.psd()
+        self._q_psd = q_psd
         self._earth_params = earth.parameters()
         self._omega_ie = earth.omega_ie_w
 
@@ -126,7 +138,7 @@ class ErrorStateKalmanFilter:
         if grid.t[i0] != self.time:
             raise FusionError(f"propagation starts at t = {grid.t[i0]!r}, the filter is at "
                               f"{self.time!r}")
-        Phi = np.empty((N_ERROR, N_ERROR))
+        Phi = np.empty(self.P.shape)
         gaps = _filter_loop.propagate_span(
             grid.t, grid.gyro, grid.accel, grid.gap_from, grid.gap_to, i0, i1, self.x, self.P, Phi,
             with_phi, self._earth_params, self._omega_ie, self._q_psd, grid.gap, grid.pos, grid.vel,
@@ -145,7 +157,7 @@ class ErrorStateKalmanFilter:
         definite (repairs counted).
         """
         y = np.ascontiguousarray(m.innovation, float)
-        dx = np.empty(N_ERROR)
+        dx = np.empty(len(self.P))
         nis, log_det, accepted, repaired = _update.update(
             self.x, self.P, y, np.ascontiguousarray(m.H, float), np.ascontiguousarray(m.R, float),
             gate_threshold(gate_probability, len(y)), dx)

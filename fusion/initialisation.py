@@ -34,11 +34,17 @@ from vision.uncertainty import estimate_pose
 @dataclass(frozen=True)
 class Initialisation:
     """The filter's start: nominal state, 15x15 error covariance, and the index of the first
-    frame that the filter may use as an update (frames before it built the initialisation)."""
+    frame that the filter may use as an update (frames before it built the initialisation).
+
+    ``time_sensitivity`` (15,), for a start solved from frames: how the state moves if every
+    frame's time is off by the same ``δt`` (``∂x̂/∂t``, error-state layout), which correlates its
+    errors with the camera-IMU time offset (:func:`fusion.time_offset.correlate_initial_state`).
+    """
 
     state: NominalState
     covariance: NDArray[np.float64]
     first_frame: int
+    time_sensitivity: NDArray[np.float64] | None = None
 
 
 def bias_covariance(noise: ImuNoise) -> NDArray[np.float64]:
@@ -97,7 +103,14 @@ def initialise_from_lines(times: NDArray, lines: Sequence[RunwayLines | None], i
     for i, a in enumerate(blocks):
         for j, b in enumerate(blocks):
             P[a, b] = covariance_scale * cov9[3 * i: 3 * i + 3, 3 * j: 3 * j + 3]
-    return Initialisation(state, P, k_last + 1)
+    # frames all taken δt later than stamped move the fit's position by v δt and its attitude by
+    # the window's mean world-frame rate times δt (each fix weighs the same)
+    sensitivity = np.zeros(N_ERROR)
+    sensitivity[POS] = velocity
+    gyro_at = imu.with_times(np.array([f[1] for f in fixes]))
+    sensitivity[ATT] = np.mean([f[2] @ g for f, g in zip(fixes, gyro_at[1][gyro_at[3]],
+                                                           strict=True)], axis=0)
+    return Initialisation(state, P, k_last + 1, sensitivity)
 
 
 def _window_fit(fixes: list, imu: ImuSamples, earth: EarthModel, iterations: int = 2

@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 from fusion import _filter_loop
 from fusion.config import FilterConfig
 from fusion.earth import EarthModel
-from fusion.error_state import N_ERROR, N_NOMINAL, ImuNoise
+from fusion.error_state import NOMINAL_TIME_OFFSET, ImuNoise, NominalState
 from fusion.errors import FusionError
 from fusion.eskf import ErrorStateKalmanFilter, ImuGrid, gate_threshold
 from fusion.initialisation import Initialisation, imu_fix, initialise_from_lines
@@ -35,11 +35,13 @@ from fusion.measurements import (
     CameraRig,
     LinePosition,
     Measurement,
+    MeasurementMatrices,
     MeasurementUnavailable,
     RunwayLineResiduals,
 )
 from fusion.results import FilterResult, StateHistory, UpdateLog
 from fusion.smoother import NavigationSpace, rts_smooth
+from fusion.time_offset import correlate_initial_state, extrapolate, with_offset_column
 from vision.lines import RunwayLines
 from vision.pose import MESSAGES, Status
 from vision.runway import Runway
@@ -118,7 +120,9 @@ class _FilterLoop:
 
     Every mode runs through the measurement interface (:meth:`_run_generic`); the paper's design
     alone (one :class:`LinePosition`) runs the same steps compiled (:meth:`_run_compiled`,
-    :mod:`fusion._filter_loop`), unless ``compiled=False``.
+    :mod:`fusion._filter_loop`), unless ``compiled=False`` or the time offset is estimated.
+    A start solved from the frames has errors correlated with the time offset
+    (:func:`fusion.time_offset.correlate_initial_state`).
     """
 
     def __init__(self, imu: ImuSamples, measurements: list[Measurement], earth: EarthModel,
@@ -126,8 +130,12 @@ class _FilterLoop:
                  frame_mask: NDArray, compiled: bool = True) -> None:
         self.config = config
         self.measurements = measurements
-        self.compiled = compiled and len(measurements) == 1 and type(measurements[0]) is LinePosition
-        self.filter = ErrorStateKalmanFilter(initial.state, initial.covariance, noise, earth)
+        self.offset = config.estimate_time_offset
+        self.compiled = (compiled and not self.offset and len(measurements) == 1
+                         and type(measurements[0]) is LinePosition)
+        self.filter = ErrorStateKalmanFilter(
+            initial.state, initial.covariance, noise, earth,
+            (0.0, config.time_offset_sigma_s) if self.offset else None)
         t0 = initial.state.time
         if not (imu.t[0] <= t0 < imu.t[-1]):
             raise FusionError(f"the initial state at t = {t0:.6f} s is outside the IMU data "
@@ -142,21 +150,24 @@ class _FilterLoop:
         self.epochs = epochs
         t, gyro, accel, index = imu.with_times([t0] + [e[0] for e in epochs] + [imu.t[-1]])
         start = index[0]
+        if self.offset and initial.time_sensitivity is not None:
+            self.filter.P = correlate_initial_state(self.filter.P, initial.time_sensitivity)
+        n_x, n_e = len(self.filter.x), len(self.filter.P)
         self.grid = ImuGrid.on(imu.t, t[start:], gyro[start:], accel[start:], config.gap_s,
-                               config.gap_rate_sigma, config.gap_accel_sigma)
+                               config.gap_rate_sigma, config.gap_accel_sigma, n_e)
         self.index = (index - start).astype(np.int64)
         m = len(epochs) + 1
         self.epoch_t = np.array([t0] + [e[0] for e in epochs])
-        self.epoch_x, self.pred_x = np.empty((m, N_NOMINAL)), np.empty((m, N_NOMINAL))
-        self.epoch_P, self.pred_P = np.empty((m, N_ERROR, N_ERROR)), np.empty((m, N_ERROR, N_ERROR))
-        self.Phi = np.empty((m, N_ERROR, N_ERROR))
+        self.epoch_x, self.pred_x = np.empty((m, n_x)), np.empty((m, n_x))
+        self.epoch_P, self.pred_P = np.empty((m, n_e, n_e)), np.empty((m, n_e, n_e))
+        self.Phi = np.empty((m, n_e, n_e))
         # epoch 0 is the start: its prediction is the initial state itself
-        self.pred_x[0], self.pred_P[0], self.Phi[0] = self.filter.x, self.filter.P, np.eye(N_ERROR)
+        self.pred_x[0], self.pred_P[0], self.Phi[0] = self.filter.x, self.filter.P, np.eye(n_e)
         self.kind = [measurements[e[1]].kind for e in epochs]
         self.status, self.reason, self.innovation = [], [], []
         self.nis, self.dof = np.full(len(epochs), np.nan), np.zeros(len(epochs), np.int64)
         self.log_det_S = np.full(len(epochs), np.nan)
-        self.correction = np.zeros((len(epochs), N_ERROR))
+        self.correction = np.zeros((len(epochs), n_e))
         self.repairs = 0
         self.gaps = 0
 
@@ -193,7 +204,7 @@ class _FilterLoop:
             cursor = target
             self.pred_x[k + 1], self.pred_P[k + 1] = f.x, f.P
             try:
-                matrices = self.measurements[source].compute_matrices(i, f.state)
+                matrices = self._matrices(self.measurements[source], i, cursor)
             except MeasurementUnavailable as exc:
                 self.status.append("unavailable")
                 self.reason.append(exc.reason)
@@ -211,6 +222,22 @@ class _FilterLoop:
             self._store_epoch(k + 1)
             self._mark(cursor)
         self._propagate(cursor, len(self.grid.t) - 1)
+
+    def _matrices(self, m: Measurement, i: int, cursor: int) -> MeasurementMatrices:
+        """``y, H, R`` of epoch ``i`` of ``m`` at the filter's state; a camera measurement with
+        the time offset estimated is made at the state extrapolated by it
+        (:mod:`fusion.time_offset`)."""
+        f = self.filter
+        if not self.offset:
+            return m.compute_matrices(i, f.state)
+        if m.kind == "attitude":  # on the IMU's own clock: no offset
+            matrices = m.compute_matrices(i, f.state)
+            return MeasurementMatrices(matrices.innovation, np.pad(matrices.H, ((0, 0), (0, 1))),
+                                       matrices.R)
+        tau = float(f.x[NOMINAL_TIME_OFFSET])
+        x, omega_w = extrapolate(f.x, self.grid.t, self.grid.gyro, f.time, tau)
+        matrices = m.compute_matrices(i, NominalState.from_vector(f.time + tau, x))
+        return with_offset_column(matrices, f.x[3:6], omega_w, tau)
 
     def _run_compiled(self) -> None:
         f, g, m = self.filter, self.grid, self.measurements[0]

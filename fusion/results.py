@@ -15,7 +15,9 @@ from scipy.spatial.transform import Rotation
 class StateHistory:
     """Nominal states at times ``t`` (n,): IMU position/velocity in ``w``, ``quaternion`` ``C_b^w``
     (scalar last), biases (body frame), and the error covariance: ``std`` (n, 15) always, the full
-    ``covariance`` (n, 15, 15) where it was kept."""
+    ``covariance`` (n, 15, 15) where it was kept. With the camera-IMU time offset estimated
+    (:mod:`fusion.time_offset`), ``time_offset`` (n,) s where the nominal vectors carried it, and
+    ``std`` and ``covariance`` have its 16th component."""
 
     t: NDArray[np.float64]
     position_w: NDArray[np.float64]
@@ -25,6 +27,7 @@ class StateHistory:
     gyro_bias: NDArray[np.float64]
     std: NDArray[np.float64]
     covariance: NDArray[np.float64] | None = None
+    time_offset: NDArray[np.float64] | None = None
 
     @property
     def rotation(self) -> Rotation:
@@ -35,9 +38,11 @@ class StateHistory:
 
     @classmethod
     def from_vectors(cls, t: NDArray, x: NDArray, covariance: NDArray) -> StateHistory:
-        """From nominal vectors (n, 16) (:data:`fusion.error_state.N_NOMINAL` layout)."""
+        """From nominal vectors (n, 16) (:data:`fusion.error_state.N_NOMINAL` layout; (n, 17)
+        with the time offset)."""
         std = np.sqrt(np.maximum(np.diagonal(covariance, axis1=1, axis2=2), 0.0))
-        return cls(t, x[:, 0:3], x[:, 3:6], x[:, 6:10], x[:, 10:13], x[:, 13:16], std, covariance)
+        return cls(t, x[:, 0:3], x[:, 3:6], x[:, 6:10], x[:, 10:13], x[:, 13:16], std, covariance,
+                   x[:, 16].copy() if x.shape[1] > 16 else None)
 
 
 @dataclass(frozen=True)

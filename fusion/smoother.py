@@ -63,10 +63,10 @@ class NavigationSpace:
 
     def offset_jacobian(self, offset: NDArray) -> NDArray:
         # exp(δ⁻) = exp(δ^s) exp(Δ): δ⁻ ≈ δ^s + Δ - ½ [Δ]x δ^s
-        return reset_jacobian(-offset[ATT])
+        return reset_jacobian(-offset[ATT], len(offset))
 
     def reset_jacobian(self, dx: NDArray) -> NDArray:
-        return reset_jacobian(dx[ATT])
+        return reset_jacobian(dx[ATT], len(dx))
 
 
 def rts_smooth(x_post: NDArray, P_post: NDArray, x_pred: NDArray, P_pred: NDArray, Phi: NDArray,

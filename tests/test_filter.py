@@ -156,6 +156,8 @@ def _monte_carlo_run(scenario):
                 "line-position measured": FilterConfig(mode="line-position",
                                                        linearization="measured", smooth=False)}
     variants["ins-attitude"] = FilterConfig(mode="ins-attitude")
+    variants["lines, time offset"] = FilterConfig(mode="lines", estimate_time_offset=True,
+                                                  smooth=False)
     attitude = attitude_fixes(sim)
     for mode, config in variants.items():
         result = run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth, config,
@@ -166,6 +168,8 @@ def _monte_carlo_run(scenario):
             "nees": np.array([e.nees_position[:n], e.nees_velocity[:n], e.nees_attitude[:n]]),
             "nis": _accepted_nis(result.updates),
             "sq_error": summarize(result.epochs, sim.truth, window=final).rmse_position ** 2}
+        if result.epochs.time_offset is not None:  # the truth is 0
+            out[mode]["time_offset_z"] = result.epochs.time_offset[-1] / result.epochs.std[-1, 15]
         if result.smoothed is not None:
             out[mode]["sq_error_smoothed"] = summarize(result.smoothed, sim.truth,
                                                        window=final).rmse_position ** 2
@@ -246,6 +250,49 @@ def test_external_attitude_mode_is_consistent_over_20_runs(monte_carlo):
     assert np.all((average >= lo) & (average <= hi)), average
     nis, inside = _nis_inside_interval(monte_carlo, "ins-attitude")
     assert inside, nis
+
+
+def test_time_offset_state_is_consistent_over_20_runs(monte_carlo):
+    """``lines`` with the camera-IMU time offset estimated (truth 0, prior 20 ms): NEES of every
+    block inside the 20-run χ² interval, NIS inside its own, and the final offset's normalised
+    error² summed over the runs inside the χ²₂₀ interval (the offset's σ tells the truth).
+    Measured: NEES 2.62 / 2.85 / 2.70, NIS 0.999 per dof, Σz² 11.1 in [9.6, 34.2]."""
+    nees, lo, hi = _nees_blocks(monte_carlo, "lines, time offset")
+    average = nees.mean(axis=(0, 2))
+    assert np.all((average >= lo) & (average <= hi)), average
+    nis, inside = _nis_inside_interval(monte_carlo, "lines, time offset")
+    assert inside, nis
+    z2 = np.array([r["lines, time offset"]["time_offset_z"] for r in monte_carlo]) ** 2
+    runs = len(z2)
+    assert chi2.ppf(0.025, runs) <= z2.sum() <= chi2.ppf(0.975, runs), z2
+
+
+@pytest.mark.parametrize("mode", ["lines", "line-position"])
+def test_a_30_ms_camera_latency_is_estimated(mode):
+    """A camera stamped 30 ms after its exposure, the filter told nothing of it: the estimated
+    offset within 3σ of -30 ms with σ below 0.3 ms at the end, and the final 15 s as accurate as
+    with the latency known (within 20 %, and 5 cm). Without the estimate the run is lost.
+    Measured: -29.88 ± 0.07 ms (lines), -29.86 ± 0.10 ms (line-position); RMSE equal to the
+    known latency's to 1 cm; attitude NEES 2.2 against 199 (lines) and 1.9 against 28 ignored."""
+    scenario = Scenario(seed=3).replace(approach={"start_distance_m": 2000.0},
+                                        camera={"rate_hz": 10.0, "latency_s": 0.03})
+    sim = simulate(scenario)
+    rig, stamps, lines = _inputs(sim)
+    final = (sim.truth.t[-1] - 15.0, sim.truth.t[-1])
+
+    def run(**changes):
+        config = FilterConfig(mode=mode, smooth=False, **changes)
+        return run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth, config)
+
+    estimated = run(estimate_time_offset=True)
+    offset, sigma = estimated.epochs.time_offset[-1], estimated.epochs.std[-1, 15]
+    assert abs(offset + 0.03) <= 3 * sigma and sigma < 3e-4, (offset, sigma)
+    known = summarize(run(latency_s=0.03).epochs, sim.truth, window=final)
+    ours = summarize(estimated.epochs, sim.truth, window=final)
+    assert np.all(ours.rmse_position <= 1.2 * known.rmse_position + 0.05), (ours.rmse_position,
+                                                                            known.rmse_position)
+    ignored = summarize(run().epochs, sim.truth)
+    assert ignored.nees_attitude > 10 * summarize(estimated.epochs, sim.truth).nees_attitude
 
 
 def test_measured_line_linearisation_is_overconfident(monte_carlo):

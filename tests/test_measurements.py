@@ -9,6 +9,10 @@ from scipy.spatial.transform import Rotation
 
 from fusion.error_state import NominalState, difference, inject
 from fusion.measurements import AttitudeFixes, CameraRig, LinePosition, RunwayLineResiduals
+from fusion.metrics import truth_at
+from fusion.time_offset import extrapolate, with_offset_column
+from tools.sim.scenario import Scenario
+from tools.sim.simulator import simulate
 from vision.camera import Camera
 from vision.lines import RunwayLines, fit_line
 from vision.pose import lines_from_pose, solve_position
@@ -167,3 +171,36 @@ def test_a_survey_that_is_not_a_rectangle_costs_only_the_closed_form(geometry):
     assert 10.0 < abs(closed[1]) < 16.0  # measured 12.9 m along-track
     assert np.abs(innovation(LinePosition)).max() < 1e-6
     assert np.abs(innovation(RunwayLineResiduals)).max() < 1e-9
+
+
+@pytest.mark.parametrize("model", ["lines", "line-position"])
+def test_time_offset_column_against_numerical_differentiation(model):
+    """``∂h/∂t_d`` of a frame predicted from the state moved by the time offset
+    (``fusion.time_offset``) against differences of the model's own innovation over ``t_d``,
+    in turbulence (the rate changes within the offset)."""
+    sim = simulate(Scenario(seed=2).replace(approach={"start_distance_m": 2000.0}))
+    rig = CameraRig(sim.camera, sim.R_cb, sim.lever_arm_b)
+    stamps = np.array([f.stamp for f in sim.frames])
+    lines = [f.observation.lines if f.observation is not None else None for f in sim.frames]
+    cls = RunwayLineResiduals if model == "lines" else LinePosition
+    m = cls(stamps, lines, rig, sim.runway)
+    k = 100
+    p, v, C = truth_at(sim.truth, stamps[k:k + 1])
+    x = np.concatenate([p[0], v[0], C[0].as_quat(), np.zeros(6), [0.0]])
+    tau = -0.03
+
+    def innovation(t_d):
+        moved, _ = extrapolate(x, sim.imu.t, sim.imu.gyro, stamps[k], t_d)
+        return m.compute_matrices(k, NominalState.from_vector(stamps[k] + t_d, moved)).innovation
+
+    moved, omega_w = extrapolate(x, sim.imu.t, sim.imu.gyro, stamps[k], tau)
+    full = with_offset_column(m.compute_matrices(k, NominalState.from_vector(stamps[k] + tau,
+                                                                             moved)),
+                              x[3:6], omega_w, tau)
+    h = 1e-4
+    numerical = -(innovation(tau + h) - innovation(tau - h)) / (2 * h)
+    # line-position: its H carries the first-order attitude model of the solve (measured 7 % of
+    # the column); lines: exact
+    bound = 0.1 if model == "line-position" else 1e-3
+    assert np.abs(full.H[:, -1] - numerical).max() <= bound * np.abs(numerical).max()
+    assert full.H.shape == (len(full.innovation), 16)

@@ -231,3 +231,20 @@ def test_acquisition_backs_off_while_it_keeps_failing(monkeypatch):
     for _ in range(13):
         detector(Image())
     assert len(calls) == 3  # the next frame, then 4 and 12 frames later
+
+
+def test_process_estimates_a_camera_latency_the_config_asks_for(tmp_path):
+    """A log whose camera stamps its frames 30 ms after exposure, processed with
+    ``estimate_time_offset = true``: the summary gives the offset within 3σ of -30 ms."""
+    sim = simulate(Scenario(seed=6).replace(approach={"start_distance_m": 1500.0,
+                                                      "duration_s": 12.0},
+                                            camera={"latency_s": 0.03}))
+    log = tmp_path / "late.mcap"
+    write_simulation(sim, log, images="none")
+    config = tmp_path / "offset.toml"
+    config.write_text('[filter]\nmode = "lines"\nestimate_time_offset = true\n')
+    out = tmp_path / "out"
+    assert main(["process", str(log), "--out", str(out), "-q", *_RUNWAY,
+                 "--config", str(config)]) == 0
+    offset = json.loads((out / "summary.json").read_text())["camera_time_offset_s"]
+    assert abs(offset["value"] + 0.03) <= 3 * offset["sigma"] and offset["sigma"] < 1e-3, offset

@@ -197,10 +197,11 @@ def _speed_inputs():
     return sim, rig, stamps, lines
 
 
-def _time_ours(sim, rig, stamps, lines, smooth: bool = False) -> tuple[float, int]:
+def _time_ours(sim, rig, stamps, lines, smooth: bool = False, mode: str = "line-position"
+               ) -> tuple[float, int]:
     """The filter loop alone (best of 3); with ``smooth`` it also accumulates the transition
     matrices that the smoother needs (the smoother itself is not timed)."""
-    config = FilterConfig(smooth=smooth)
+    config = FilterConfig(smooth=smooth, mode=mode)
     run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth, config)  # compile, warm up
     runs = [run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth, config)
             for _ in range(3)]
@@ -309,6 +310,8 @@ def speed() -> None:
     rows = [("runway-nav line-position (filter loop)", *_time_ours(sim, rig, stamps, lines)),
             ("runway-nav line-position, with the smoother's transition matrices",
              *_time_ours(sim, rig, stamps, lines, smooth=True)),
+            ("runway-nav lines (tightly coupled, generic loop)",
+             *_time_ours(sim, rig, stamps, lines, mode="lines")),
             ("filterpy-hosted loop, same model and measurement",
              *_time_filterpy(sim, rig, stamps, lines, start))]
     peer = _time_smsfusion(sim, rig, stamps, lines, start)

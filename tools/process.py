@@ -473,6 +473,10 @@ def _summary(res: ProcessResult) -> dict:
         out["updates"] = fr.updates.counts()
         out["rejected_updates"] = fr.updates.reasons()
         out["covariance_repairs"] = fr.covariance_repairs
+        if fr.epochs.time_offset is not None and len(fr.epochs):
+            # beyond the configured latency: the frames' exposure is stamp - latency + offset
+            out["camera_time_offset_s"] = {"value": float(fr.epochs.time_offset[-1]),
+                                           "sigma": float(fr.epochs.std[-1, -1])}
         out["timings_s"] = {**res.timings, **{f"filter.{k}": v for k, v in fr.timings.items()}}
         if log.truth is not None:
             out["truth"] = _truth_metrics(fr, log)
