@@ -55,6 +55,10 @@ class FilterConfig:
         An interval of the recorded IMU samples longer than ``gap_s`` is a gap: the motion in it
         was not measured, so the covariance grows by the unknown angular rate (rad/s, 1σ) and
         acceleration (m/s², 1σ) over the time into the gap.
+    init_with_attitude
+        ``ins-attitude`` mode: fuse the external attitude into the vision start
+        (:func:`fusion.initialisation.with_external_attitude`); the image's attitude at 3-4 km is
+        0.4-0.7° off, an aircraft INS's a few hundredths of a degree.
     estimate_time_offset, time_offset_sigma_s
         Estimate the camera-IMU time offset beyond ``latency_s`` as a 16th error state, constant,
         with a prior of 0 ± ``time_offset_sigma_s`` (:mod:`fusion.time_offset`). Observable
@@ -77,6 +81,7 @@ class FilterConfig:
     gap_s: float = 0.05
     gap_rate_sigma: float = 0.1
     gap_accel_sigma: float = 3.0
+    init_with_attitude: bool = True
     estimate_time_offset: bool = False
     time_offset_sigma_s: float = 0.02
 
@@ -98,9 +103,9 @@ class FilterConfig:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise FusionError(f"{name}: must be a positive number, got {value!r}")
-        if not isinstance(self.estimate_time_offset, bool):
-            raise FusionError(f"estimate_time_offset: must be true or false, got "
-                              f"{self.estimate_time_offset!r}")
+        for name in ("estimate_time_offset", "init_with_attitude", "smooth"):
+            if not isinstance(getattr(self, name), bool):
+                raise FusionError(f"{name}: must be true or false, got {getattr(self, name)!r}")
         if not (0.0 < self.gate_probability <= 1.0):
             raise FusionError(f"gate_probability: must be in (0, 1], got {self.gate_probability!r}")
         if not (math.isfinite(self.latency_s) and abs(self.latency_s) < 1.0):

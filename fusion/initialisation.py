@@ -18,10 +18,22 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from fusion.earth import EarthModel
-from fusion.error_state import ATT, BA, BG, N_ERROR, POS, VEL, ImuNoise, NominalState, skew
+from fusion.error_state import (
+    ATT,
+    BA,
+    BG,
+    N_ERROR,
+    POS,
+    VEL,
+    ImuNoise,
+    NominalState,
+    inject,
+    reset_jacobian,
+    skew,
+)
 from fusion.errors import FusionError
 from fusion.ins import ImuSamples, NavState, Strapdown
 from fusion.measurements import CameraRig
@@ -111,6 +123,40 @@ def initialise_from_lines(times: NDArray, lines: Sequence[RunwayLines | None], i
     sensitivity[ATT] = np.mean([f[2] @ g for f, g in zip(fixes, gyro_at[1][gyro_at[3]],
                                                            strict=True)], axis=0)
     return Initialisation(state, P, k_last + 1, sensitivity)
+
+
+def with_external_attitude(initial: Initialisation, times: NDArray, quaternions: NDArray,
+                           covariances: NDArray, max_gap_s: float = 0.5) -> Initialisation | None:
+    """The vision start fused with an external attitude ``C_b^w`` (an aircraft INS/AHRS) at its
+    epoch: a Kalman update of the whole start on ``y = log(C_ext Cᵀ)``, ``H = [0, 0, I, 0, 0]``, so
+    that the position and velocity, correlated with the image attitude, move with it. The
+    external attitude is interpolated (slerp) between the two fixes around the start, at most
+    ``max_gap_s`` apart, with the larger of their covariances; None when no such pair exists."""
+    t0 = initial.state.time
+    times = np.asarray(times, float)
+    j = int(np.searchsorted(times, t0, side="right"))  # times[j - 1] <= t0 < times[j]
+    if not (1 <= j < len(times)) or times[j] - times[j - 1] > max_gap_s:
+        return None
+    pair = Rotation.from_quat(np.asarray(quaternions, float)[[j - 1, j]])
+    C_ext = Slerp(times[[j - 1, j]], pair)([t0])[0]
+    cov = np.asarray(covariances, float)[[j - 1, j]]
+    R = cov[int(np.argmax([np.trace(c) for c in cov]))]
+    P = initial.covariance
+    y = (C_ext * initial.state.rotation.inv()).as_rotvec()
+    S = P[ATT, ATT] + R
+    K = np.linalg.solve(S, P[ATT, :]).T  # P Hᵀ S⁻¹
+    dx = K @ y
+    I_KH = np.eye(N_ERROR)
+    I_KH[:, ATT] -= K
+    P = I_KH @ P @ I_KH.T + K @ R @ K.T
+    G = reset_jacobian(dx[ATT])
+    x = inject(initial.state.vector(), dx)
+    # the external attitude does not depend on the frames' times: their sensitivity is carried
+    # through the update (and the reset) like an error
+    sensitivity = (None if initial.time_sensitivity is None
+                   else G @ I_KH @ initial.time_sensitivity)
+    return Initialisation(NominalState.from_vector(t0, x), G @ P @ G.T, initial.first_frame,
+                          sensitivity)
 
 
 def _window_fit(fixes: list, imu: ImuSamples, earth: EarthModel, iterations: int = 2

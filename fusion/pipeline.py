@@ -28,7 +28,12 @@ from fusion.earth import EarthModel
 from fusion.error_state import NOMINAL_TIME_OFFSET, ImuNoise, NominalState
 from fusion.errors import FusionError
 from fusion.eskf import ErrorStateKalmanFilter, ImuGrid, gate_threshold
-from fusion.initialisation import Initialisation, imu_fix, initialise_from_lines
+from fusion.initialisation import (
+    Initialisation,
+    imu_fix,
+    initialise_from_lines,
+    with_external_attitude,
+)
 from fusion.ins import ImuSamples
 from fusion.measurements import (
     AttitudeFixes,
@@ -97,6 +102,10 @@ def run_filter(imu: ImuSamples, frame_stamps: ArrayLike, lines: Sequence[RunwayL
     if initial is None:
         initial = initialise_from_lines(exposure, lines, imu, rig, runway, earth, noise,
                                         config.init_window_s, config.init_covariance_scale)
+        if config.mode == "ins-attitude" and config.init_with_attitude and attitude is not None:
+            # where no external attitude covers the start, the vision start stands
+            initial = with_external_attitude(initial, attitude.times, attitude.quaternions,
+                                             attitude.covariances) or initial
     keep = np.arange(len(lines)) >= initial.first_frame
     measurements = build_measurements(config, exposure, lines, rig, runway, attitude)
     timings = {"initialisation_s": _time.perf_counter() - started}

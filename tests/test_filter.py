@@ -11,8 +11,9 @@ import pytest
 from scipy.stats import chi2
 
 from fusion.config import FilterConfig
+from fusion.error_state import difference
 from fusion.errors import FusionError
-from fusion.initialisation import initialise_from_lines
+from fusion.initialisation import initialise_from_lines, with_external_attitude
 from fusion.ins import ImuSamples
 from fusion.measurements import CameraRig
 from fusion.metrics import errors, summarize, truth_at
@@ -243,8 +244,8 @@ def test_line_position_beats_vision_only_and_is_consistent_over_20_runs(monte_ca
 def test_external_attitude_mode_is_consistent_over_20_runs(monte_carlo):
     """``ins-attitude`` (line-position plus a 10 Hz, 0.2 mrad attitude): run- and time-averaged
     NEES of every block inside the two-sided 95 % χ² interval of 20 runs (measured
-    3.40 / 3.05 / 3.04), the NIS of its line-position and attitude updates inside theirs
-    (1.003 per dof in [0.985, 1.015])."""
+    3.39 / 3.05 / 3.03, the start fused with the external attitude), the NIS of its line-position
+    and attitude updates inside theirs (1.003 per dof in [0.985, 1.015])."""
     nees, lo, hi = _nees_blocks(monte_carlo, "ins-attitude")
     average = nees.mean(axis=(0, 2))
     assert np.all((average >= lo) & (average <= hi)), average
@@ -333,3 +334,37 @@ def test_ins_attitude_mode_without_an_attitude_series_says_so(approach):
     with pytest.raises(FusionError, match="needs an external attitude"):
         run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth,
                    FilterConfig(mode="ins-attitude"))
+
+
+def _start_errors(seed):
+    """Normalised errors of the vision start and of the start fused with a 0.2 mrad external
+    attitude, at 3.5 km (where the image attitude is worst)."""
+    sim = simulate(Scenario(seed=seed).replace(approach={"start_distance_m": 3500.0,
+                                                         "duration_s": 3.0}))
+    rig, stamps, lines = _inputs(sim)
+    vision = initialise_from_lines(stamps, lines, sim.imu, rig, sim.runway, sim.earth,
+                                   FilterConfig().noise())
+    attitude = attitude_fixes(sim)
+    fused = with_external_attitude(vision, attitude.times, attitude.quaternions,
+                                   attitude.covariances)
+    out = []
+    for start in (vision, fused):
+        p, v, C = truth_at(sim.truth, np.array([start.state.time]))
+        truth = np.concatenate([p[0], v[0], C[0].as_quat(), np.zeros(6)])
+        e = difference(truth, start.state.vector())[:9]
+        out.append((e, start.covariance[:9, :9]))
+    return out
+
+
+def test_a_start_fused_with_the_external_attitude_is_honest_and_pins_the_attitude():
+    """8 seeds at 3.5 km: the fused start's attitude error is the external attitude's (RMS below
+    0.3 mrad, under a tenth of the image's) and its 9-dof NEES summed over the seeds inside the
+    two-sided 95 % χ²₇₂ interval [50.4, 97.4], as the vision start's is. Measured: RMS 0.15 against
+    4.3 mrad; NEES 79.2 and 87.9."""
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        rows = list(pool.map(_start_errors, range(8)))
+    for which in (0, 1):
+        nees = sum(e @ np.linalg.solve(P, e) for e, P in (r[which] for r in rows))
+        assert chi2.ppf(0.025, 72) <= nees <= chi2.ppf(0.975, 72), (which, nees)
+    rms = [np.sqrt(np.mean([r[which][0][6:9] ** 2 for r in rows])) for which in (0, 1)]
+    assert rms[1] < 0.3e-3 and rms[1] < 0.1 * rms[0], rms
