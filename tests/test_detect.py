@@ -130,6 +130,25 @@ def test_predicted_corner_covariance_against_sampling(approach):
     np.testing.assert_allclose(np.sqrt(np.diag(C)), samples.std(axis=0), rtol=0.08)
 
 
+def test_predicted_corner_covariance_against_central_differences(approach):
+    """The analytic corner Jacobian against central differences of the projection itself, the
+    whole 8x8 covariance (cross terms and signs included)."""
+    f = approach.frames[50]
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(6, 6)) * np.array([1e-3] * 3 + [2.0] * 3)
+    cov = A @ A.T
+    _, C = predicted_corners(approach.camera, approach.runway, f.R_cw, f.position_w, cov)
+    J = np.empty((8, 6))
+    for k in range(6):
+        step = np.zeros(6)
+        step[k] = 1e-6 if k < 3 else 1e-3
+        plus, minus = (approach.camera.project(approach.runway.corners_w,
+                                               *apply_pose_error(f.R_cw, f.position_w, sign * step),
+                                               distort=False) for sign in (1.0, -1.0))
+        J[:, k] = (plus - minus).ravel() / (2 * step[k])
+    np.testing.assert_allclose(C, J @ cov @ J.T, rtol=1e-5, atol=1e-9 * np.abs(C).max())
+
+
 def test_distort_ideal_inverts_undistort():
     sim = simulate(Scenario(seed=3).replace(
         camera={"width": 640, "height": 360, "distortion": (-0.2, 0.05, 0.001, -0.001, 0.0)},

@@ -69,7 +69,7 @@ class ImageLine:
     @classmethod
     def through(cls, p1: ArrayLike, p2: ArrayLike) -> ImageLine:
         """The line through two pixels ``(u, v)``."""
-        l = np.cross([*p1, 1.0], [*p2, 1.0])
+        l = _cross((float(p1[0]), float(p1[1]), 1.0), (float(p2[0]), float(p2[1]), 1.0))
         if math.hypot(l[0], l[1]) < 1e-12:
             raise InvalidInputError(f"points {p1} and {p2} coincide: they do not define a line")
         return cls(l)
@@ -120,7 +120,14 @@ class ImageLine:
 
     def intersect(self, other: ImageLine) -> NDArray[np.float64]:
         """Homogeneous intersection point (third component 0 for parallel lines)."""
-        return np.cross(self.coeffs, other.coeffs)
+        return _cross(self.coeffs, other.coeffs)
+
+
+def _cross(a, b) -> NDArray[np.float64]:
+    """``a x b`` of two 3-vectors: ``np.cross`` costs ~10x more on single vectors, and the
+    detector's acquisition calls this thousands of times a frame."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]], float)
 
 
 def fit_line(pixels: ArrayLike, sigma_px: float | None = None) -> ImageLine:

@@ -232,43 +232,56 @@ def _hypotheses(segments: list[Segment], camera: Camera, runway: Runway, prior: 
     highs = np.array([s.b if s.a[1] > s.b[1] else s.a for s in segments])
     d = highs - lows
     steep = np.abs(d[:, 1]) >= 0.15 * np.hypot(d[:, 0], d[:, 1])  # edges are not near-horizontal
-    for i in np.flatnonzero(steep):
-        for j in np.flatnonzero(steep):
-            if lows[i][0] >= lows[j][0]:
-                continue  # i is the left edge: its lower end is left of j's
-            vp = lines[i].intersect(lines[j])
-            if abs(vp[2]) < 1e-12:
+    candidates = np.flatnonzero(steep)
+    lengths = np.array([s.length for s in segments])
+    pairs = _edge_pairs(np.array([line.coeffs for line in lines])[candidates], lows[candidates],
+                        highs[candidates], lengths[candidates])
+    for a, b in zip(*pairs, strict=True):
+        i, j = int(candidates[a]), int(candidates[b])
+        vp = lines[i].intersect(lines[j])
+        v = vp[:2] / vp[2]
+        li, lj = segments[i].length, segments[j].length
+        bottom = max(lows[i][1], lows[j][1])
+        pl, pr = _at_row(lines[i], bottom), _at_row(lines[j], bottom)
+        if pl is None or pr is None or pr[0] - pl[0] < 4.0:
+            continue
+        try:
+            threshold = ImageLine.through(pl, pr)
+            pose = solve_pose(RunwayLines(lines[i], lines[j], threshold), camera.ideal, runway)
+        except VisionError:
+            continue
+        if not _pose_plausible(pose.R_cw, pose.position_w, runway, prior):
+            continue
+        evidence = 2.0 * min(li, lj)
+        # a centreline: a segment between them through the same vanishing point
+        for m in np.flatnonzero(steep):
+            if m in (i, j) or not (lows[i][0] < lows[m][0] < lows[j][0]):
                 continue
-            v = vp[:2] / vp[2]
-            if v[1] >= min(highs[i][1], highs[j][1]) + 2.0:
-                continue  # they converge above both segments
-            li, lj = segments[i].length, segments[j].length
-            if min(li, lj) < 0.4 * max(li, lj):
-                continue  # the two edges of one runway are about as long
-            if abs(lows[i][1] - lows[j][1]) > 0.5 * abs(lows[j][0] - lows[i][0]) + 3.0:
-                continue  # the threshold crosses both near their lower ends
-            bottom = max(lows[i][1], lows[j][1])
-            pl, pr = _at_row(lines[i], bottom), _at_row(lines[j], bottom)
-            if pl is None or pr is None or pr[0] - pl[0] < 4.0:
-                continue
-            try:
-                threshold = ImageLine.through(pl, pr)
-                pose = solve_pose(RunwayLines(lines[i], lines[j], threshold), camera.ideal, runway)
-            except VisionError:
-                continue
-            if not _pose_plausible(pose.R_cw, pose.position_w, runway, prior):
-                continue
-            evidence = 2.0 * min(li, lj)
-            # a centreline: a segment between them through the same vanishing point
-            for m in np.flatnonzero(steep):
-                if m in (i, j) or not (lows[i][0] < lows[m][0] < lows[j][0]):
-                    continue
-                if abs(lines[m].distance(v[None])[0]) < 3.0:
-                    evidence += 1.5 * min(segments[m].length, li, lj)
-                    break
-            out.append((evidence, pose.R_cw, pose.position_w))
+            if abs(lines[m].distance(v[None])[0]) < 3.0:
+                evidence += 1.5 * min(segments[m].length, li, lj)
+                break
+        out.append((evidence, pose.R_cw, pose.position_w))
     out.sort(key=lambda h: -h[0])
     return out
+
+
+def _edge_pairs(coeffs: NDArray, lows: NDArray, highs: NDArray, lengths: NDArray
+                ) -> tuple[NDArray, NDArray]:
+    """Index pairs ``(i, j)`` (row-major, as two nested loops would meet them) of segments that
+    could be a runway's left and right edges: ``i`` starts left of ``j``, they converge above
+    both, are about as long, and a threshold can cross both near their lower ends. All pairs at
+    once: the pose of each survivor is what costs."""
+    vp = np.cross(coeffs[:, None, :], coeffs[None, :, :])  # (n, n, 3) intersections
+    w = vp[..., 2]
+    ok = (lows[:, 0][:, None] < lows[:, 0][None, :]) & (np.abs(w) >= 1e-12)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v_row = vp[..., 1] / np.where(ok, w, 1.0)
+    ok &= v_row < np.minimum(highs[:, 1][:, None], highs[:, 1][None, :]) + 2.0
+    ok &= np.minimum(lengths[:, None], lengths[None, :]) >= 0.4 * np.maximum(lengths[:, None],
+                                                                               lengths[None, :])
+    ok &= (np.abs(lows[:, 1][:, None] - lows[:, 1][None, :])
+           <= 0.5 * np.abs(lows[:, 0][None, :] - lows[:, 0][:, None]) + 3.0)
+    return np.nonzero(ok)
 
 
 def _at_row(line: ImageLine, v: float) -> NDArray | None:

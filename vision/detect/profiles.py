@@ -42,7 +42,11 @@ class Profiles:
         strong = is_peak & (mag >= floor[:, None])
         strong[:, [0, -1]] = False
         score = np.where(strong, mag, -1.0)
-        order = np.argsort(-score, axis=1)[:, :per_row]
+        if per_row == 1:
+            order = np.argmax(score, axis=1)[:, None]
+        else:  # the per_row largest, strongest first (a partition, then a sort of those few)
+            order = np.argpartition(-score, min(per_row, score.shape[1]) - 1, axis=1)[:, :per_row]
+            order = np.take_along_axis(order, np.argsort(-np.take_along_axis(score, order, 1), 1), 1)
         rows = np.repeat(np.arange(len(g)), order.shape[1])
         ks = order.ravel()
         keep = strong[rows, ks]
@@ -129,9 +133,9 @@ class Profiles:
                 stripe_row, basis = _stripe_basis(max(float(w_bin), 0.05), half, self.dt)
                 y = win[sel]  # (r, n_t)
                 # residual of the least-squares fit per candidate (σ, t0): |y|² - |Qᵀy|², Q an
-                # orthonormal basis of the model's columns
-                coef = np.matmul(y[None], basis)  # (k, r, 3)
-                res = (np.sum(y * y, axis=1)[None, :] - np.sum(coef * coef, axis=-1)).T
+                # orthonormal basis of the model's columns; every candidate's in one product
+                coef = (y @ basis).reshape(len(y), -1, 3)  # (r, k, 3)
+                res = np.sum(y * y, axis=1)[:, None] - np.sum(coef * coef, axis=-1)
                 stripe_level = y @ stripe_row.T
                 res[stripe_level <= 0] = np.inf  # a stripe is brighter than the pavement inside
                 j = np.argmin(res, axis=1)
@@ -162,7 +166,8 @@ class Profiles:
 def _stripe_basis(width: float, half: int, dt: float) -> tuple[NDArray, NDArray]:
     """For every candidate ``(σ, t0)`` (σ-major, :attr:`Profiles._FIT_SIGMAS` by
     :attr:`Profiles._FIT_OFFSETS`), the stripe level's row of the pseudo-inverse (k, n) and an
-    orthonormal basis (k, n, 3) of the stripe model's columns
+    orthonormal basis of the stripe model's columns, as an (n, 3k) matrix (candidate k's in
+    columns 3k to 3k + 2),
     ``[1, Φ((t - t0)/σ), Φ((t - t0 + W)/σ) - Φ((t - t0)/σ)]``."""
     from scipy.special import ndtr
 
@@ -172,7 +177,9 @@ def _stripe_basis(width: float, half: int, dt: float) -> tuple[NDArray, NDArray]
     step = ndtr((t[None, :] - t0) / sigma)
     stripe = ndtr((t[None, :] - t0 + width) / sigma) - step
     B = np.stack([np.ones_like(step), step, stripe], axis=-1)  # (k, n, 3)
-    return np.linalg.pinv(B)[:, 2, :], np.linalg.qr(B)[0]
+    Q = np.linalg.qr(B)[0]
+    # (n, k * 3): candidate k's basis in columns 3k..3k+2, for one matrix product over all
+    return np.linalg.pinv(B)[:, 2, :], np.ascontiguousarray(Q.transpose(1, 0, 2).reshape(len(t), -1))
 
 
 def _vertex(y0: NDArray, y1: NDArray, y2: NDArray) -> NDArray[np.float64]:

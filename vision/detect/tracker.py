@@ -27,7 +27,6 @@ from vision.detect.profiles import Profiles, ransac_line
 from vision.errors import InvalidInputError
 from vision.lines import ImageLine, RunwayLines, fit_line
 from vision.runway import Runway
-from vision.uncertainty import apply_pose_error
 
 
 def distort_ideal(camera: Camera, ideal_px: NDArray) -> NDArray[np.float64]:
@@ -40,20 +39,40 @@ def distort_ideal(camera: Camera, ideal_px: NDArray) -> NDArray[np.float64]:
     return camera.project_camera(rays, distort=True)
 
 
+def _sample(img: NDArray, raw: NDArray) -> NDArray[np.float32]:
+    """Bilinear samples of ``img`` at raw pixels ``raw`` (..., 2), border replicated, read from the
+    float32 copy of the crop they span (the whole frame's conversion cost a millisecond)."""
+    h, w = img.shape
+    x0 = min(max(int(np.floor(raw[..., 0].min())) - 2, 0), w - 1)
+    y0 = min(max(int(np.floor(raw[..., 1].min())) - 2, 0), h - 1)
+    x1 = max(min(int(np.ceil(raw[..., 0].max())) + 3, w), x0 + 1)
+    y1 = max(min(int(np.ceil(raw[..., 1].max())) + 3, h), y0 + 1)
+    crop = img[y0:y1, x0:x1].astype(np.float32, copy=False)
+    return cv2.remap(crop, raw[..., 0] - np.float32(x0), raw[..., 1] - np.float32(y0),
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
 def predicted_corners(camera: Camera, runway: Runway, R_cw: NDArray, position_w: NDArray,
                       covariance: NDArray | None) -> tuple[NDArray, NDArray]:
     """Undistorted corners (4, 2) at the pose, and their 8x8 covariance from the pose's (first
     order, central differences in ``[δθ_w, δp_w]``); zeros without a covariance."""
-    corners = camera.project(runway.corners_w, R_cw, position_w, distort=False)
+    R_cw = np.asarray(R_cw, float)
+    d = runway.corners_w - np.asarray(position_w, float)  # (4, 3) camera to corner, in w
+    X = d @ R_cw.T
+    corners = camera.project_camera(X, distort=False)
     if covariance is None:
         return corners, np.zeros((8, 8))
-    J = np.empty((8, 6))
-    for k in range(6):
-        step = np.zeros(6)
-        step[k] = 1e-6 if k < 3 else 1e-3
-        plus = camera.project(runway.corners_w, *apply_pose_error(R_cw, position_w, step), distort=False)
-        minus = camera.project(runway.corners_w, *apply_pose_error(R_cw, position_w, -step), distort=False)
-        J[:, k] = (plus - minus).ravel() / (2 * step[k])
+    # C_c^w <- exp([δθ]x) C_c^w, p <- p + δp move X_c = R_cw (X - p) by R_cw [d]x δθ - R_cw δp
+    x, y, z = X[:, 0], X[:, 1], X[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        du = np.zeros((4, 2, 3))
+        du[:, 0, 0], du[:, 0, 2] = camera.fx / z, -camera.fx * x / z**2
+        du[:, 1, 1], du[:, 1, 2] = camera.fy / z, -camera.fy * y / z**2
+    du[z <= 0] = np.nan  # behind the camera: no image, as the projection says
+    skew_d = np.zeros((4, 3, 3))
+    skew_d[:, 0, 1], skew_d[:, 0, 2], skew_d[:, 1, 2] = -d[:, 2], d[:, 1], -d[:, 0]
+    skew_d -= np.swapaxes(skew_d, 1, 2)
+    J = np.concatenate([du @ R_cw @ skew_d, -(du @ R_cw)], axis=2).reshape(8, 6)
     return corners, J @ np.asarray(covariance, float) @ J.T
 
 
@@ -80,21 +99,27 @@ class LineTracker:
         self.config.validate()
 
     # -- the image ------------------------------------------------------------------------
-    def prepare(self, image: ArrayLike) -> NDArray[np.float32]:
+    def grey(self, image: ArrayLike) -> NDArray:
+        """The image as one grey channel of the camera's size (its own dtype)."""
         img = np.asarray(image)
         if img.ndim == 3:
             img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
         if img.ndim != 2 or img.shape != (self.camera.height, self.camera.width):
             raise InvalidInputError(f"image of shape {img.shape} does not match the camera's "
                                     f"{self.camera.height}x{self.camera.width}")
-        return img.astype(np.float32, copy=False)
+        return img
+
+    def prepare(self, image: ArrayLike) -> NDArray[np.float32]:
+        """Grey and float32, for callers that sample the whole frame."""
+        return self.grey(image).astype(np.float32, copy=False)
 
     # -- tracking -------------------------------------------------------------------------
     def track(self, image: ArrayLike, R_cw: ArrayLike, position_w: ArrayLike,
               covariance: ArrayLike | None = None, prepared: NDArray | None = None) -> Detection:
         """Lines near the ones predicted by the pose ``(R_cw, position_w)`` with its 6x6
         covariance over ``[δθ_w, δp_w]`` (None: search the minimum window)."""
-        img = prepared if prepared is not None else self.prepare(image)
+        # the line fits sample strips of it: each converts only its own to float
+        img = prepared if prepared is not None else self.grey(image)
         R_cw, p = np.asarray(R_cw, float), np.asarray(position_w, float)
         cam, cfg = self.camera, self.config
         pose = (R_cw, p)
@@ -217,8 +242,7 @@ class LineTracker:
         raw = distort_ideal(cam, grid.reshape(-1, 2)).reshape(grid.shape).astype(np.float32)
         valid = ((raw[..., 0] >= 0) & (raw[..., 0] <= cam.width - 1) & (raw[..., 1] >= 0)
                  & (raw[..., 1] <= cam.height - 1))
-        profiles = cv2.remap(img, raw[..., 0], raw[..., 1], cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REPLICATE)
+        profiles = _sample(img, raw)
         grad = gaussian_filter1d(profiles, cfg.derivative_sigma_px / cfg.step_px, axis=1, order=1,
                                  mode="nearest") / cfg.step_px
         window = (np.abs(steps)[None, :] <= half[:, None]) & valid
@@ -366,12 +390,13 @@ class LineTracker:
         ``offset_floor`` px added to the offset and ``end_floor`` px at the segment's ends to the
         angle (edge-location biases the scatter does not show)."""
         cfg = self.config
-        first = fit_line(points)
-        sigma = max(self._point_sigma(points, first), 0.05)
+        # one TLS fit: its covariance for unit point noise scales with σ² (fit_line)
+        unit = fit_line(points, 1.0)
+        sigma = max(self._point_sigma(points, unit), 0.05)
         spacing = (float(np.median(np.linalg.norm(np.diff(points, axis=0), axis=1)))
                    if len(points) > 1 else 1.0)
         inflation = math.sqrt(max(1.0, cfg.correlation_px / max(spacing, 1e-6)))
-        line = fit_line(points, sigma * inflation)
+        line = ImageLine(unit.coeffs, unit.cov * (sigma * inflation) ** 2)
         point, _, _ = line.local_uncertainty()
         tangent = np.array([-line.coeffs[1], line.coeffs[0]])
         half_length = max(float(np.max(np.abs((points - point) @ tangent))), 1.0)
