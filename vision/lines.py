@@ -31,7 +31,8 @@ class ImageLine:
 
     def __post_init__(self) -> None:
         l = np.asarray(self.coeffs, float).reshape(-1)
-        if l.size != 3 or not np.all(np.isfinite(l)):
+        # math.isfinite per value: np.isfinite + np.all cost more than the rest on 3 values
+        if l.size != 3 or not all(map(math.isfinite, l)):
             raise InvalidInputError(f"an image line needs three finite coefficients, got {l}")
         n = math.hypot(l[0], l[1])
         if n == 0.0:
@@ -45,7 +46,7 @@ class ImageLine:
         object.__setattr__(self, "coeffs", -l if flip else l)
         if self.cov is not None:
             cov = np.array(self.cov, float)
-            if cov.shape != (2, 2) or not np.all(np.isfinite(cov)):
+            if cov.shape != (2, 2) or not all(map(math.isfinite, cov.flat)):
                 raise InvalidInputError("a line covariance must be a finite 2x2 matrix of (theta, rho)")
             if flip:  # (theta, rho) -> (theta + pi, -rho)
                 cov[0, 1] = cov[1, 0] = -cov[0, 1]

@@ -134,8 +134,11 @@ class Profiles:
                 y = win[sel]  # (r, n_t)
                 # residual of the least-squares fit per candidate (σ, t0): |y|² - |Qᵀy|², Q an
                 # orthonormal basis of the model's columns; every candidate's in one product
-                coef = (y @ basis).reshape(len(y), -1, 3)  # (r, k, 3)
-                res = np.sum(y * y, axis=1)[:, None] - np.sum(coef * coef, axis=-1)
+                coef = y @ basis
+                coef *= coef
+                coef = coef.reshape(len(y), -1, 3)  # (r, k, 3) squared
+                # three strided adds: a reduction over an axis of 3 costs several times more
+                res = np.sum(y * y, axis=1)[:, None] - (coef[..., 0] + coef[..., 1] + coef[..., 2])
                 stripe_level = y @ stripe_row.T
                 res[stripe_level <= 0] = np.inf  # a stripe is brighter than the pavement inside
                 j = np.argmin(res, axis=1)
