@@ -121,9 +121,9 @@ class ErrorStateKalmanFilter:
         self.time = state.time
         self.noise = noise
         self.earth = earth
-        self._q_psd = q_psd
-        self._earth_params = earth.parameters()
-        self._omega_ie = earth.omega_ie_w
+        #: what the compiled propagation takes: packed gravity model, Earth rate in w, and the
+        #: diagonal of the process noise density (time offset included)
+        self.kernel_model = (earth.parameters(), earth.omega_ie_w, q_psd)
 
     @property
     def state(self) -> NominalState:
@@ -141,7 +141,7 @@ class ErrorStateKalmanFilter:
         Phi = np.empty(self.P.shape)
         gaps = _filter_loop.propagate_span(
             grid.t, grid.gyro, grid.accel, grid.gap_from, grid.gap_to, i0, i1, self.x, self.P, Phi,
-            with_phi, self._earth_params, self._omega_ie, self._q_psd, grid.gap, grid.pos, grid.vel,
+            with_phi, *self.kernel_model, grid.gap, grid.pos, grid.vel,
             grid.quat, grid.p_diag, grid.b_a, grid.b_g)
         self.time = float(grid.t[i1])
         return Phi, gaps

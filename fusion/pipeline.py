@@ -260,7 +260,7 @@ class _FilterLoop:
         self.repairs, self.gaps = _filter_loop.run(
             g.t, g.gyro, g.accel, g.gap_from, g.gap_to, self.index,
             np.array([e[2] for e in self.epochs], np.int64),
-            f.x, f.P, self.config.smooth, f._earth_params, f._omega_ie, f._q_psd, g.gap,
+            f.x, f.P, self.config.smooth, *f.kernel_model, g.gap,
             *m.geometry, frames.coeffs, frames.cov, frames.reference, frames.sigmas, frames.seen, available,
             m.linearize == "measured", m.solve == "closed-form", m.noise_scale**2, gates,
             g.pos, g.vel, g.quat, g.p_diag, g.b_a, g.b_g, self.epoch_x, self.epoch_P, self.pred_x,
