@@ -200,3 +200,38 @@ def test_the_edges_alone_once_the_threshold_leaves_the_image():
         # the simulator observes the same frames, its lines without a threshold too
         assert (f.observation.lines.threshold is None) == (det.lines.threshold is None)
     assert edges_only >= 3
+
+
+def _threshold_angle_errors(seed, config):
+    """Tracked thresholds' angle errors in their own σ, 150-500 m out (where a chevron or the
+    bars' far end can draw the fit), from a filter-like prior: (frames, kept, z)."""
+    sim = simulate(Scenario(seed=seed).replace(approach={"start_distance_m": 700.0}))
+    tracker = LineTracker(sim.camera, sim.runway, config)
+    rng = np.random.default_rng([seed, 17])
+    frames, z = 0, []
+    for f in sim.frames[::4]:
+        d = float(f.position_w[1] - sim.runway.half_length)
+        if not 150 <= d < 500:
+            continue
+        truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+        cov = np.diag([0.3e-3**2] * 3 + [(0.3 + 5e-4 * d) ** 2] * 3)
+        R, p = apply_pose_error(f.R_cw, f.position_w, rng.multivariate_normal(np.zeros(6), cov))
+        det = tracker.track(sim.image(f), R, p, cov)
+        frames += 1
+        if det.found and det.lines.threshold is not None:
+            line, true = det.lines.threshold, truth.lines.threshold
+            _, s_angle, _ = line.local_uncertainty()
+            z.append(((line.theta - true.theta + np.pi / 2) % np.pi - np.pi / 2) / s_angle)
+    return frames, np.array(z)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_tilted_threshold_is_dropped_against_the_predicted_angle(seed):
+    """Without the angle check some thresholds are a straight line through the threshold on one
+    side and a neighbouring feature on the other, tilted by 15-20 of their own σ (measured 19.3
+    and 14.4); with it the frame keeps its edges, the thresholds kept have the angle variance
+    their covariance says (measured 0.85, 0.87) and three in four are kept (19 and 20 of 25)."""
+    frames, z = _threshold_angle_errors(seed, DetectorConfig(threshold_angle_sigmas=0.0))
+    assert len(z) == frames and np.abs(z).max() > 10.0
+    frames, z = _threshold_angle_errors(seed, DetectorConfig())
+    assert len(z) >= 0.7 * frames and np.abs(z).max() < 5.0 and 0.4 <= np.var(z) <= 1.6, z

@@ -44,9 +44,9 @@ def _nees_note(sim, scenario: Scenario) -> list[str]:
     z = sim.imu_errors.gyro_turn_on / preset(scenario.imu.grade).gyro_turn_on_bias
     return ["NEES is the mean normalised squared error: about 3 when the covariance tells the "
             "truth. On detected lines it does not",
-            "yet: their errors are correlated from frame to frame (a threshold taken a fraction "
-            "of a pixel off for tens of frames",
-            "in a row near its markings), which the filter takes as independent (docs/BENCHMARKS.md, "
+            "yet: their errors are correlated from frame to frame (an edge or a threshold taken "
+            "a fraction of a pixel off for",
+            "tens of frames in a row), which the filter takes as independent (docs/BENCHMARKS.md, "
             "'Rendering and runway line",
             "detection'). And the paper's design sees the heading only through the lateral "
             "position: this run's gyro turn-on",

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -114,6 +114,9 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     Each hypothesis's pose is tracked with a loose prior; the winner has the best support,
     contrast and share of painted stripes along its lines, and must beat the runner-up when
     the two are different runways in the image."""
+    # a hypothesis's pose comes from the segments themselves: its predicted threshold angle
+    # carries no evidence to check the fitted one against
+    config = replace(config if config is not None else DetectorConfig(), threshold_angle_sigmas=0.0)
     tracker = LineTracker(camera, runway, config)
     prior = prior if prior is not None else ApproachPrior()
     img = tracker.prepare(image)

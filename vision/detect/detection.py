@@ -46,6 +46,11 @@ class DetectorConfig:
     #: (threshold) in pixels
     feature_fraction: float = 0.15
     edge_stripe_m: float = 0.9  # runway side stripe width (Annex 14: 0.9 m, 0.45 m if narrow)
+    #: a threshold fitted at an angle this many σ (its own and the prediction's, combined) from
+    #: the predicted one is dropped and the frame keeps its edges: a straight line through the
+    #: threshold on one side and a neighbouring feature on the other (a chevron, the bars' far
+    #: end) has no scatter to show it. 0 disables
+    threshold_angle_sigmas: float = 5.0
 
     def validate(self) -> None:
         for name in ("search_sigmas", "min_search_px", "max_search_px", "sample_spacing_px",
@@ -54,6 +59,8 @@ class DetectorConfig:
                 raise InvalidInputError(f"detector {name} must be positive")
         if self.max_search_px < self.min_search_px:
             raise InvalidInputError("detector max_search_px must be >= min_search_px")
+        if not self.threshold_angle_sigmas >= 0:
+            raise InvalidInputError("detector threshold_angle_sigmas must be >= 0")
         if not 0 < self.relative_peak <= 1 or not 0 < self.min_inlier_fraction <= 1:
             raise InvalidInputError("detector relative_peak and min_inlier_fraction are in (0, 1]")
 

@@ -144,14 +144,37 @@ class LineTracker:
                 return not_found(OUT_OF_VIEW if edges_only and fit == TOO_SMALL else fit,
                                  fits, pose)
             fits[name] = fit
-        lines = RunwayLines(fits["left"].line, fits["right"].line,
-                            None if edges_only else fits["threshold"].line)
-        reason = (_edges_problem(lines, corners, cam.height) if edges_only
+        threshold = None if edges_only else fits["threshold"].line
+        if threshold is not None and covariance is not None and self._tilted(threshold, pred):
+            threshold = None  # the edges stand: the frame is a cross-track and height fix
+        lines = RunwayLines(fits["left"].line, fits["right"].line, threshold)
+        reason = (_edges_problem(lines, corners, cam.height) if lines.threshold is None
                   else _geometry_problem(lines, corners))
         if reason is not None:
             return not_found(INCONSISTENT, fits, pose)
         quality = min(f.support for f in fits.values())
         return Detection(lines, float(quality), None, fits, pose)
+
+    def _tilted(self, threshold: ImageLine, pred: _Prediction) -> bool:
+        """Whether the fitted threshold's angle is further than ``threshold_angle_sigmas`` from
+        the predicted one (the line through the predicted threshold corners, whose angle moves
+        by ``n·(δc_1 - δc_0) / |c_1 - c_0|``)."""
+        k = self.config.threshold_angle_sigmas
+        if k <= 0:
+            return False
+        c0, c1 = pred.corners[0], pred.corners[1]
+        d = c1 - c0
+        length = float(np.hypot(*d))
+        if not length > 0:
+            return False
+        n = np.array([-d[1], d[0]]) / length
+        J = np.concatenate([-n, n]) / length
+        var_pred = float(J @ pred.corner_cov[:4, :4] @ J)
+        _, s_angle, _ = threshold.local_uncertainty()
+        predicted = math.atan2(d[1], d[0])
+        direction = math.atan2(threshold.coeffs[0], -threshold.coeffs[1])
+        delta = (direction - predicted + math.pi / 2) % math.pi - math.pi / 2
+        return abs(delta) > k * math.sqrt(s_angle**2 + var_pred)
 
     def _segment(self, name: str, pred: _Prediction) -> tuple[NDArray, NDArray, NDArray]:
         """Start, end and outward unit normal of line ``name`` in undistorted pixels.
