@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from tools.sim.render import frame_truth
-from tools.sim.scenario import Scenario
+from tools.sim.scenario import RENDER_PRESETS, Scenario
 from tools.sim.simulator import simulate
 from vision.detect import (
     INCONSISTENT,
@@ -235,3 +235,35 @@ def test_a_tilted_threshold_is_dropped_against_the_predicted_angle(seed):
     assert len(z) == frames and np.abs(z).max() > 10.0
     frames, z = _threshold_angle_errors(seed, DetectorConfig())
     assert len(z) >= 0.7 * frames and np.abs(z).max() < 5.0 and 0.4 <= np.var(z) <= 1.6, z
+
+
+def _edge_bias_in_haze(config):
+    """Mean outward error (px) of the tracked edges, 1-2 km out in 6 km visibility, from the
+    true pose (1280 px camera, every 12th frame)."""
+    sim = simulate(Scenario(seed=2).replace(approach={"start_distance_m": 2100.0},
+                                            render=RENDER_PRESETS["haze"]))
+    tracker = LineTracker(sim.camera, sim.runway, config)
+    inside = {"left": 1, "right": 0}
+    errors = []
+    for f in sim.frames[::12]:
+        d = float(f.position_w[1] - sim.runway.half_length)
+        truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+        if not (1000 <= d < 2000 and truth.in_view):
+            continue
+        det = tracker.track(sim.image(f), f.R_cw, f.position_w,
+                            np.diag([0.3e-3**2] * 3 + [0.5**2] * 3))
+        assert det.found, det.reason
+        for name, corner in inside.items():
+            point, _, _ = getattr(det.lines, name).local_uncertainty()
+            true = getattr(truth.lines, name)
+            outward = -np.sign(true.distance(truth.corners_ideal[[corner]])[0])
+            errors.append(outward * true.distance(point[None])[0])
+    return np.array(errors)
+
+
+def test_edges_in_haze_are_not_taken_inward():
+    """In haze the side stripes' dark outer flank falls below an absolute gradient floor and the
+    bright inner flank was taken, 0.80 px inward (measured, 48 edge fits); the floor that follows
+    each profile's own gradient noise takes the outer side (measured -0.03 px)."""
+    assert _edge_bias_in_haze(DetectorConfig(floor_noise_factor=0.0)).mean() < -0.5
+    assert abs(_edge_bias_in_haze(DetectorConfig()).mean()) < 0.25

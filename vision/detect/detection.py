@@ -28,6 +28,9 @@ class DetectorConfig:
     step_px: float = 0.5  # along a profile
     derivative_sigma_px: float = 1.0
     min_gradient: float = 2.0  # DN per pixel
+    #: a profile's gradient floor is this times its own gradient noise, between half of
+    #: min_gradient and min_gradient (Profiles._gradient_floor); 0: min_gradient everywhere
+    floor_noise_factor: float = 0.5
     relative_peak: float = 0.5  # a peak counts if it reaches this share of the profile's largest
     corner_margin_px: float = 3.0  # profiles this close to a corner are not used
     ransac_threshold_px: float = 1.0
@@ -59,6 +62,8 @@ class DetectorConfig:
                 raise InvalidInputError(f"detector {name} must be positive")
         if self.max_search_px < self.min_search_px:
             raise InvalidInputError("detector max_search_px must be >= min_search_px")
+        if not self.floor_noise_factor >= 0:
+            raise InvalidInputError("detector floor_noise_factor must be >= 0")
         if not self.threshold_angle_sigmas >= 0:
             raise InvalidInputError("detector threshold_angle_sigmas must be >= 0")
         if not 0 < self.relative_peak <= 1 or not 0 < self.min_inlier_fraction <= 1:

@@ -38,7 +38,7 @@ class Profiles:
         is_peak = np.zeros_like(mag, dtype=bool)
         is_peak[:, 1:-1] = (mag[:, 1:-1] >= mag[:, :-2]) & (mag[:, 1:-1] > mag[:, 2:])
         share = self.cfg.relative_peak if relative is None else relative
-        floor = np.maximum(share * mag.max(axis=1), self.cfg.min_gradient)
+        floor = np.maximum(share * mag.max(axis=1), self._gradient_floor())
         strong = is_peak & (mag >= floor[:, None])
         strong[:, [0, -1]] = False
         score = np.where(strong, mag, -1.0)
@@ -51,6 +51,27 @@ class Profiles:
         ks = order.ravel()
         keep = strong[rows, ks]
         return rows[keep], ks[keep]
+
+    def _gradient_floor(self) -> NDArray[np.float64]:
+        """Per profile, the least gradient a peak needs: ``floor_noise_factor`` times the
+        profile's own gradient noise (1.4826 × the median |gradient| in its window), between
+        half of ``min_gradient`` and ``min_gradient``. Haze attenuates the markings and the
+        terrain's texture alike: with one absolute floor the side stripes' dark outer flank fell
+        below it beyond 1 km in 6 km visibility and the bright inner flank was taken, 0.7 px
+        inward; where the texture is busy (clear air, far away) the floor stays whole, so that
+        the texture's own peaks do not count."""
+        k = self.cfg.floor_noise_factor
+        base = self.cfg.min_gradient
+        if k <= 0:
+            return np.full(len(self.grad), base)
+        # the median of each row's window: NaN sorts last, so it sits at the window's count / 2
+        a = np.where(self.window, np.abs(self.grad), np.nan)
+        a.sort(axis=1)
+        count = self.window.sum(axis=1)
+        rows = np.arange(len(a))
+        lo, hi = np.maximum(count - 1, 0) // 2, np.maximum(count, 1) // 2
+        noise = np.where(count > 0, 1.4826 * 0.5 * (a[rows, lo] + a[rows, hi]), np.inf)
+        return np.clip(k * noise, 0.5 * base, base)
 
     def boundary(self, rows: NDArray, ks: NDArray, polarity: int,
                  stripe_px: NDArray | None = None, width_free: bool = False
