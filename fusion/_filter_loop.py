@@ -125,8 +125,10 @@ def run(t, gyro, accel, gap_from, gap_to, index, frame_of_epoch, x, P, with_phi,
         correction[k] = dx
         repairs += repaired
         epoch_x[k + 1], epoch_P[k + 1] = x, P
+        # the next span rewrites this row from the same state; not when it is empty (two
+        # epochs on one grid sample, or the last epoch on the last sample)
         _mark(cursor, x, P, pos, vel, quat, p_diag, b_a, b_g)
-    P_last = np.empty((n_err, n_err))
+    Phi_last = np.empty((n_err, n_err))
     gaps += propagate_span(t, gyro, accel, gap_from, gap_to, cursor, t.shape[0] - 1, x, P,
-                           P_last, False, earth, w_ie, q_psd, gap, pos, vel, quat, p_diag, b_a, b_g)
+                           Phi_last, False, earth, w_ie, q_psd, gap, pos, vel, quat, p_diag, b_a, b_g)
     return repairs, gaps

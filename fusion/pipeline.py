@@ -229,7 +229,7 @@ class _FilterLoop:
             self.correction[k] = outcome.correction
             self.repairs += outcome.repaired
             self._store_epoch(k + 1)
-            self._mark(cursor)
+            self._mark(cursor)  # needed where the next span is empty (see _filter_loop.run)
         self._propagate(cursor, len(self.grid.t) - 1)
 
     def _matrices(self, m: Measurement, i: int, cursor: int) -> MeasurementMatrices:
