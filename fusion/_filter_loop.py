@@ -14,6 +14,8 @@ with :class:`vision.pose.Status` ``s``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -73,6 +75,24 @@ def propagate_span(t, gyro, accel, gap_from, gap_to, i0, i1, x, P, Phi, with_phi
 
 
 @njit(cache=True)
+def _decay(x, P, Phi, with_phi, start, sigma, tau, dt):
+    """The lines' correlated error states over ``dt`` (``fusion.line_bias.CorrelatedLineErrors.
+    propagate``, the same arithmetic): ``b ← φ b``, ``P ← D P Dᵀ + Q``, ``Φ ← D Φ``."""
+    if start < 0 or dt <= 0.0:
+        return
+    phi = math.exp(-dt / tau)
+    n = P.shape[0]
+    for i in range(start, start + 6):
+        x[i + 1] *= phi
+        for j in range(n):
+            P[i, j] *= phi
+            P[j, i] *= phi
+            if with_phi:
+                Phi[i, j] *= phi
+        P[i, i] += sigma[i - start] ** 2 * (1.0 - phi * phi)
+
+
+@njit(cache=True)
 def _mark(cursor, x, P, pos, vel, quat, p_diag, b_a, b_g):
     pos[cursor], vel[cursor], quat[cursor] = x[0:3], x[3:6], x[6:10]
     b_a[cursor], b_g[cursor] = x[10:13], x[13:16]
@@ -85,12 +105,16 @@ def run(t, gyro, accel, gap_from, gap_to, index, frame_of_epoch, x, P, with_phi,
         q_psd, gap,
         R_cb, lever_b, intrinsics, K_inv_T, corners_w, pairs, R_wr, origin_w, half_length,
         half_width, coeffs, cov, reference, sigmas, seen, available, use_measured, closed_form,
-        noise_var_scale, gates, pos, vel, quat, p_diag, b_a, b_g, epoch_x, epoch_P, pred_x,
-        pred_P, Phi, status, nis, dof, log_det_S, innovation, correction):
+        noise_var_scale, gates, bias_start, bias_sigma, bias_tau, pos, vel, quat, p_diag, b_a,
+        b_g, epoch_x, epoch_P, pred_x, pred_P, Phi, status, nis, dof, log_det_S, innovation,
+        correction):
     """The loop over the epochs (module docstring); returns ``(repairs, gaps)``. ``gates[m]`` is
-    the NIS gate of ``m`` components; ``innovation`` (epochs, 3) holds ``dof`` entries a row."""
+    the NIS gate of ``m`` components; ``innovation`` (epochs, 3) holds ``dof`` entries a row.
+    ``bias_start >= 0``: the lines' correlated errors are the six error states from there
+    (:mod:`fusion.line_bias`, σ ``bias_sigma`` (6,), correlation time ``bias_tau``)."""
     n_err = P.shape[0]
     y, H, R = np.empty(3), np.empty((3, n_err)), np.empty((3, 3))
+    H_lines = np.empty((3, 6))
     dx = np.empty(n_err)
     cursor = index[0]
     epoch_x[0], epoch_P[0] = x, P
@@ -101,6 +125,7 @@ def run(t, gyro, accel, gap_from, gap_to, index, frame_of_epoch, x, P, with_phi,
         gaps += propagate_span(t, gyro, accel, gap_from, gap_to, cursor, target, x, P,
                                Phi[k + 1], with_phi, earth, w_ie, q_psd, gap, pos, vel, quat, p_diag, b_a,
                                b_g)
+        _decay(x, P, Phi[k + 1], with_phi, bias_start, bias_sigma, bias_tau, t[target] - t[cursor])
         cursor = target
         pred_x[k + 1], pred_P[k + 1] = x, P
         i = frame_of_epoch[k]
@@ -111,11 +136,16 @@ def run(t, gyro, accel, gap_from, gap_to, index, frame_of_epoch, x, P, with_phi,
         code, rows = _line_position.matrices(
             x, R_cb, lever_b, intrinsics, K_inv_T, corners_w, pairs, R_wr, origin_w,
             half_length, half_width, coeffs[i], cov[i], reference[i], sigmas[i], seen[i],
-            use_measured, closed_form, y, H, R)
+            use_measured, closed_form, y, H, R, H_lines)
         if code != 0:
             status[k] = UNSOLVABLE + code
             epoch_x[k + 1], epoch_P[k + 1] = x, P
             continue
+        if bias_start >= 0:  # the line errors' columns, and their estimate out of y
+            for r in range(rows):
+                for c in range(6):
+                    H[r, bias_start + c] = H_lines[r, c]
+                    y[r] -= H_lines[r, c] * x[bias_start + 1 + c]
         Rm = R[:rows, :rows] * noise_var_scale
         value, log_det, accepted, repaired = _update.update(
             x, P, y[:rows].copy(), np.ascontiguousarray(H[:rows]), Rm, gates[rows], dx)
@@ -129,6 +159,8 @@ def run(t, gyro, accel, gap_from, gap_to, index, frame_of_epoch, x, P, with_phi,
         # epochs on one grid sample, or the last epoch on the last sample)
         _mark(cursor, x, P, pos, vel, quat, p_diag, b_a, b_g)
     Phi_last = np.empty((n_err, n_err))
-    gaps += propagate_span(t, gyro, accel, gap_from, gap_to, cursor, t.shape[0] - 1, x, P,
+    last = t.shape[0] - 1
+    gaps += propagate_span(t, gyro, accel, gap_from, gap_to, cursor, last, x, P,
                            Phi_last, False, earth, w_ie, q_psd, gap, pos, vel, quat, p_diag, b_a, b_g)
+    _decay(x, P, Phi_last, False, bias_start, bias_sigma, bias_tau, t[last] - t[cursor])
     return repairs, gaps

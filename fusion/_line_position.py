@@ -59,10 +59,13 @@ def _predicted(to_image, corners_w, pairs, p_cam, measured, seen, out):
 @njit(cache=True)
 def matrices(x, R_cb, lever_b, intrinsics, K_inv_T, corners_w, pairs, R_wr, origin_w,
              half_length, half_width, measured, measured_cov, reference, sigmas, seen,
-             use_measured, closed_form, y, H, R):
-    """``y, H, R`` of one frame into the outputs (3 rows; ``H`` 3x15). Returns ``(status, rows)``:
-    the status of :mod:`vision._position_kernel` (0 when solved), ``rows`` 3, or 2 for an
-    edges-only frame (cross-track and height, the first two rows of the outputs)."""
+             use_measured, closed_form, y, H, R, H_lines):
+    """``y, H, R`` of one frame into the outputs (3 rows; ``H`` 3x15), and ``H_lines`` (3x6):
+    how the solved position moves with each line's angle and offset error in units of its σ
+    (the components of :mod:`fusion.line_bias`: ``J_i diag(σ_angle, σ_offset)``). Returns
+    ``(status, rows)``: the status of :mod:`vision._position_kernel` (0 when solved), ``rows``
+    3, or 2 for an edges-only frame (cross-track and height, the first two rows of the
+    outputs)."""
     fx, fy, cx, cy = intrinsics[0], intrinsics[1], intrinsics[2], intrinsics[3]
     C_bw, R_cw, p_cam = np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
     _camera_pose(x, R_cb, lever_b, C_bw, R_cw, p_cam)
@@ -113,6 +116,14 @@ def matrices(x, R_cb, lever_b, intrinsics, K_inv_T, corners_w, pairs, R_wr, orig
                 for s in range(3):
                     k0 = J_lines[s, 2 * i] + J_lines[s, 2 * i + 1] * tangent_c
                     R[r, s] += j0 * va * k0 + j1 * vo * J_lines[s, 2 * i + 1]
+    H_lines[:, :] = 0.0
+    for i in range(3):
+        if not seen[i]:
+            continue
+        tangent_c = -predicted[i, 1] * reference[i, 0] + predicted[i, 0] * reference[i, 1]
+        for r in range(3):
+            H_lines[r, 2 * i] = (J_lines[r, 2 * i] + J_lines[r, 2 * i + 1] * tangent_c) * sigmas[i, 0]
+            H_lines[r, 2 * i + 1] = J_lines[r, 2 * i + 1] * sigmas[i, 1]
     # H = [I, 0, -([C r]x + J_att), 0, 0]
     lever_w = C_bw @ lever_b
     H[:, :] = 0.0
@@ -130,6 +141,6 @@ def matrices(x, R_cb, lever_b, intrinsics, K_inv_T, corners_w, pairs, R_wr, orig
     # along-track component)
     P = np.empty((2, 3))
     P[0], P[1] = R_wr[:, 0], R_wr[:, 2]
-    y2, H2, R2 = P @ y, P @ H, P @ R @ P.T
-    y[:2], H[:2], R[:2, :2] = y2, H2, R2
+    y2, H2, R2, L2 = P @ y, P @ H, P @ R @ P.T, P @ H_lines
+    y[:2], H[:2], R[:2, :2], H_lines[:2] = y2, H2, R2, L2
     return 0, 2

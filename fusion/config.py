@@ -63,6 +63,23 @@ class FilterConfig:
         Estimate the camera-IMU time offset beyond ``latency_s`` as a 16th error state, constant,
         with a prior of 0 ± ``time_offset_sigma_s`` (:mod:`fusion.time_offset`). Observable
         through the aircraft's rotation (the tightly coupled ``lines`` mode sees it best).
+    line_bias_sigma, line_bias_time_s
+        The lines' errors correlated from frame to frame, as six Gauss-Markov error states
+        (angle and offset of each line) of stationary σ ``line_bias_sigma`` in units of each
+        line's own σ (one number, or six: left angle, left offset, right angle, right offset,
+        threshold angle, threshold offset) and correlation time ``line_bias_time_s``
+        (:mod:`fusion.line_bias`), in every mode; 0 takes the lines' errors as white, which
+        the simulator's line observer makes them, and so does None (the default: not set) here.
+        Detected lines are not white: :data:`vision.detect.CORRELATED_ERRORS` is what the
+        detector's are measured to be, and what ``runway-nav process`` uses where it detects
+        the lines and the configuration does not set ``line_bias_sigma``.
+    restart_after_s, max_restarts
+        When every frame the filter could use is gated for ``restart_after_s`` (and at least
+        five frames), its state and the frames disagree for good, as after a start on a false
+        detection (a taxiway and a road converge like a runway's edges): the filter starts again
+        from those frames, up to ``max_restarts`` times, and the run with the most accepted
+        updates is the result (``FilterResult.restarts``: where it started again). 0 never
+        restarts.
     """
 
     mode: Mode = "line-position"
@@ -84,6 +101,10 @@ class FilterConfig:
     init_with_attitude: bool = True
     estimate_time_offset: bool = False
     time_offset_sigma_s: float = 0.02
+    line_bias_sigma: float | tuple[float, ...] | None = None
+    line_bias_time_s: float = 5.0
+    restart_after_s: float = 1.0
+    max_restarts: int = 10
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -99,17 +120,37 @@ class FilterConfig:
                               f"{', '.join(PRESETS)}")
         for name in ("noise_scale", "bias_scale", "line_noise_scale", "init_window_s",
                      "init_covariance_scale", "gap_s", "gap_rate_sigma", "gap_accel_sigma",
-                     "time_offset_sigma_s"):
+                     "time_offset_sigma_s", "line_bias_time_s"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise FusionError(f"{name}: must be a positive number, got {value!r}")
         for name in ("estimate_time_offset", "init_with_attitude", "smooth"):
             if not isinstance(getattr(self, name), bool):
                 raise FusionError(f"{name}: must be true or false, got {getattr(self, name)!r}")
+        bias = self.line_bias_sigma
+        if isinstance(bias, list):  # from TOML
+            object.__setattr__(self, "line_bias_sigma", bias := tuple(bias))
+        if bias is not None and not _valid_line_bias(bias):
+            raise FusionError(f"line_bias_sigma: must be a number >= 0 or six positive numbers "
+                              f"(left angle, left offset, right angle, right offset, threshold "
+                              f"angle, threshold offset), got {bias!r}")
+        if not (isinstance(self.restart_after_s, int | float) and math.isfinite(self.restart_after_s)
+                and self.restart_after_s >= 0):
+            raise FusionError(f"restart_after_s: must be a number >= 0, got {self.restart_after_s!r}")
+        if not (isinstance(self.max_restarts, int) and not isinstance(self.max_restarts, bool)
+                and self.max_restarts >= 0):
+            raise FusionError(f"max_restarts: must be a whole number >= 0, got {self.max_restarts!r}")
         if not (0.0 < self.gate_probability <= 1.0):
             raise FusionError(f"gate_probability: must be in (0, 1], got {self.gate_probability!r}")
         if not (math.isfinite(self.latency_s) and abs(self.latency_s) < 1.0):
             raise FusionError(f"latency_s: must be finite and under 1 s, got {self.latency_s!r}")
+
+    @property
+    def line_bias(self) -> tuple[float | tuple[float, ...], float] | None:
+        """``(σ, τ)`` of the lines' correlated errors where they are estimated, else None."""
+        if not self.line_bias_sigma:
+            return None
+        return self.line_bias_sigma, float(self.line_bias_time_s)
 
     def noise(self) -> ImuNoise:
         """The error model's noise densities (explicit, or from the grade), scaled."""
@@ -131,3 +172,14 @@ class FilterConfig:
             raise FusionError(f"unknown FilterConfig field(s) {', '.join(unknown)}; known: "
                               f"{', '.join(sorted(known))}")
         return replace(self, **changes)
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _valid_line_bias(value: Any) -> bool:
+    """One number >= 0 (0: none), or six positive numbers (one per component)."""
+    if isinstance(value, tuple):
+        return len(value) == 6 and all(_number(v) and v > 0 for v in value)
+    return _number(value) and value >= 0

@@ -23,6 +23,7 @@ from fusion import _filter_loop, _update
 from fusion.earth import EarthModel
 from fusion.error_state import N_ERROR, TIME_OFFSET, ImuNoise, NominalState
 from fusion.errors import FusionError
+from fusion.line_bias import N_LINE_BIAS, CorrelatedLineErrors
 from fusion.measurements import MeasurementMatrices
 
 
@@ -94,12 +95,16 @@ class ImuGrid:
 
 class ErrorStateKalmanFilter:
     """The filter's state: nominal vector ``x`` (:data:`fusion.error_state.N_NOMINAL`), error
-    covariance ``P`` (15x15) at ``time``."""
+    covariance ``P`` (15x15, and the optional trailing states: time offset, line errors) at
+    ``time``."""
 
     def __init__(self, state: NominalState, covariance: NDArray[np.float64], noise: ImuNoise,
-                 earth: EarthModel, time_offset: tuple[float, float] | None = None) -> None:
+                 earth: EarthModel, time_offset: tuple[float, float] | None = None,
+                 line_bias: tuple[float, float] | None = None) -> None:
         """``time_offset = (t_d, σ)`` adds the camera-IMU time offset to the state
-        (:mod:`fusion.time_offset`), uncorrelated with the rest at the start."""
+        (:mod:`fusion.time_offset`), uncorrelated with the rest at the start; ``line_bias =
+        (σ, τ)`` the lines' correlated errors after it (:mod:`fusion.line_bias`, in
+        :attr:`line_errors`)."""
         P = np.array(covariance, float)
         if P.shape != (N_ERROR, N_ERROR) or not np.all(np.isfinite(P)):
             raise FusionError(f"the initial covariance must be a finite {N_ERROR}x{N_ERROR} matrix")
@@ -114,6 +119,15 @@ class ErrorStateKalmanFilter:
             P[TIME_OFFSET, TIME_OFFSET] = sigma**2
             self.x = np.append(self.x, value)
             q_psd = np.append(q_psd, 0.0)  # a constant
+        self.line_errors: CorrelatedLineErrors | None = None
+        if line_bias is not None:
+            sigma, time_s = line_bias
+            self.line_errors = CorrelatedLineErrors(sigma, float(time_s), start=len(P))
+            b0, B0 = self.line_errors.prior()
+            P = np.block([[P, np.zeros((len(P), N_LINE_BIAS))],
+                          [np.zeros((N_LINE_BIAS, len(P))), B0]])
+            self.x = np.append(self.x, b0)
+            q_psd = np.append(q_psd, np.zeros(N_LINE_BIAS))  # driven in line_errors.propagate
         P = np.ascontiguousarray(P)
         if _update.symmetric_positive_definite(P, 1e-18):
             raise FusionError("the initial covariance is not positive definite")
@@ -143,6 +157,9 @@ class ErrorStateKalmanFilter:
             grid.t, grid.gyro, grid.accel, grid.gap_from, grid.gap_to, i0, i1, self.x, self.P, Phi,
             with_phi, *self.kernel_model, grid.gap, grid.pos, grid.vel,
             grid.quat, grid.p_diag, grid.b_a, grid.b_g)
+        if self.line_errors is not None:
+            self.line_errors.propagate(self.x, self.P, Phi if with_phi else None,
+                                       float(grid.t[i1] - grid.t[i0]))
         self.time = float(grid.t[i1])
         return Phi, gaps
 

@@ -36,6 +36,8 @@ from fusion.error_state import (
 )
 from fusion.errors import FusionError
 from fusion.ins import ImuSamples, NavState, Strapdown
+from fusion.line_bias import N_LINE_BIAS as N_BIAS_COMPONENTS
+from fusion.line_bias import moved_lines
 from fusion.measurements import CameraRig
 from vision.errors import VisionError
 from vision.lines import RunwayLines
@@ -51,12 +53,17 @@ class Initialisation:
     ``time_sensitivity`` (15,), for a start solved from frames: how the state moves if every
     frame's time is off by the same ``δt`` (``∂x̂/∂t``, error-state layout), which correlates its
     errors with the camera-IMU time offset (:func:`fusion.time_offset.correlate_initial_state`).
+    ``line_sensitivity`` (15, 6) likewise for errors common to the window's lines
+    (``∂x̂/∂b`` for the components of :mod:`fusion.line_bias`, in each line's σ), which
+    correlates them with the lines' correlated errors where those are states
+    (:meth:`fusion.line_bias.CorrelatedLineErrors.correlate_start`).
     """
 
     state: NominalState
     covariance: NDArray[np.float64]
     first_frame: int
     time_sensitivity: NDArray[np.float64] | None = None
+    line_sensitivity: NDArray[np.float64] | None = None
 
 
 def bias_covariance(noise: ImuNoise) -> NDArray[np.float64]:
@@ -89,8 +96,9 @@ def initialise_from_lines(times: NDArray, lines: Sequence[RunwayLines | None], i
                           window_s: float = 1.0, covariance_scale: float = 1.0) -> Initialisation:
     """Initial state from the first frames' full solves (module docstring).
 
-    ``times`` are the frames' exposure times on the IMU clock. Raises :class:`FusionError` when no
-    window of at least three solvable frames exists within the IMU's span.
+    ``times`` are the frames' exposure times on the IMU clock. The window is the first stretch
+    of at least three solvable frames spanning ``window_s`` within ``2 window_s``. Raises
+    :class:`FusionError` when there is none within the IMU's span.
     """
     fixes: list[tuple[int, float, NDArray, NDArray, NDArray]] = []
     for k, (t, obs) in enumerate(zip(times, lines, strict=True)):
@@ -100,12 +108,16 @@ def initialise_from_lines(times: NDArray, lines: Sequence[RunwayLines | None], i
         if fix is None:
             continue
         fixes.append((k, float(t), *fix))
+        # one stretch of frames: fixes before a gap would be fitted to one motion with those
+        # seconds after it (a lost lock, or a false one before the runway)
+        while t - fixes[0][1] > 2.0 * window_s:
+            fixes.pop(0)
         if len(fixes) >= 3 and t - fixes[0][1] >= window_s:
             break
     else:
         raise FusionError(
-            f"vision initialisation needs at least 3 solvable frames over {window_s:g} s within "
-            f"the IMU data; found {len(fixes)}")
+            f"vision initialisation needs at least 3 solvable frames spanning {window_s:g} s "
+            f"within {2 * window_s:g} s, inside the IMU data; there are none")
     C_bw, position, velocity, cov9 = _window_fit(fixes, imu, earth)
     k_last, t_last = fixes[-1][0], fixes[-1][1]
     state = NominalState(t_last, position, velocity, Rotation.from_matrix(C_bw).as_quat(),
@@ -122,7 +134,32 @@ def initialise_from_lines(times: NDArray, lines: Sequence[RunwayLines | None], i
     gyro_at = imu.with_times(np.array([f[1] for f in fixes]))
     sensitivity[ATT] = np.mean([f[2] @ g for f, g in zip(fixes, gyro_at[1][gyro_at[3]],
                                                            strict=True)], axis=0)
-    return Initialisation(state, P, k_last + 1, sensitivity)
+    return Initialisation(state, P, k_last + 1, sensitivity,
+                          _line_sensitivity(lines[k_last], rig, runway, fixes[-1][2]))
+
+
+def _line_sensitivity(lines: RunwayLines, rig: CameraRig, runway: Runway, C_ref: NDArray,
+                      step: float = 0.05) -> NDArray[np.float64]:
+    """``∂x̂/∂b`` (15, 6) of the start for errors ``b`` common to the window's lines, by central
+    differences of the last frame's solve (:func:`imu_fix`; the window's geometry barely changes,
+    and an error common to every fix moves their fit's attitude and position by as much, its
+    velocity not). Columns of a line the frame does not have, or of a solve that fails, are
+    zero. ``C_ref`` is the frame's own solved ``C_b^w``."""
+    S = np.zeros((N_ERROR, N_BIAS_COMPONENTS))
+    for j in range(N_BIAS_COMPONENTS):
+        ends = []
+        for sign in (1.0, -1.0):
+            b = np.zeros(N_BIAS_COMPONENTS)
+            b[j] = sign * step
+            ends.append(imu_fix(moved_lines(lines, b), rig, runway))
+        if ends[0] is None or ends[1] is None:
+            continue
+        (C_p, p_p, _), (C_m, p_m, _) = ends
+        # δθ in w: C = exp([δθ]x) C_ref
+        S[ATT, j] = (Rotation.from_matrix(C_p @ C_ref.T).as_rotvec()
+                     - Rotation.from_matrix(C_m @ C_ref.T).as_rotvec()) / (2 * step)
+        S[POS, j] = (p_p - p_m) / (2 * step)
+    return S
 
 
 def with_external_attitude(initial: Initialisation, times: NDArray, quaternions: NDArray,
@@ -155,8 +192,9 @@ def with_external_attitude(initial: Initialisation, times: NDArray, quaternions:
     # through the update (and the reset) like an error
     sensitivity = (None if initial.time_sensitivity is None
                    else G @ I_KH @ initial.time_sensitivity)
+    lines = None if initial.line_sensitivity is None else G @ I_KH @ initial.line_sensitivity
     return Initialisation(NominalState.from_vector(t0, x), G @ P @ G.T, initial.first_frame,
-                          sensitivity)
+                          sensitivity, lines)
 
 
 def _window_fit(fixes: list, imu: ImuSamples, earth: EarthModel, iterations: int = 2

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from fusion import _line_position
+from fusion import _line_position, line_bias
 from fusion.error_state import ATT, N_ERROR, POS, NominalState, skew
 from fusion.errors import FusionError
 from vision.camera import Camera
@@ -49,11 +49,14 @@ class MeasurementUnavailable(Exception):
 
 @dataclass(frozen=True)
 class MeasurementMatrices:
-    """``y`` (m,), ``H`` (m, 15) and ``R`` (m, m) of one update."""
+    """``y`` (m,), ``H`` (m, 15) and ``R`` (m, m) of one update; for a model of the runway lines,
+    ``line_errors`` (m, 6): ``∂h/∂b``, how its prediction moves with the lines' correlated error
+    components (:mod:`fusion.line_bias`), which the filter uses where those are states."""
 
     innovation: NDArray[np.float64]
     H: NDArray[np.float64]
     R: NDArray[np.float64]
+    line_errors: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True)
@@ -173,20 +176,21 @@ class LinePosition(Measurement):
             np.ascontiguousarray(runway.R_wr), np.asarray(runway.origin_w, float),
             float(runway.half_length), float(runway.half_width))
         self._y, self._H, self._R = np.empty(3), np.empty((3, N_ERROR)), np.empty((3, 3))
+        self._H_lines = np.empty((3, line_bias.N_LINE_BIAS))
 
     def compute_matrices(self, index: int, state: NominalState) -> MeasurementMatrices:
         f = self.unpacked
         if f.reason[index]:
             raise MeasurementUnavailable(f.reason[index])
-        y, H, R = self._y, self._H, self._R
+        y, H, R, L = self._y, self._H, self._R, self._H_lines
         status, rows = _line_position.matrices(
             state.vector(), *self.geometry, f.coeffs[index], f.cov[index], f.reference[index],
             f.sigmas[index], f.seen[index], self.linearize == "measured",
-            self.solve == "closed-form", y, H, R)
+            self.solve == "closed-form", y, H, R, L)
         if status:
             raise MeasurementUnavailable(MESSAGES[Status(status)])
         return MeasurementMatrices(y[:rows].copy(), H[:rows].copy(),
-                                   (self.noise_scale**2) * R[:rows, :rows])
+                                   (self.noise_scale**2) * R[:rows, :rows], L[:rows].copy())
 
 
 class _UnpackedLines:
@@ -264,7 +268,16 @@ class RunwayLineResiduals(Measurement):
         H[:, POS] = dh_dp.reshape(m, 3)
         H[:, ATT] = (dh_dtheta - dh_dp @ lever).reshape(m, 3)
         sigma = np.array([(s_angle, s_offset) for _, s_angle, s_offset in local]).reshape(m)
-        return MeasurementMatrices(y, H, np.diag((self.noise_scale * sigma) ** 2))
+        # a line's error is s b in its angle and in its offset along its normal (like rho); the
+        # offset row measures minus the distance of the observed line's reference point from the
+        # predicted line, so it moves by -s (tests/test_measurements.py moves a line and looks)
+        H_lines = np.zeros((m, line_bias.N_LINE_BIAS))
+        for i, (name, _) in enumerate(observed):
+            if name in line_bias.LINES:
+                k = line_bias.LINES.index(name)
+                H_lines[2 * i, 2 * k] = sigma[2 * i]
+                H_lines[2 * i + 1, 2 * k + 1] = -sigma[2 * i + 1]
+        return MeasurementMatrices(y, H, np.diag((self.noise_scale * sigma) ** 2), H_lines)
 
 
 def _skew_stack(v: NDArray) -> NDArray[np.float64]:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time as _time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -98,30 +98,59 @@ def run_filter(imu: ImuSamples, frame_stamps: ArrayLike, lines: Sequence[RunwayL
         raise FusionError(f"{len(stamps)} frame stamps for {len(lines)} line observations")
     exposure = stamps - config.latency_s
     noise = config.noise()
-    started = _time.perf_counter()
-    if initial is None:
-        initial = initialise_from_lines(exposure, lines, imu, rig, runway, earth, noise,
-                                        config.init_window_s, config.init_covariance_scale)
-        if config.mode == "ins-attitude" and config.init_with_attitude and attitude is not None:
-            # where no external attitude covers the start, the vision start stands
-            initial = with_external_attitude(initial, attitude.times, attitude.quaternions,
-                                             attitude.covariances) or initial
-    keep = np.arange(len(lines)) >= initial.first_frame
     measurements = build_measurements(config, exposure, lines, rig, runway, attitude)
-    timings = {"initialisation_s": _time.perf_counter() - started}
-    started = _time.perf_counter()
-    result = _FilterLoop(imu, measurements, earth, config, noise, initial, keep).run()
-    timings["filter_s"] = _time.perf_counter() - started
+    timings = {"initialisation_s": 0.0, "filter_s": 0.0}
+    restarts: list[float] = []
+    runs: list[tuple[int, list[float], _FilterLoop]] = []
+    since = 0  # the first frame the start may be solved from
+    while True:
+        started = _time.perf_counter()
+        if initial is None or restarts:
+            try:
+                initial = _vision_start(config, exposure, lines, since, imu, rig, runway, earth,
+                                        noise, attitude)
+            except FusionError:
+                if not runs:
+                    raise
+                break  # no start after the disagreement: the runs so far stand
+        timings["initialisation_s"] += _time.perf_counter() - started
+        started = _time.perf_counter()
+        keep = np.arange(len(lines)) >= initial.first_frame
+        loop = _FilterLoop(imu, measurements, earth, config, noise, initial, keep).run()
+        timings["filter_s"] += _time.perf_counter() - started
+        runs.append((loop.status.count("accepted"), list(restarts), loop))
+        restart = loop.disagreement(config.restart_after_s)
+        if restart is None or len(restarts) >= config.max_restarts:
+            break
+        since = restart
+        restarts.append(float(exposure[restart]))
+    # the run the frames agree with most (the last of equals): a restart from false
+    # detections is gated in its turn by the true ones
+    _, restarts, result = max(runs, key=lambda r: r[0])
     smoothed = None
     if config.smooth and len(result.epoch_x) > 1:
         started = _time.perf_counter()
         x_s, P_s = rts_smooth(result.epoch_x, result.epoch_P, result.pred_x, result.pred_P,
                               result.Phi, NavigationSpace())
-        smoothed = StateHistory.from_vectors(result.epoch_t, x_s, P_s)
+        smoothed = result.history(x_s, P_s)
         timings["smoother_s"] = _time.perf_counter() - started
-    return FilterResult(result.filtered(), StateHistory.from_vectors(
-        result.epoch_t, result.epoch_x, result.epoch_P), smoothed, result.log(),
-        result.repairs, timings)
+    return FilterResult(result.filtered(), result.history(result.epoch_x, result.epoch_P),
+                        smoothed, result.log(), result.repairs, timings, restarts)
+
+
+def _vision_start(config: FilterConfig, exposure: NDArray, lines: Sequence[RunwayLines | None],
+                  since: int, imu: ImuSamples, rig: CameraRig, runway: Runway, earth: EarthModel,
+                  noise: ImuNoise, attitude: AttitudeSeries | None) -> Initialisation:
+    """The vision start from the frames from ``since`` on (fused with the external attitude in
+    the ``ins-attitude`` mode where one covers it)."""
+    usable = [obs if k >= since else None for k, obs in enumerate(lines)]
+    initial = initialise_from_lines(exposure, usable, imu, rig, runway, earth, noise,
+                                    config.init_window_s, config.init_covariance_scale)
+    if config.mode == "ins-attitude" and config.init_with_attitude and attitude is not None:
+        # where no external attitude covers the start, the vision start stands
+        initial = with_external_attitude(initial, attitude.times, attitude.quaternions,
+                                         attitude.covariances) or initial
+    return initial
 
 
 class _FilterLoop:
@@ -144,7 +173,7 @@ class _FilterLoop:
                          and type(measurements[0]) is LinePosition)
         self.filter = ErrorStateKalmanFilter(
             initial.state, initial.covariance, noise, earth,
-            (0.0, config.time_offset_sigma_s) if self.offset else None)
+            (0.0, config.time_offset_sigma_s) if self.offset else None, config.line_bias)
         t0 = initial.state.time
         if not (imu.t[0] <= t0 < imu.t[-1]):
             raise FusionError(f"the initial state at t = {t0:.6f} s is outside the IMU data "
@@ -161,10 +190,15 @@ class _FilterLoop:
         start = index[0]
         if self.offset and initial.time_sensitivity is not None:
             self.filter.P = correlate_initial_state(self.filter.P, initial.time_sensitivity)
+        if self.filter.line_errors is not None and initial.line_sensitivity is not None:
+            self.filter.P = self.filter.line_errors.correlate_start(self.filter.P,
+                                                                    initial.line_sensitivity)
         n_x, n_e = len(self.filter.x), len(self.filter.P)
         self.grid = ImuGrid.on(imu.t, t[start:], gyro[start:], accel[start:], config.gap_s,
                                config.gap_rate_sigma, config.gap_accel_sigma, n_e)
         self.index = (index - start).astype(np.int64)
+        # a start within with_times' tolerance of an IMU sample is on that sample
+        self.filter.time = float(self.grid.t[0])
         m = len(epochs) + 1
         self.epoch_t = np.array([t0] + [e[0] for e in epochs])
         self.epoch_x, self.pred_x = np.empty((m, n_x)), np.empty((m, n_x))
@@ -235,18 +269,22 @@ class _FilterLoop:
     def _matrices(self, m: Measurement, i: int, cursor: int) -> MeasurementMatrices:
         """``y, H, R`` of epoch ``i`` of ``m`` at the filter's state; a camera measurement with
         the time offset estimated is made at the state extrapolated by it
-        (:mod:`fusion.time_offset`)."""
+        (:mod:`fusion.time_offset`), and the lines' correlated errors, where they are states,
+        enter the lines' rows (:mod:`fusion.line_bias`)."""
         f = self.filter
         if not self.offset:
-            return m.compute_matrices(i, f.state)
-        if m.kind == "attitude":  # on the IMU's own clock: no offset
             matrices = m.compute_matrices(i, f.state)
-            return MeasurementMatrices(matrices.innovation, np.pad(matrices.H, ((0, 0), (0, 1))),
-                                       matrices.R)
-        tau = float(f.x[NOMINAL_TIME_OFFSET])
-        x, omega_w = extrapolate(f.x, self.grid.t, self.grid.gyro, f.time, tau)
-        matrices = m.compute_matrices(i, NominalState.from_vector(f.time + tau, x))
-        return with_offset_column(matrices, f.x[3:6], omega_w, tau)
+        elif m.kind == "attitude":  # on the IMU's own clock: no offset
+            matrices = m.compute_matrices(i, f.state)
+            matrices = replace(matrices, H=np.pad(matrices.H, ((0, 0), (0, 1))))
+        else:
+            tau = float(f.x[NOMINAL_TIME_OFFSET])
+            x, omega_w = extrapolate(f.x, self.grid.t, self.grid.gyro, f.time, tau)
+            matrices = m.compute_matrices(i, NominalState.from_vector(f.time + tau, x))
+            matrices = with_offset_column(matrices, f.x[3:6], omega_w, tau)
+        errors = f.line_errors
+        # the other kinds (attitude) do not see the lines' errors: zero columns
+        return matrices if errors is None else errors.with_columns(matrices, f.x)
 
     def _run_compiled(self) -> None:
         f, g, m = self.filter, self.grid, self.measurements[0]
@@ -263,9 +301,9 @@ class _FilterLoop:
             f.x, f.P, self.config.smooth, *f.kernel_model, g.gap,
             *m.geometry, frames.coeffs, frames.cov, frames.reference, frames.sigmas, frames.seen, available,
             m.linearize == "measured", m.solve == "closed-form", m.noise_scale**2, gates,
-            g.pos, g.vel, g.quat, g.p_diag, g.b_a, g.b_g, self.epoch_x, self.epoch_P, self.pred_x,
-            self.pred_P, self.Phi, status, self.nis, self.dof, self.log_det_S, innovation,
-            self.correction)
+            *self._line_error_model(), g.pos, g.vel, g.quat, g.p_diag, g.b_a, g.b_g,
+            self.epoch_x, self.epoch_P, self.pred_x, self.pred_P, self.Phi, status, self.nis,
+            self.dof, self.log_det_S, innovation, self.correction)
         f.time = float(g.t[-1])
         for k, code in enumerate(status):
             if code in (_filter_loop.ACCEPTED, _filter_loop.GATED):
@@ -280,10 +318,51 @@ class _FilterLoop:
             self.innovation.append(np.zeros(0))
             self.nis[k] = np.nan
 
+    def _line_error_model(self) -> tuple[int, NDArray, float]:
+        """The compiled loop's ``(bias_start, bias_sigma (6,), bias_tau)`` (start -1: none)."""
+        errors = self.filter.line_errors
+        if errors is None:
+            return -1, np.zeros(6), 1.0
+        return errors.start, np.sqrt(errors.variances), errors.time_s
+
+    @property
+    def n_navigation(self) -> int:
+        """The error components a state history reports: all but the lines' errors."""
+        errors = self.filter.line_errors
+        return len(self.filter.P) if errors is None else errors.start
+
+    def disagreement(self, seconds: float, min_frames: int = 5) -> int | None:
+        """The frame from which every camera measurement the filter could have used was gated
+        for ``seconds`` or more (and ``min_frames`` of them): its state and the frames disagree
+        for good, most often because the start came from a false detection. None when that never
+        happens (or ``seconds`` is 0)."""
+        if seconds <= 0:
+            return None
+        first = None
+        count = 0
+        for (t, source, i), status in zip(self.epochs, self.status, strict=True):
+            if self.measurements[source].kind == "attitude" or status == "unavailable":
+                continue
+            if status == "accepted":
+                first, count = None, 0
+                continue
+            if first is None:
+                first = (t, i)
+            count += 1
+            if count >= min_frames and t - first[0] >= seconds:
+                return first[1]
+        return None
+
     def filtered(self) -> StateHistory:
         g = self.grid
         return StateHistory(g.t, g.pos, g.vel, g.quat, g.b_a, g.b_g,
-                            np.sqrt(np.maximum(g.p_diag, 0.0)))
+                            np.sqrt(np.maximum(g.p_diag[:, :self.n_navigation], 0.0)))
+
+    def history(self, x: NDArray, P: NDArray) -> StateHistory:
+        """The states ``x`` (n, nominal) and covariances ``P`` at the epochs, the lines' errors
+        left out."""
+        n = self.n_navigation
+        return StateHistory.from_vectors(self.epoch_t, x[:, :n + 1], P[:, :n, :n])
 
     def log(self) -> UpdateLog:
         return UpdateLog(np.array([e[0] for e in self.epochs]), self.kind, self.status, self.nis,

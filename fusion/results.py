@@ -94,7 +94,9 @@ class UpdateLog:
 class FilterResult:
     """A filter run: the filter's states at every IMU sample (and measurement instant), the states
     after each epoch with full covariance, the smoothed states at the epochs (if asked), the
-    update log, and counters."""
+    update log, and counters. ``restarts``: the exposure times of the frames the filter
+    restarted from, each after its state and the frames had disagreed for
+    ``FilterConfig.restart_after_s`` (the run before a restart is not in the result)."""
 
     filtered: StateHistory
     epochs: StateHistory
@@ -102,3 +104,4 @@ class FilterResult:
     updates: UpdateLog
     covariance_repairs: int
     timings: dict[str, float] = field(default_factory=dict)
+    restarts: list[float] = field(default_factory=list)

@@ -28,12 +28,15 @@ in the tightly coupled mode, through the rotation the image sees (``ω_w t_d``).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from numpy.typing import NDArray
 
 from fusion.error_state import (
     ATT,
     POS,
+    TIME_OFFSET,
     VEL,
     _quaternion_product,
     _rotvec_quaternion,
@@ -75,15 +78,16 @@ def with_offset_column(m: MeasurementMatrices, velocity_w: NDArray[np.float64],
     full[:, :H.shape[1]] = H
     full[:, VEL] += tau * H[:, POS]
     full[:, -1] = H[:, POS] @ velocity_w + H[:, ATT] @ omega_w
-    return MeasurementMatrices(m.innovation, full, m.R)
+    return replace(m, H=full)
 
 
 def correlate_initial_state(P: NDArray[np.float64], sensitivity: NDArray[np.float64]
                             ) -> NDArray[np.float64]:
-    """The prior ``P`` (16x16, the offset's variance in its last entry, uncorrelated) of a state
+    """The prior ``P`` (the offset's variance at :data:`fusion.error_state.TIME_OFFSET`,
+    uncorrelated; the lines' error states may follow it) of a state
     solved from frames stamped with the same offset: ``δx ← δx - J δt_d`` with ``J`` the state's
     ``sensitivity`` to the frames' times (:attr:`fusion.initialisation.Initialisation.time_sensitivity`:
     ``v`` for the position, the window's mean ``ω_w`` for the attitude)."""
     T = np.eye(len(P))
-    T[:len(sensitivity), -1] = -np.asarray(sensitivity, float)
+    T[:len(sensitivity), TIME_OFFSET] = -np.asarray(sensitivity, float)
     return T @ P @ T.T

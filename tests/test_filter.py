@@ -19,6 +19,7 @@ from fusion.measurements import CameraRig
 from fusion.metrics import errors, summarize, truth_at
 from fusion.pipeline import _FilterLoop, build_measurements, run_filter, vision_fixes
 from tools.sim.monte_carlo import stratified_scenarios
+from tools.sim.observer import with_correlated_errors
 from tools.sim.scenario import Scenario
 from tools.sim.simulator import attitude_fixes, simulate
 from vision.lines import RunwayLines
@@ -104,16 +105,52 @@ def test_wrong_lines_dropouts_and_an_imu_gap_are_survived(approach, runs, mode):
     assert np.all(m.rmse_position <= 1.25 * clean.rmse_position + 0.1)
 
 
-def test_compiled_loop_equals_the_generic_loop(approach):
+@pytest.mark.parametrize("mode", ["line-position", "lines"])
+def test_a_start_on_a_false_runway_is_abandoned(approach, runs, mode):
+    """The first 3 s of frames see a false runway: a structure three times the runway's size,
+    fixed on the ground (two roads converging like its edges, a field boundary across them), so
+    its lines are consistent from frame to frame but solve to a pose 1/3 of the way to it, moving
+    at a third of the speed; the real runway follows. The start comes from the false frames; the
+    IMU disagrees with their motion and gates them, then gates the real ones: the filter starts
+    again from those, and the final 30 s are as accurate as the clean run's. Without the restart
+    the filter never recovers."""
+    from tools.sim.observer import observe
+    from vision.runway import Runway
+
+    sim, rig, stamps, lines = approach
+    false = Runway.from_corners(3.0 * sim.runway.corners_w)
+    rng = np.random.default_rng(11)
+    damaged = list(lines)
+    for k, f in enumerate(sim.frames):
+        if f.exposure_time - sim.frames[0].exposure_time < 3.0:
+            damaged[k] = observe(sim.camera, false, f.R_cw, f.position_w,
+                                 sim.scenario.camera.pixel_noise_px, rng, clip_to_image=True).lines
+    config = FilterConfig(mode=mode)
+    result = run_filter(sim.imu, stamps, damaged, rig, sim.runway, sim.earth, config)
+    assert result.restarts and result.restarts[-1] >= sim.frames[0].exposure_time + 3.0
+    assert result.restarts[-1] <= sim.frames[0].exposure_time + 5.0
+    m = summarize(result.epochs, sim.truth, window=_final(sim))
+    clean = summarize(runs[mode].epochs, sim.truth, window=_final(sim))
+    assert np.all(m.rmse_position <= 1.25 * clean.rmse_position + 0.1)
+    stuck = run_filter(sim.imu, stamps, damaged, rig, sim.runway, sim.earth,
+                       config.replace(restart_after_s=0.0, smooth=False))
+    assert not stuck.restarts
+    assert np.max(summarize(stuck.epochs, sim.truth, window=_final(sim)).rmse_position) > 100.0
+
+
+@pytest.mark.parametrize("config", [FilterConfig(smooth=False),
+                                    FilterConfig(line_bias_sigma=0.7, line_bias_time_s=3.0)],
+                         ids=["plain", "line errors as states, transition matrices"])
+def test_compiled_loop_equals_the_generic_loop(approach, config):
     """The paper's design runs a compiled loop (``fusion._filter_loop``); every other mode the
     generic one through the measurement interface. On damaged input that takes every branch
     (wrong lines gated, frames without lines, degenerate frames, an IMU gap, edges-only frames at
-    the end) both give the same numbers and the same log."""
+    the end) both give the same numbers and the same log, with the lines' correlated errors as
+    states too (``fusion.line_bias``: the compiled loop's own decay and columns)."""
     sim, rig, stamps, lines = approach
     bad_lines, _ = _damaged(sim, lines, np.random.default_rng(7))
     keep = (sim.imu.t < 30.0) | (sim.imu.t >= 30.5)
     imu = ImuSamples(sim.imu.t[keep], sim.imu.gyro[keep], sim.imu.accel[keep])
-    config = FilterConfig(smooth=False)
     noise = config.noise()
     initial = initialise_from_lines(stamps, bad_lines, imu, rig, sim.runway, sim.earth, noise)
     frames = np.arange(len(bad_lines)) >= initial.first_frame
@@ -126,15 +163,18 @@ def test_compiled_loop_equals_the_generic_loop(approach):
     assert fast.status == generic.status and fast.reason == generic.reason
     assert {"accepted", "gated", "unavailable"} <= set(fast.status)
     assert np.sum(fast.dof == 2) > 0  # edges-only frames
+    # the same arithmetic; with the line errors numpy's and the loop's sums of H_b b̂ round
+    # differently (measured: 2.5e-9 relative at most after 1,100 frames)
+    tol = 1e-12 if config.line_bias is None else 1e-8
     for name in ("epoch_x", "epoch_P", "pred_x", "pred_P", "Phi", "nis", "log_det_S", "correction",
                  "dof"):
-        np.testing.assert_allclose(getattr(fast, name), getattr(generic, name), rtol=1e-12,
-                                   atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(getattr(fast, name), getattr(generic, name), rtol=tol,
+                                   atol=tol, err_msg=name)
     for name in ("pos", "vel", "quat", "p_diag", "b_a", "b_g"):
         np.testing.assert_allclose(getattr(fast.grid, name), getattr(generic.grid, name),
-                                   rtol=1e-12, atol=1e-12, err_msg=name)
+                                   rtol=tol, atol=tol, err_msg=name)
     for a, b in zip(fast.innovation, generic.innovation, strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(a, b, rtol=tol, atol=tol)
 
 
 def _accepted_nis(log):
@@ -142,6 +182,10 @@ def _accepted_nis(log):
     left out)."""
     accepted = np.array(log.status) == "accepted"
     return float(np.sum(log.nis[accepted])), int(np.sum(log.dof[accepted]))
+
+
+#: σ (in each line's σ) and correlation time (s) of the correlated line errors of the Monte Carlo
+CORRELATED = (0.7, 5.0)
 
 
 def _monte_carlo_run(scenario):
@@ -154,14 +198,25 @@ def _monte_carlo_run(scenario):
     out = {"vision-only": {"sq_error": np.mean((truth_p - fixes.position_w[sel]) ** 2, axis=0)}}
     variants = {"lines": FilterConfig(mode="lines"),
                 "line-position": FilterConfig(mode="line-position"),
+                # a diagnostic of overconfidence: restarts would hide it
                 "line-position measured": FilterConfig(mode="line-position",
-                                                       linearization="measured", smooth=False)}
+                                                       linearization="measured", smooth=False,
+                                                       restart_after_s=0.0)}
     variants["ins-attitude"] = FilterConfig(mode="ins-attitude")
     variants["lines, time offset"] = FilterConfig(mode="lines", estimate_time_offset=True,
                                                   smooth=False)
+    # lines whose errors are also correlated in time (fusion.line_bias's model), as detected
+    # lines' are: ignored, and estimated as states
+    correlated = with_correlated_errors(lines, stamps, *CORRELATED,
+                                        np.random.default_rng([scenario.seed, 29]))
+    variants["lines, correlated errors ignored"] = FilterConfig(mode="lines", smooth=False)
+    variants["lines, correlated errors estimated"] = FilterConfig(
+        mode="lines", line_bias_sigma=CORRELATED[0], line_bias_time_s=CORRELATED[1],
+        smooth=False)
     attitude = attitude_fixes(sim)
     for mode, config in variants.items():
-        result = run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth, config,
+        result = run_filter(sim.imu, stamps, correlated if "correlated" in mode else lines, rig,
+                            sim.runway, sim.earth, config,
                             attitude=attitude if mode == "ins-attitude" else None)
         e = errors(result.epochs, sim.truth)
         n = 250  # epochs every run has (10 Hz, 2 km at 70 m/s less the initialisation)
@@ -294,6 +349,22 @@ def test_a_30_ms_camera_latency_is_estimated(mode):
                                                                             known.rmse_position)
     ignored = summarize(run().epochs, sim.truth)
     assert ignored.nees_attitude > 10 * summarize(estimated.epochs, sim.truth).nees_attitude
+
+
+def test_correlated_line_errors_estimated_keep_the_filter_honest(monte_carlo):
+    """Lines with errors correlated over 5 s on top of their white ones (σ 0.7 of the line's
+    own, ``tools.sim.observer.with_correlated_errors``): taken as white the filter is
+    overconfident, its run- and time-averaged NEES far above the χ² interval of 20 runs; with
+    the errors as states (``fusion.line_bias``) every block is inside it.
+    Measured: ignored 33.8 / 18.9 / 36.8, estimated 3.22 / 2.87 / 2.93 (NIS 1.006 per dof);
+    without the start correlated with the states (the window's solves share the errors) 5.1 /
+    4.8 / 6.2."""
+    ignored, lo, hi = _nees_blocks(monte_carlo, "lines, correlated errors ignored")
+    estimated, _, _ = _nees_blocks(monte_carlo, "lines, correlated errors estimated")
+    assert np.all(ignored.mean(axis=(0, 2)) > hi), ignored.mean(axis=(0, 2))
+    average = estimated.mean(axis=(0, 2))
+    assert np.all((average >= lo) & (average <= hi)), (average, lo, hi)
+    assert _nis_inside_interval(monte_carlo, "lines, correlated errors estimated")[1]
 
 
 def test_measured_line_linearisation_is_overconfident(monte_carlo):

@@ -204,3 +204,40 @@ def test_time_offset_column_against_numerical_differentiation(model):
     bound = 0.1 if model == "line-position" else 1e-3
     assert np.abs(full.H[:, -1] - numerical).max() <= bound * np.abs(numerical).max()
     assert full.H.shape == (len(full.innovation), 16)
+
+
+@pytest.mark.parametrize("model", [LinePosition, partial(LinePosition, solve="closed-form"),
+                                   RunwayLineResiduals])
+@pytest.mark.parametrize("edges_only", [False, True])
+def test_line_error_columns_against_moved_lines(geometry, model, edges_only):
+    """The correlated-error columns (``MeasurementMatrices.line_errors``, ``fusion.line_bias``):
+    each line turned about its reference point by ``s_θ b`` and shifted along its normal by
+    ``s_ρ b`` (the error model of ``tools.sim.observer.with_correlated_errors``) moves the
+    innovation by ``-H_b b``, and with the state's estimate ``b̂ = b`` the moved lines'
+    innovation is the exact lines' (zero)."""
+    from fusion.line_bias import N_LINE_BIAS, CorrelatedLineErrors
+    from tools.sim.observer import with_correlated_errors
+
+    _camera, runway, rig, lines, x = geometry
+    if edges_only:
+        lines = RunwayLines(lines.left, lines.right, None)
+    # small: a turned line's reference point slides along it, a second-order offset
+    b = 0.01 * np.array([0.8, -1.3, 0.5, 2.0, -0.7, 1.1])
+
+    class Fixed:  # a generator whose first draw is b and whose frames share it
+        def normal(self, mean, sigma, size):
+            return b.copy()
+
+    moved = with_correlated_errors([lines], np.zeros(1), 1.0, 5.0, Fixed())[0]
+    errors = CorrelatedLineErrors(1.0, 5.0, start=15)
+    state = NominalState.from_vector(0.0, x)
+    m0 = model([0.0], [lines], rig, runway).compute_matrices(0, state)
+    m1 = model([0.0], [moved], rig, runway).compute_matrices(0, state)
+    H_b = errors.with_columns(m1, np.concatenate([x, np.zeros(N_LINE_BIAS)])).H[:, 15:]
+    assert H_b.shape == (len(m1.innovation), N_LINE_BIAS)
+    np.testing.assert_allclose(m1.innovation - m0.innovation, H_b @ b, rtol=3e-3,
+                               atol=1e-6 * np.abs(m1.innovation).max())
+    corrected = errors.with_columns(m1, np.concatenate([x, b])).innovation
+    assert np.abs(corrected).max() < 3e-3 * np.abs(m1.innovation).max()
+    if edges_only:  # no threshold: its two states are not measured
+        assert np.all(H_b[:, 4:] == 0.0)

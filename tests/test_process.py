@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 from data.mcap_reader import LogReader
 from data.mcap_writer import LogWriter
 from tools.cli import main
+from tools.configfile import ConfigError
 from tools.fuzz_logs import top_level_records
 from tools.process import ProcessConfig, load_config, print_config
 from tools.sim.log import DEFAULT_EPOCH, write_simulation
@@ -131,6 +132,23 @@ def test_print_config_round_trips(tmp_path, capsys):
     path.write_text(text)
     assert load_config(path) == ProcessConfig()
     assert text == print_config()
+
+
+@pytest.mark.parametrize(("text", "expected"), [
+    ("line_bias_sigma = 0.6", 0.6),
+    ("line_bias_sigma = [0.75, 0.5, 0.75, 0.5, 0.4, 0.3]", (0.75, 0.5, 0.75, 0.5, 0.4, 0.3)),
+    ("line_bias_sigma = [0.75, 0.5]", "six positive numbers"),
+    ("line_bias_sigma = [0.75, 0.5, 0.75, 0.5, 0.4, 0.0]", "six positive numbers"),
+    ("line_bias_sigma = -1.0", "must be a number >= 0"),
+])
+def test_the_line_error_model_is_one_number_or_six(tmp_path, text, expected):
+    path = tmp_path / "c.toml"
+    path.write_text(f"[filter]\n{text}\n")
+    if isinstance(expected, str):
+        with pytest.raises(ConfigError, match=expected):
+            load_config(path)
+    else:
+        assert load_config(path).filter.line_bias_sigma == expected
 
 
 @pytest.mark.parametrize(("argv", "message"), [

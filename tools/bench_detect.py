@@ -3,6 +3,7 @@
     python -m tools.bench_detect accuracy [--seeds 2] [--every 8]
     python -m tools.bench_detect speed [--frames 40]
     python -m tools.bench_detect bias [--seed 2]
+    python -m tools.bench_detect correlation [--seed 0]
 
 ``accuracy``: for each condition (clear; haze, 6 km visibility; low sun with glare; a 10 m/s
 crosswind, the nose crabbed 8°), all with the parallel taxiway and road as distractors:
@@ -17,6 +18,11 @@ crosswind, the nose crabbed 8°), all with the parallel taxiway and road as dist
 ``bias``: the mean signed error of each line, outward positive (away from the runway across
 an edge, toward the approach across the threshold), tracked from the true pose on a 1.5 km
 approach: the part of the error every frame shares, which a filter cannot average away.
+
+``correlation``: every frame of a default approach tracked from a filter-like prediction; per
+range band and line component (angle, offset), the normalized error's mean square and its
+autocorrelation over 1, 4 and 8 s: how far from white the detector's errors are, which the
+filter's model of them (``vision.detect.CORRELATED_ERRORS``, ``fusion.line_bias``) must cover.
 
 ``speed``: ms per 1280x720 frame on the same rendered frames, best of 3: the renderer,
 acquisition, tracking, and OpenCV's LSD and Canny + HoughLinesP (the segment detectors an
@@ -149,6 +155,58 @@ def bias(seed: int) -> str:
     return "\n".join(rows)
 
 
+def correlation(seed: int) -> str:
+    sim = simulate(Scenario(seed=seed))
+    tracker = LineTracker(sim.camera, sim.runway)
+    rng = np.random.default_rng([seed, 23])
+    rate = sim.scenario.camera.rate_hz
+    rows = []  # per in-view frame: distance, then (z angle, z offset) per line (NaN: none)
+    for f in sim.frames:
+        truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+        d = _distance(sim, f)
+        if not truth.in_view or d >= BANDS[-1][0]:
+            continue
+        cov = np.diag([0.3e-3**2] * 3 + [(0.3 + 5e-4 * d) ** 2] * 3)
+        R, p = apply_pose_error(f.R_cw, f.position_w, rng.multivariate_normal(np.zeros(6), cov))
+        det = tracker.track(sim.image(f), R, p, cov)
+        z = []
+        for name in ("left", "right", "threshold"):
+            line = getattr(det.lines, name) if det.found else None
+            if line is None:
+                z += [np.nan, np.nan]
+                continue
+            true = getattr(truth.lines, name)
+            point, s_angle, s_offset = line.local_uncertainty()
+            z += [((line.theta - true.theta + np.pi / 2) % np.pi - np.pi / 2) / s_angle,
+                  true.distance(point[None])[0] / s_offset]
+        rows.append([d, *z])
+    a = np.array(rows)
+    lags_s = (1.0, 4.0, 8.0)
+    out = [f"| range m (seed {seed}, every frame, {rate:.0f} Hz) | component | frames | E[z²] | "
+           + " | ".join(f"ρ {lag:g} s" for lag in lags_s) + " |",
+           "|---|---|---|---|" + "---|" * len(lags_s)]
+    names = ("left angle", "left offset", "right angle", "right offset", "threshold angle",
+             "threshold offset")
+    for lo, hi in BANDS[:-1]:
+        sel = (a[:, 0] >= lo) & (a[:, 0] < hi)
+        for k, name in enumerate(names):
+            z = a[sel, 1 + k]
+            ok = np.isfinite(z)
+            if ok.sum() < 20:
+                continue
+            zc = np.where(ok, z, 0.0)
+            power = float(np.mean(zc[ok] ** 2))
+            rho = []
+            for lag in lags_s:
+                n = round(lag * rate)
+                both = ok[:-n] & ok[n:]
+                rho.append(np.mean(zc[:-n][both] * zc[n:][both]) / power if both.sum() > 10
+                           else np.nan)
+            out.append(f"| {lo}–{hi} | {name} | {ok.sum()} | {power:.2f} | "
+                       + " | ".join(f"{r:.2f}" for r in rho) + " |")
+    return "\n".join(out)
+
+
 def _best(fn, frames, repeats: int = 3) -> float:
     best = np.inf
     for _ in range(repeats):
@@ -197,6 +255,8 @@ def main() -> int:
     a.add_argument("--every", type=int, default=8, help="every N-th frame")
     s = sub.add_parser("speed")
     s.add_argument("--frames", type=int, default=40)
+    c = sub.add_parser("correlation")
+    c.add_argument("--seed", type=int, default=0)
     b = sub.add_parser("bias")
     b.add_argument("--seed", type=int, default=2)
     args = parser.parse_args()
@@ -204,6 +264,8 @@ def main() -> int:
         print(accuracy(args.seeds, args.every))
     elif args.what == "bias":
         print(bias(args.seed))
+    elif args.what == "correlation":
+        print(correlation(args.seed))
     else:
         print(speed(args.frames))
     return 0

@@ -13,6 +13,12 @@
   start epoch, and the mean normalised attitude error per axis (0 when unbiased).
 * The Monte Carlo commands stratify the runs' turn-on biases (``tools.sim.monte_carlo``; each
   run's draw is still the grade's normal); ``--plain-draws`` takes them from each seed instead.
+* ``python -m tools.bench_filter detected [--seeds N]``: the default approach of seeds 0..N-1
+  rendered, written as a log without lines and processed as ``runway-nav process`` does
+  (detection, the guided second pass); on those detected lines, the paper's design and the
+  ``lines`` mode, each taking the lines' errors as white and estimating their correlated part
+  (:data:`vision.detect.CORRELATED_ERRORS`), filtered and smoothed: the RMSE over the final 30 s,
+  the mean NEES and the restarts (``FilterConfig.restart_after_s``).
 * ``python -m tools.bench_filter speed``: IMU samples per second of the filter on the default
   approach, in one run with two peers fed the same IMU samples and the same 20 Hz vision
   position fixes: a straightforward filterpy-hosted loop (``KalmanFilter.predict`` per sample on
@@ -328,9 +334,59 @@ def speed() -> None:
         print("\n(smsfusion not installed: `make bench-filter` runs this in .venv-bench with it)")
 
 
+def _detected_one(seed: int) -> list[tuple]:
+    import tempfile
+    from pathlib import Path
+
+    from tools.process import ProcessConfig, RunwaySpec, history_subset, process_log
+    from tools.sim.log import write_simulation
+    from vision.detect import CORRELATED_ERRORS
+
+    sim = simulate(Scenario(seed=seed))
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "approach.mcap"
+        write_simulation(sim, path, simulated_lines=False)
+        r = sim.runway
+        res = process_log(path, ProcessConfig(runway=RunwaySpec(2 * r.half_length,
+                                                                2 * r.half_width)))
+    lines, stamps = res.frames.lines, res.log.frame_stamps
+    truth = res.log.truth  # on the log's clock
+    final = (truth.t[-1] - 30.0, truth.t[-1])
+    variants = {"line-position": FilterConfig(),
+                "line-position, correlated errors estimated": FilterConfig(
+                    line_bias_sigma=CORRELATED_ERRORS[0], line_bias_time_s=CORRELATED_ERRORS[1]),
+                "lines, errors taken as white": FilterConfig(mode="lines", line_bias_sigma=0.0),
+                "lines, correlated errors estimated": FilterConfig(
+                    mode="lines", line_bias_sigma=CORRELATED_ERRORS[0],
+                    line_bias_time_s=CORRELATED_ERRORS[1])}
+    rows = []
+    for name, config in variants.items():
+        result = run_filter(res.log.imu, stamps, lines, res.rig, res.runway, None, config)
+        for label, history in ((name, result.epochs), ("  smoothed", result.smoothed)):
+            inside = (history.t >= truth.t[0]) & (history.t <= truth.t[-1])
+            h = history_subset(history, inside)
+            whole = summarize(h, truth)
+            rows.append((seed, label, summarize(h, truth, window=final).rmse_position,
+                         (whole.nees_position, whole.nees_velocity, whole.nees_attitude),
+                         len(result.restarts), sum(x is not None for x in lines)))
+    return rows
+
+
+def detected(seeds: int) -> None:
+    print("| seed | method | cross m | along m | height m | NEES pos | vel | att | restarts | "
+          "frames with lines |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        for rows in pool.map(_detected_one, range(seeds)):
+            for seed, label, rmse, nees, restarts, found in rows:
+                print(f"| {seed} | {label} | {rmse[0]:.3f} | {rmse[1]:.3f} | {rmse[2]:.3f} | "
+                      f"{nees[0]:.2f} | {nees[1]:.2f} | {nees[2]:.2f} | {restarts} | {found} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=("accuracy", "diagnose", "initialisation", "speed"))
+    parser.add_argument("what", choices=("accuracy", "detected", "diagnose", "initialisation",
+                                         "speed"))
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--grade", default="tactical")
     parser.add_argument("--plain-draws", action="store_true",
@@ -341,6 +397,8 @@ def main() -> None:
         accuracy(args.seeds, args.grade, args.plain_draws)
     elif args.what == "speed":
         speed()
+    elif args.what == "detected":
+        detected(args.seeds)
     elif args.what == "initialisation":
         initialisation(args.seeds, args.plain_draws)
     else:

@@ -33,7 +33,11 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
         options = [a for a in typing.get_args(hint) if a is not type(None)]
-        return _coerce(value, options[0], key)
+        # a list is for the union's tuple, a scalar for its first other member
+        listed = [a for a in options if typing.get_origin(a) is tuple]
+        others = [a for a in options if typing.get_origin(a) is not tuple]
+        chosen = listed if isinstance(value, list | tuple) and listed else others or options
+        return _coerce(value, chosen[0], key)
     if origin is typing.Literal:
         allowed = typing.get_args(hint)
         if value not in allowed:

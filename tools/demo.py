@@ -24,7 +24,14 @@ import numpy as np
 from fusion.imu_model import preset
 from fusion.metrics import summarize, truth_at
 from fusion.pipeline import run_filter, vision_fixes
-from tools.process import ProcessConfig, RunwaySpec, history_subset, process_log, write_outputs
+from tools.process import (
+    ProcessConfig,
+    RunwaySpec,
+    filter_config,
+    history_subset,
+    process_log,
+    write_outputs,
+)
 from tools.sim.log import write_simulation
 from tools.sim.scenario import Scenario
 from tools.sim.simulator import simulate
@@ -43,16 +50,14 @@ def _nees_note(sim, scenario: Scenario) -> list[str]:
     """Why NEES is not 3 here, with this run's own gyro turn-on biases in σ of the grade."""
     z = sim.imu_errors.gyro_turn_on / preset(scenario.imu.grade).gyro_turn_on_bias
     return ["NEES is the mean normalised squared error: about 3 when the covariance tells the "
-            "truth. On detected lines it does not",
-            "yet: their errors are correlated from frame to frame (an edge or a threshold taken "
-            "a fraction of a pixel off for",
-            "tens of frames in a row), which the filter takes as independent (docs/BENCHMARKS.md, "
-            "'Rendering and runway line",
-            "detection'). And the paper's design sees the heading only through the lateral "
-            "position: this run's gyro turn-on",
-            f"biases are {z[0]:+.1f} / {z[1]:+.1f} / {z[2]:+.1f} sigma of the grade (x, y, z of "
-            "the IMU). Over 20 seeds of the simulated detector's",
-            "white-noise lines NEES is near 3 (python -m tools.bench_filter accuracy)."]
+            "truth. Detected lines' errors are",
+            "correlated from frame to frame; the tightly coupled mode estimates them as states "
+            "(fusion.line_bias: its NEES was",
+            "~35 / 16 / 15 without). The paper's design sees the heading only through the lateral "
+            "position, and this run's gyro",
+            f"turn-on biases are {z[0]:+.1f} / {z[1]:+.1f} / {z[2]:+.1f} sigma of the grade (x, y, "
+            "z of the IMU); over 20 seeds its NEES is near 3",
+            "(python -m tools.bench_filter accuracy)."]
 
 
 def run(scenario: Scenario | None = None, out: Path | None = None) -> str:
@@ -99,7 +104,7 @@ def run(scenario: Scenario | None = None, out: Path | None = None) -> str:
             result, seconds = res.result, res.timings.get("filter_s", 0.0)
         else:
             result = run_filter(res.log.imu, stamps, lines, res.rig, res.runway, None,
-                                config.filter.replace(mode=mode))
+                                filter_config(config.filter.replace(mode=mode), res.frames.source))
             seconds = time.perf_counter() - t2
         for label, history in ((title, result.epochs), ("  smoothed", result.smoothed)):
             inside = (history.t >= truth.t[0]) & (history.t <= truth.t[-1])

@@ -51,7 +51,14 @@ from fusion.results import FilterResult, StateHistory
 from tools.configfile import ConfigError, build, check, dump_toml, load_toml
 from tools.logdata import LogData, load_log
 from tools.sim.scenario import EarthConfig
-from vision.detect import Detection, DetectorConfig, LineTracker, acquire, distort_ideal
+from vision.detect import (
+    CORRELATED_ERRORS,
+    Detection,
+    DetectorConfig,
+    LineTracker,
+    acquire,
+    distort_ideal,
+)
 from vision.errors import VisionError
 from vision.lines import ImageLine, RunwayLines
 from vision.pose import solve_pose
@@ -352,16 +359,27 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
     if rig is not None and any(line is not None for line in frames.lines):
         t1 = time.perf_counter()
         result = run_filter(log.imu, log.frame_stamps, frames.lines, rig, runway, earth,
-                            config.filter)
+                            filter_config(config.filter, frames.source))
         timings["filter_s"] = time.perf_counter() - t1
         if frames.source == "detect" and config.guided_pass and result.smoothed is not None:
             t2 = time.perf_counter()
-            frames = _guided(log, runway, config.detector, rig, result.smoothed, frames)
+            guided = _guided(log, runway, config.detector, rig, result.smoothed, frames)
             timings["detect_guided_s"] = time.perf_counter() - t2
             t3 = time.perf_counter()
-            result = run_filter(log.imu, log.frame_stamps, frames.lines, rig, runway, earth,
-                                config.filter)
+            try:
+                result = run_filter(log.imu, log.frame_stamps, guided.lines, rig, runway, earth,
+                                    filter_config(config.filter, guided.source))
+                frames = guided
+            except FusionError as exc:  # the second pass must never cost the first
+                notes.append(f"the guided second detection pass is not used: {exc}")
             timings["filter_s"] += time.perf_counter() - t3
+        if result.restarts:
+            times = ", ".join(f"{t - log.frame_stamps[0]:.1f}" for t in result.restarts)
+            notes.append(f"the filter started again {len(result.restarts)} time(s), at {times} s "
+                         f"into the frames: every frame was gated for "
+                         f"{config.filter.restart_after_s:g} s (its state and the frames "
+                         f"disagreed: a false detection before?); the result is the run the "
+                         f"frames agree with most")
     else:
         notes.append("no runway lines (or no camera model / mounting): nothing to filter; "
                      "the log's IMU is integrated alone from the truth's first pose"
@@ -371,6 +389,17 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
         free = _free_ins(log, earth)
     timings["total_s"] = time.perf_counter() - t0
     return ProcessResult(log, runway, rig, frames, result, free, timings, notes)
+
+
+def filter_config(config: FilterConfig, lines_from: str) -> FilterConfig:
+    """The filter's configuration for lines from ``lines_from`` (:attr:`FrameLines.source`):
+    detected lines' errors are correlated from frame to frame, and where the configuration does
+    not say how (``line_bias_sigma`` unset) the detector's measured model is used
+    (:data:`vision.detect.CORRELATED_ERRORS`, :mod:`fusion.line_bias`; every mode)."""
+    if config.line_bias_sigma is not None or not lines_from.startswith("detect"):
+        return config
+    sigma, time_s = CORRELATED_ERRORS
+    return config.replace(line_bias_sigma=sigma, line_bias_time_s=time_s)
 
 
 def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig,
@@ -473,6 +502,8 @@ def _summary(res: ProcessResult) -> dict:
         out["updates"] = fr.updates.counts()
         out["rejected_updates"] = fr.updates.reasons()
         out["covariance_repairs"] = fr.covariance_repairs
+        # the frames' exposure times (log clock) the filter started again from
+        out["filter_restarts_s"] = fr.restarts
         if fr.epochs.time_offset is not None and len(fr.epochs):
             # beyond the configured latency: the frames' exposure is stamp - latency + offset
             out["camera_time_offset_s"] = {"value": float(fr.epochs.time_offset[-1]),

@@ -42,7 +42,7 @@ from fusion.metrics import summarize
 from fusion.pipeline import run_filter
 from fusion.results import FilterResult
 from tools.configfile import ConfigError, dump_toml
-from tools.process import ProcessConfig, earth_model
+from tools.process import ProcessConfig, earth_model, filter_config
 from vision.lines import RunwayLines
 from vision.runway import Runway
 
@@ -90,10 +90,11 @@ class TuningLog:
     runway: Runway
     earth: EarthModel
     truth: Any
+    lines_from: str = "log"  # FrameLines.source: detected lines' errors are correlated
 
     def run(self, config: FilterConfig) -> FilterResult:
         return run_filter(self.imu, self.stamps, self.lines, self.rig, self.runway, self.earth,
-                          config)
+                          filter_config(config, self.lines_from))
 
 
 def _cache_key(path: Path, config: ProcessConfig) -> str:
@@ -123,7 +124,7 @@ def prepare_log(path: str | Path, config: ProcessConfig, cache_dir: Path | None 
         raise ConfigError(f"{path}: no camera model or mounting: nothing to tune on")
     log = res.log
     prepared = TuningLog(str(path), log.imu, log.frame_stamps, res.frames.lines, res.rig, runway,
-                         earth_model(config.earth), log.truth)
+                         earth_model(config.earth), log.truth, res.frames.source)
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
         tmp = cache.with_suffix(".tmp")

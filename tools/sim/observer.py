@@ -131,4 +131,40 @@ def perturb_lines(lines: RunwayLines, rng: np.random.Generator) -> RunwayLines:
         normal = np.array([math.cos(theta), math.sin(theta)])
         rho = float(normal @ point) + rng.normal(0.0, s_offset)
         out[name] = ImageLine.from_polar(theta, rho, line.cov)
-    return RunwayLines(**out)
+    # a frame's threshold may be out of view (None: not among the items)
+    return RunwayLines(out["left"], out["right"], out.get("threshold"), out.get("far_end"))
+
+
+def with_correlated_errors(lines: list[RunwayLines | None], times: NDArray, sigma: float,
+                           time_s: float, rng: np.random.Generator) -> list[RunwayLines | None]:
+    """The frames' lines with errors correlated from frame to frame added: the model of
+    :mod:`fusion.line_bias` (a first-order Gauss-Markov process per angle and offset of the left
+    edge, the right edge and the threshold, stationary σ ``sigma`` in units of each line's own σ,
+    correlation time ``time_s``), drawn exactly at the frames' ``times``. Each line turns about
+    its reference point and shifts along its normal there, as in :func:`perturb_lines`; its
+    covariance is left as it was (the white part's)."""
+    b = rng.normal(0.0, sigma, 6)
+    out: list[RunwayLines | None] = []
+    previous = None
+    for t, frame in zip(np.asarray(times, float), lines, strict=True):
+        if previous is not None:
+            phi = math.exp(-(t - previous) / time_s)
+            b = phi * b + rng.normal(0.0, sigma * math.sqrt(1.0 - phi * phi), 6)
+        previous = t
+        if frame is None:
+            out.append(None)
+            continue
+        moved = {}
+        for name, line in frame.items():
+            k = ("left", "right", "threshold").index(name) if name != "far_end" else None
+            if k is None or line.cov is None:
+                moved[name] = line
+                continue
+            point, s_angle, s_offset = line.local_uncertainty()
+            theta = line.theta + s_angle * b[2 * k]
+            normal = np.array([math.cos(theta), math.sin(theta)])
+            rho = float(normal @ point) + s_offset * b[2 * k + 1]
+            moved[name] = ImageLine.from_polar(theta, rho, line.cov)
+        out.append(RunwayLines(moved["left"], moved["right"], moved.get("threshold"),
+                               moved.get("far_end")))
+    return out

@@ -29,6 +29,7 @@ is 6x6 over ``[δθ_w, δp_w]`` (:mod:`vision.uncertainty`).
 
 from vision.detect.acquisition import ApproachPrior, Segment, acquire, find_segments
 from vision.detect.detection import (
+    CORRELATED_ERRORS,
     INCONSISTENT,
     LINE_NAMES,
     LOW_CONTRAST,
@@ -40,6 +41,6 @@ from vision.detect.detection import (
 )
 from vision.detect.tracker import LineTracker, distort_ideal, predicted_corners
 
-__all__ = ["INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "OUT_OF_VIEW", "TOO_SMALL",
+__all__ = ["CORRELATED_ERRORS", "INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "OUT_OF_VIEW", "TOO_SMALL",
            "ApproachPrior", "Detection", "DetectorConfig", "LineFit", "LineTracker", "Segment",
            "acquire", "distort_ideal", "find_segments", "predicted_corners"]

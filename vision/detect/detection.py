@@ -15,6 +15,19 @@ OUT_OF_VIEW, TOO_SMALL, LOW_CONTRAST, INCONSISTENT = (
     "runway out of view", "runway too small", "low contrast", "inconsistent geometry")
 LINE_NAMES = ("left", "right", "threshold")
 
+#: The detector's errors correlated from frame to frame, as a first-order Gauss-Markov process per
+#: angle and offset of each line: (stationary σ in units of the line's own σ for the left angle,
+#: left offset, right angle, right offset, threshold angle, threshold offset; correlation time s).
+#: A line's stated covariance describes one frame; consecutive frames fit the same paint, texture
+#: and blur. Measured on the default approach (``python -m tools.bench_detect correlation``,
+#: seeds 0 and 1): the edges' offsets keep a correlation of ~0.9 over 1 s and ~0.5 over 4 s
+#: inside 1 km (mean square 0.25 of their σ²: σ 0.5), the edges' angles ~0.5 over 1 s inside 1 km
+#: and ~0.7 over 8 s beyond 2 km (mean square ~1: σ 0.75); the threshold's angle is nearly white
+#: and its offset white inside 1 km, ~0.45 correlated beyond 2 km (σ 0.4 and 0.3). The filter
+#: estimates them as states (``fusion.line_bias``; docs/BENCHMARKS.md for what it does to NEES
+#: and RMSE on detected lines).
+CORRELATED_ERRORS = ((0.75, 0.5, 0.75, 0.5, 0.4, 0.3), 5.0)
+
 
 @dataclass(frozen=True)
 class DetectorConfig:
