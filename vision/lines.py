@@ -145,19 +145,23 @@ def fit_line(pixels: ArrayLike, sigma_px: float | None = None) -> ImageLine:
     if not np.all(np.isfinite(pts)):
         raise InvalidInputError("line fit points contain NaN or Inf")
     # cv2.fitLine (DIST_L2) is the same estimator but works in float32, which is too coarse for
-    # the covariance of a short segment 1,000 px from the origin; the SVD is the whole algorithm
+    # the covariance of a short segment 1,000 px from the origin. The direction is the scatter
+    # matrix's principal axis, in closed form (the SVD's first right singular vector; the SVD
+    # call cost more than the rest of the fit, which the detector runs ten times a frame)
     centroid = pts.mean(axis=0)
-    _, _, vt = np.linalg.svd(pts - centroid, full_matrices=False)
-    direction = vt[0]
+    d = pts - centroid
+    sxx, syy, sxy = float(d[:, 0] @ d[:, 0]), float(d[:, 1] @ d[:, 1]), float(d[:, 0] @ d[:, 1])
+    phi = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    direction = np.array([math.cos(phi), math.sin(phi)])
     normal = np.array([-direction[1], direction[0]])
-    s = (pts - centroid) @ direction
+    s = d @ direction
     spread = float(s @ s)
     if spread <= 0.0:
         raise InvalidInputError("line fit points coincide: they do not define a line")
     if sigma_px is None:
         if len(pts) < 3:
             raise InvalidInputError("estimating the line noise needs at least 3 points")
-        r = (pts - centroid) @ normal
+        r = d @ normal
         sigma_px = math.sqrt(float(r @ r) / (len(pts) - 2))
     theta = math.atan2(normal[1], normal[0])
     rho = float(normal @ centroid)

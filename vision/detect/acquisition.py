@@ -11,6 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from vision.camera import Camera
 from vision.detect.detection import INCONSISTENT, LOW_CONTRAST, Detection, DetectorConfig, not_found
+from vision.detect.profiles import median
 from vision.detect.tracker import LineTracker, distort_ideal
 from vision.errors import InvalidInputError, VisionError
 from vision.lines import ImageLine, RunwayLines
@@ -194,10 +195,10 @@ def _threshold_overhang(img: NDArray, camera: Camera, runway: Runway, pose) -> f
     vals = cv2.remap(img, raw[:, 0:1], raw[:, 1:2], cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_REPLICATE).ravel()
     step = vals[:len(u)] - vals[len(u):]
-    inside = float(np.median(step[:16]))
+    inside = median(step[:16])
     if inside <= 1.0:
         return 0.0
-    left, right = float(np.median(step[16:22])), float(np.median(step[22:]))
+    left, right = median(step[16:22]), median(step[22:])
     return float(np.clip(max(left, right) / inside, 0.0, 1.0))
 
 

@@ -8,6 +8,7 @@ import functools
 import math
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from vision.detect.detection import DetectorConfig
@@ -145,29 +146,15 @@ class Profiles:
         crest_t = self.steps[crests]
         best_res = np.full(len(rows), np.inf)
         best_t0 = np.zeros(len(rows))
-        factors = (0.5, 0.75, 1.0, 1.5, 2.0) if width_free else (1.0,)
+        factors = np.array((0.5, 0.75, 1.0, 1.5, 2.0) if width_free else (1.0,))
         offsets = np.tile(self._FIT_OFFSETS, len(self._FIT_SIGMAS))  # every σ's candidates
-        for factor in factors:
-            bins = np.round(widths * factor, 1)
-            for w_bin in np.unique(bins):
-                sel = bins == w_bin
-                stripe_row, basis = _stripe_basis(max(float(w_bin), 0.05), half, self.dt)
-                y = win[sel]  # (r, n_t)
-                # residual of the least-squares fit per candidate (σ, t0): |y|² - |Qᵀy|², Q an
-                # orthonormal basis of the model's columns; every candidate's in one product
-                coef = y @ basis
-                coef *= coef
-                coef = coef.reshape(len(y), -1, 3)  # (r, k, 3) squared
-                # three strided adds: a reduction over an axis of 3 costs several times more
-                res = np.sum(y * y, axis=1)[:, None] - (coef[..., 0] + coef[..., 1] + coef[..., 2])
-                stripe_level = y @ stripe_row.T
-                res[stripe_level <= 0] = np.inf  # a stripe is brighter than the pavement inside
-                j = np.argmin(res, axis=1)
-                r_best = res[np.arange(len(j)), j]
-                better = r_best < best_res[sel]
-                idx = np.flatnonzero(sel)[better]
-                best_res[idx] = r_best[better]
-                best_t0[idx] = offsets[j[better]]
+        # one job per profile and width factor, in the factors' order (the first of equal
+        # residuals wins), each on the model of its width to 0.1 px
+        bins = np.maximum(np.rint(np.outer(factors, widths) * 10.0), 0).astype(np.int64).ravel()
+        rows_of = np.tile(np.arange(len(rows), dtype=np.int64), len(factors))
+        stripe_rows, basis = _basis_table(half, self.dt, 50 * (int(bins.max()) // 50 + 1))
+        _fit_candidates(np.ascontiguousarray(win, dtype=np.float64), rows_of, bins, basis,
+                        stripe_rows, offsets, best_res, best_t0)
         fitted = np.isfinite(best_res)
         good = np.flatnonzero(ok)[fitted]
         out[good] = crest_t[fitted] + best_t0[fitted]
@@ -183,15 +170,54 @@ class Profiles:
         with np.errstate(invalid="ignore"):
             diff = ((p * inside).sum(axis=1) / np.maximum(inside.sum(axis=1), 1)
                     - (p * outside).sum(axis=1) / np.maximum(outside.sum(axis=1), 1))
-        return float(np.median(diff)) if len(diff) else 0.0
+        return median(diff) if len(diff) else 0.0
 
 
-@functools.lru_cache(maxsize=256)
+@njit(cache=True)
+def _fit_candidates(win, rows, bins, basis, stripe_rows, offsets, best_res, best_t0):
+    """For each job ``a``, profile ``win[rows[a]]`` (about its crest) on the stripe model of
+    width ``bins[a]`` tenths of a pixel: the candidate ``(σ, t0)`` of least residual, where it
+    beats ``best_res`` (``best_t0`` its ``t0``). The residual of the least-squares fit of
+    candidate k is ``|y|² - |Q_kᵀ y|²`` (``basis[w, k]`` = ``Q_kᵀ``, 3 x n), and a candidate whose
+    stripe level (``stripe_rows[w, k] · y``) is not above the pavement's is out. In numpy the
+    same was one matrix product per width and a dozen calls around each."""
+    n_t = win.shape[1]
+    for a in range(rows.shape[0]):
+        r, w = rows[a], bins[a]
+        yy = 0.0
+        for t in range(n_t):
+            yy += win[r, t] * win[r, t]
+        for k in range(basis.shape[1]):
+            level = 0.0
+            for t in range(n_t):
+                level += stripe_rows[w, k, t] * win[r, t]
+            if level <= 0.0:  # a stripe is brighter than the pavement inside
+                continue
+            c0 = c1 = c2 = 0.0
+            for t in range(n_t):
+                y = win[r, t]
+                c0 += basis[w, k, 0, t] * y
+                c1 += basis[w, k, 1, t] * y
+                c2 += basis[w, k, 2, t] * y
+            res = yy - (c0 * c0 + c1 * c1 + c2 * c2)
+            if res < best_res[r]:
+                best_res[r] = res
+                best_t0[r] = offsets[k]
+
+
+@functools.lru_cache(maxsize=8)
+def _basis_table(half: int, dt: float, n_widths: int) -> tuple[NDArray, NDArray]:
+    """:func:`_stripe_basis` of the widths 0, 0.1, ..., (``n_widths`` - 1) / 10 px (0 as
+    0.05), stacked: (w, k, n) and (w, k, 3, n). Built once (~50 ms for 5 px)."""
+    parts = [_stripe_basis(max(w / 10.0, 0.05), half, dt) for w in range(n_widths)]
+    return (np.ascontiguousarray(np.stack([p[0] for p in parts])),
+            np.ascontiguousarray(np.stack([p[1] for p in parts])))
+
+
 def _stripe_basis(width: float, half: int, dt: float) -> tuple[NDArray, NDArray]:
     """For every candidate ``(σ, t0)`` (σ-major, :attr:`Profiles._FIT_SIGMAS` by
-    :attr:`Profiles._FIT_OFFSETS`), the stripe level's row of the pseudo-inverse (k, n) and an
-    orthonormal basis of the stripe model's columns, as an (n, 3k) matrix (candidate k's in
-    columns 3k to 3k + 2),
+    :attr:`Profiles._FIT_OFFSETS`), the stripe level's row of the pseudo-inverse (k, n) and the
+    transpose of an orthonormal basis of the stripe model's columns (k, 3, n),
     ``[1, Φ((t - t0)/σ), Φ((t - t0 + W)/σ) - Φ((t - t0)/σ)]``."""
     from scipy.special import ndtr
 
@@ -201,9 +227,17 @@ def _stripe_basis(width: float, half: int, dt: float) -> tuple[NDArray, NDArray]
     step = ndtr((t[None, :] - t0) / sigma)
     stripe = ndtr((t[None, :] - t0 + width) / sigma) - step
     B = np.stack([np.ones_like(step), step, stripe], axis=-1)  # (k, n, 3)
-    Q = np.linalg.qr(B)[0]
-    # (n, k * 3): candidate k's basis in columns 3k..3k+2, for one matrix product over all
-    return np.linalg.pinv(B)[:, 2, :], np.ascontiguousarray(Q.transpose(1, 0, 2).reshape(len(t), -1))
+    Q = np.linalg.qr(B)[0]  # (k, n, 3)
+    return (np.ascontiguousarray(np.linalg.pinv(B)[:, 2, :]),
+            np.ascontiguousarray(Q.transpose(0, 2, 1)))
+
+
+def median(values: NDArray) -> float:
+    """The median of a small array (NaN when empty): :func:`numpy.median` spends ~50 µs a call
+    on generality, and a frame's fits call it two dozen times."""
+    a = np.sort(np.asarray(values, dtype=float), axis=None)
+    n = a.size
+    return 0.5 * float(a[(n - 1) // 2] + a[n // 2]) if n else math.nan
 
 
 def _vertex(y0: NDArray, y1: NDArray, y2: NDArray) -> NDArray[np.float64]:
@@ -220,16 +254,33 @@ def ransac_line(points: NDArray, cfg: DetectorConfig, rng: np.random.Generator) 
         return np.zeros(n, bool)
     i = rng.integers(0, n, cfg.ransac_iterations)
     j = rng.integers(0, n, cfg.ransac_iterations)
-    keep = i != j
-    i, j = i[keep], j[keep]
-    d = points[j] - points[i]
-    norm = np.hypot(d[:, 0], d[:, 1])
-    keep = norm > 1e-9
-    i, d, norm = i[keep], d[keep], norm[keep]
-    if len(i) == 0:
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    best = _best_pair(pts, i, j, cfg.ransac_threshold_px)
+    if best < 0:
         return np.zeros(n, bool)
-    normal = np.column_stack([-d[:, 1], d[:, 0]]) / norm[:, None]
-    dist = np.abs((points[None, :, :] - points[i][:, None, :]) @ normal[:, :, None])[..., 0]
-    counts = (dist <= cfg.ransac_threshold_px).sum(axis=1)
-    best = int(np.argmax(counts))
-    return dist[best] <= cfg.ransac_threshold_px
+    d = pts[j[best]] - pts[i[best]]
+    normal = np.array([-d[1], d[0]]) / math.hypot(d[0], d[1])
+    return np.abs((pts - pts[i[best]]) @ normal) <= cfg.ransac_threshold_px
+
+
+@njit(cache=True)
+def _best_pair(points, i, j, threshold):
+    """The draw ``k`` whose line through ``points[i[k]]`` and ``points[j[k]]`` (distinct, apart)
+    has the most points within ``threshold``, the first of equals (-1: none)."""
+    best, best_count = -1, -1
+    for k in range(i.shape[0]):
+        a, b = i[k], j[k]
+        if a == b:
+            continue
+        dx, dy = points[b, 0] - points[a, 0], points[b, 1] - points[a, 1]
+        norm = math.hypot(dx, dy)
+        if not norm > 1e-9:
+            continue
+        nx, ny = -dy / norm, dx / norm
+        count = 0
+        for m in range(points.shape[0]):
+            if abs((points[m, 0] - points[a, 0]) * nx + (points[m, 1] - points[a, 1]) * ny) <= threshold:
+                count += 1
+        if count > best_count:
+            best, best_count = k, count
+    return best

@@ -3,13 +3,14 @@ docstring)."""
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.ndimage import gaussian_filter1d
+from scipy.ndimage import correlate1d
 
 from vision.camera import Camera
 from vision.detect.detection import (
@@ -23,7 +24,7 @@ from vision.detect.detection import (
     LineFit,
     not_found,
 )
-from vision.detect.profiles import Profiles, ransac_line
+from vision.detect.profiles import Profiles, median, ransac_line
 from vision.errors import InvalidInputError
 from vision.lines import ImageLine, RunwayLines, fit_line
 from vision.runway import Runway
@@ -37,6 +38,17 @@ def distort_ideal(camera: Camera, ideal_px: NDArray) -> NDArray[np.float64]:
     rays = np.column_stack([(px[:, 0] - camera.cx) / camera.fx, (px[:, 1] - camera.cy) / camera.fy,
                             np.ones(len(px))])
     return camera.project_camera(rays, distort=True)
+
+
+@functools.lru_cache(maxsize=8)
+def _derivative_kernel(sigma: float) -> NDArray[np.float64]:
+    """The correlation weights of :func:`scipy.ndimage.gaussian_filter1d` with ``order=1`` (its
+    radius, 4σ), built once: building them cost a fifth of a millisecond a frame."""
+    radius = int(4.0 * sigma + 0.5)
+    x = np.arange(-radius, radius + 1)
+    phi = np.exp(-0.5 * x**2 / sigma**2)
+    phi /= phi.sum()
+    return (-x / sigma**2 * phi)[::-1].copy()
 
 
 def _sample(img: NDArray, raw: NDArray) -> NDArray[np.float32]:
@@ -266,8 +278,8 @@ class LineTracker:
         valid = ((raw[..., 0] >= 0) & (raw[..., 0] <= cam.width - 1) & (raw[..., 1] >= 0)
                  & (raw[..., 1] <= cam.height - 1))
         profiles = _sample(img, raw)
-        grad = gaussian_filter1d(profiles, cfg.derivative_sigma_px / cfg.step_px, axis=1, order=1,
-                                 mode="nearest") / cfg.step_px
+        grad = correlate1d(profiles, _derivative_kernel(cfg.derivative_sigma_px / cfg.step_px),
+                           axis=1, mode="nearest") / cfg.step_px
         window = (np.abs(steps)[None, :] <= half[:, None]) & valid
         # the derivative's border is meaningless where the profile left the image
         window &= np.all(valid, axis=1)[:, None] | (np.abs(steps)[None, :] <= half[:, None])
@@ -287,14 +299,15 @@ class LineTracker:
                       / max(pred.along_px, 0.1) ** 2)
         floor = math.hypot(cfg.offset_floor_px[1 if name == "threshold" else 0], unresolved)
         end_floor = math.hypot(cfg.end_floor_px, unresolved)
-        line = self._fit_with_covariance(points[inliers], floor, end_floor)
-        # refit once on everything near the fitted line (RANSAC's inliers are of a 2-point line)
-        close = np.abs(line.distance(points)) <= 2.5 * max(self._point_sigma(points[inliers], line),
-                                                           0.1)
+        # refit once on everything near the inliers' line (RANSAC's inliers are of a 2-point
+        # line); the first fit's covariance is never used
+        first = fit_line(points[inliers], 1.0)
+        close = np.abs(first.distance(points)) <= 2.5 * max(self._point_sigma(points[inliers],
+                                                                               first), 0.1)
         if close.sum() >= min(cfg.min_inliers, n // 2):
             inliers = close
-            line = self._fit_with_covariance(points[inliers], floor, end_floor)
-        contrast = float(np.median(np.abs(values[inliers])))
+        line = self._fit_with_covariance(points[inliers], floor, end_floor)
+        contrast = median(np.abs(values[inliers]))
         return LineFit(line, points, inliers, n, contrast, float(np.mean(stripes[inliers])))
 
     def _edge_points(self, prof: Profiles, centres: NDArray, normal: NDArray, need: float,
@@ -307,7 +320,7 @@ class LineTracker:
         for polarity in (-1, 0):
             rows, ks = prof.peaks(polarity)
             if polarity == 0 and len(rows):
-                keep = np.sign(prof.grad[rows, ks]) == np.sign(np.median(prof.grad[rows, ks]))
+                keep = np.sign(prof.grad[rows, ks]) == np.sign(median(prof.grad[rows, ks]))
                 rows, ks = rows[keep], ks[keep]
             if len(rows) < need:
                 continue
@@ -350,7 +363,7 @@ class LineTracker:
                 if len(uniq) < need_candidate:
                     continue
                 # the bars' band against the band outside, the support, and the prior
-                z = float(np.median(offsets[inl] / np.maximum(sigma[rows[inl]], 0.3)))
+                z = median(offsets[inl] / np.maximum(sigma[rows[inl]], 0.3))
                 score = (prof.band_contrast(rows[inl], offsets[inl], band) * len(uniq)
                          * math.exp(-0.5 * z * z))
                 if score > best_score:
@@ -404,7 +417,7 @@ class LineTracker:
 
     def _point_sigma(self, points: NDArray, line: ImageLine) -> float:
         r = line.distance(points)
-        return 1.4826 * float(np.median(np.abs(r - np.median(r))))
+        return 1.4826 * median(np.abs(r - median(r)))
 
     def _fit_with_covariance(self, points: NDArray, offset_floor: float,
                              end_floor: float) -> ImageLine:
@@ -416,7 +429,7 @@ class LineTracker:
         # one TLS fit: its covariance for unit point noise scales with σ² (fit_line)
         unit = fit_line(points, 1.0)
         sigma = max(self._point_sigma(points, unit), 0.05)
-        spacing = (float(np.median(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+        spacing = (median(np.hypot(*np.diff(points, axis=0).T))
                    if len(points) > 1 else 1.0)
         inflation = math.sqrt(max(1.0, cfg.correlation_px / max(spacing, 1e-6)))
         line = ImageLine(unit.coeffs, unit.cov * (sigma * inflation) ** 2)
