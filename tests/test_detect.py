@@ -267,3 +267,25 @@ def test_edges_in_haze_are_not_taken_inward():
     each profile's own gradient noise takes the outer side (measured -0.03 px)."""
     assert _edge_bias_in_haze(DetectorConfig(floor_noise_factor=0.0)).mean() < -0.5
     assert abs(_edge_bias_in_haze(DetectorConfig()).mean()) < 0.25
+
+
+def test_field_boundaries_converging_like_a_runway_are_not_acquired():
+    """3 km out over seed 3's field grid, turned to the runway, two field boundaries converge like
+    a runway's edges with a third across them: a triangle 250-350 px wide, consistent from frame
+    to frame, that solves to a pose 2.8 km nearer than the truth (the false lock of
+    docs/BENCHMARKS.md § "Detected lines"). A runway that wide in the image would show its
+    threshold bars or its centreline; these lines show neither, so they are not a runway."""
+    from vision.detect import ApproachPrior
+
+    sim = simulate(Scenario(seed=3).replace(approach={"start_distance_m": 3040.0,
+                                                      "end_distance_m": 2900.0}))
+    frames = sim.frames[::8][:3]
+    unchecked = ApproachPrior(markings_from_px=0.0)
+    wrong = {"checked": 0, "unchecked": 0}
+    for f in frames:
+        truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+        image = sim.image(f)
+        for key, prior in (("checked", None), ("unchecked", unchecked)):
+            det = acquire(image, sim.camera, sim.runway, prior=prior)
+            wrong[key] += det.found and np.max(_corner_errors(det.lines, truth)) >= 2.0
+    assert wrong["checked"] == 0 and wrong["unchecked"] >= 2, wrong

@@ -527,12 +527,11 @@ class Renderer:
         # frame would cost more than the rest of the rendering
         h, w = img.shape
         i, j = rng.integers(0, h), rng.integers(0, w)
-        noise = self._noise_bank()[i:i + h, j:j + w].copy()
-        if rng.random() < 0.5:
-            noise = -noise
+        window = self._noise_bank()[i:i + h, j:j + w]
+        sign = -1.0 if rng.random() < 0.5 else 1.0
         sigma = cv2.sqrt(cv2.max(img, 0.0) * cfg.shot_noise_gain + cfg.read_noise_dn**2)
-        cv2.multiply(noise, sigma, dst=noise)
-        img += noise
+        # the window is read in place and its sign is the product's scale: no copies
+        cv2.add(img, cv2.multiply(window, sigma, scale=sign), dst=img)
         return img
 
 
@@ -547,6 +546,9 @@ def _fixed(polys: list[NDArray], w: int, h: int) -> list[NDArray[np.int32]]:
     return out
 
 
+_NEXT, _PREV = np.array([1, 2, 3, 0]), np.array([3, 0, 1, 2])
+
+
 def _erode_all(polys: list[NDArray], delta: float) -> list[NDArray]:
     """:func:`_erode` over many polygons: the quadrilaterals at once, the rest (clipped at the
     near plane) one by one; the vanished ones dropped."""
@@ -555,7 +557,7 @@ def _erode_all(polys: list[NDArray], delta: float) -> list[NDArray]:
     if not quads:
         return out
     q = np.stack(quads)  # (n, 4, 2)
-    edges = np.roll(q, -1, axis=1) - q
+    edges = q[:, _NEXT] - q  # np.roll by index: the quadrilaterals' vertices in turn
     length = np.hypot(edges[..., 0], edges[..., 1])
     good = np.all(length > 1e-9, axis=1)
     normal = np.stack([-edges[..., 1], edges[..., 0]], axis=-1) / np.maximum(length, 1e-12)[..., None]
@@ -563,15 +565,15 @@ def _erode_all(polys: list[NDArray], delta: float) -> list[NDArray]:
     flip = np.einsum("nij,nij->ni", normal, centre - q) < 0
     normal = np.where(flip[..., None], -normal, normal)  # inward
     offset = np.einsum("nij,nij->ni", normal, q) + delta
-    n_prev, o_prev = np.roll(normal, 1, axis=1), np.roll(offset, 1, axis=1)
+    n_prev, o_prev = normal[:, _PREV], offset[:, _PREV]
     det = n_prev[..., 0] * normal[..., 1] - n_prev[..., 1] * normal[..., 0]
     good &= np.all(np.abs(det) > 1e-9, axis=1)
     det = np.where(np.abs(det) > 1e-9, det, 1.0)
     x = (o_prev * normal[..., 1] - offset * n_prev[..., 1]) / det
     y = (n_prev[..., 0] * offset - normal[..., 0] * o_prev) / det
     shrunk = np.stack([x, y], axis=-1)
-    area = lambda v: 0.5 * np.sum(v[..., 0] * np.roll(v[..., 1], -1, axis=1)  # noqa: E731
-                                  - v[..., 1] * np.roll(v[..., 0], -1, axis=1), axis=1)
+    area = lambda v: 0.5 * np.sum(v[..., 0] * v[:, _NEXT, 1]  # noqa: E731
+                                  - v[..., 1] * v[:, _NEXT, 0], axis=1)
     a0, a1 = area(q), area(shrunk)
     good &= (a0 * a1 > 0) & (np.abs(a1) <= np.abs(a0))
     return out + list(shrunk[good])

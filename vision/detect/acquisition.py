@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from vision.camera import Camera
 from vision.detect.detection import INCONSISTENT, LOW_CONTRAST, Detection, DetectorConfig, not_found
-from vision.detect.profiles import median
+from vision.detect.profiles import median, percentile
 from vision.detect.tracker import LineTracker, distort_ideal
 from vision.errors import InvalidInputError, VisionError
 from vision.lines import ImageLine, RunwayLines
@@ -28,6 +28,13 @@ class ApproachPrior:
     glide_deg: tuple[float, float] = (0.3, 15.0)  # elevation of the camera seen from the threshold
     max_lateral_ratio: float = 0.35  # |lateral| / distance to the threshold
     range_m: tuple[float, float] = (30.0, 15000.0)
+    #: a runway whose threshold spans more pixels than this shows its markings: threshold bars
+    #: (a stripe share of at least ``min_bar_share`` across the threshold) or a centreline (at
+    #: least ``min_centreline_dn`` above the pavement beside it). Field boundaries and roads
+    #: converge like a runway's edges, but have neither (0 disables the check)
+    markings_from_px: float = 40.0
+    min_bar_share: float = 0.3
+    min_centreline_dn: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -113,8 +120,8 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     """The runway in a full frame, with no predicted pose (see the module docstring).
 
     Each hypothesis's pose is tracked with a loose prior; the winner has the best support,
-    contrast and share of painted stripes along its lines, and must beat the runner-up when
-    the two are different runways in the image."""
+    contrast and share of painted stripes along its lines, and shows the runway's markings
+    where it is large enough to (:attr:`ApproachPrior.markings_from_px`)."""
     # a hypothesis's pose comes from the segments themselves: its predicted threshold angle
     # carries no evidence to check the fitted one against
     config = replace(config if config is not None else DetectorConfig(), threshold_angle_sigmas=0.0)
@@ -153,13 +160,32 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
             continue
         if not _pose_plausible(pose.R_cw, pose.position_w, runway, prior):
             continue
-        score *= 1.0 + max(_centreline_contrast(blurred, camera, runway, pose), 0.0) / 5.0
+        centre = _centreline_contrast(blurred, camera, runway, pose)
+        if not _marked(det, centre, prior):
+            continue
+        score *= 1.0 + max(centre, 0.0) / 5.0
         score *= max(1.0 - _threshold_overhang(blurred, camera, runway, pose), 0.0)
         if score > best_score:
             best, best_score = det, score
     if best is None:
         return not_found(INCONSISTENT)
     return best
+
+
+def _marked(det: Detection, centre_dn: float, prior: ApproachPrior) -> bool:
+    """Whether a detection large enough to show the runway's markings shows them
+    (:attr:`ApproachPrior.markings_from_px`); an edges-only detection passes."""
+    lines = det.lines
+    if prior.markings_from_px <= 0 or lines.threshold is None:
+        return True
+    a, b = lines.threshold.intersect(lines.left), lines.threshold.intersect(lines.right)
+    if abs(a[2]) < 1e-12 or abs(b[2]) < 1e-12:
+        return True
+    width = float(np.hypot(*(a[:2] / a[2] - b[:2] / b[2])))
+    if width <= prior.markings_from_px:
+        return True
+    return (det.fits["threshold"].stripe_share >= prior.min_bar_share
+            or centre_dn >= prior.min_centreline_dn)
 
 
 def _runway_likeness(img: NDArray, camera: Camera, runway: Runway, hypothesis) -> float:
@@ -223,7 +249,7 @@ def _centreline_contrast(img: NDArray, camera: Camera, runway: Runway, pose) -> 
         return 0.0
     vals = cv2.remap(img, raw[:, 0:1], raw[:, 1:2], cv2.INTER_LINEAR).reshape(len(s), -1)[inside]
     # the dashes cover 60 % of the length: the 70th percentile of the contrast along it
-    return float(np.percentile(vals[:, 0] - vals[:, 1:].mean(axis=1), 70))
+    return percentile(vals[:, 0] - vals[:, 1:].mean(axis=1), 70)
 
 
 def _hypotheses(segments: list[Segment], camera: Camera, runway: Runway, prior: ApproachPrior
