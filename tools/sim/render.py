@@ -359,13 +359,13 @@ class Renderer:
                          cv2.LINE_AA, _SHIFT)
         layers = self._project_layers(R_cw, p, K)
         first = self.scene.pavement_start
-        for level, polys in zip(self.scene.levels[:first], layers[:first], strict=True):
-            if polys:
-                cv2.fillPoly(img, _fixed(polys, w, h), int(level), cv2.LINE_AA, _SHIFT)
+        for level, layer in zip(self.scene.levels[:first], layers[:first], strict=True):
+            if layer.count:
+                cv2.fillPoly(img, layer.fixed(w, h), int(level), cv2.LINE_AA, _SHIFT)
         self._draw_pavement(img, layers[first:], self.scene.levels[first:])
         return img
 
-    def _project_layers(self, R_cw: NDArray, p: NDArray, K: NDArray) -> list[list[NDArray]]:
+    def _project_layers(self, R_cw: NDArray, p: NDArray, K: NDArray) -> list[_Polygons]:
         """Every layer's polygons in canvas pixels, culled to the view and clipped at the near
         plane."""
         w, h = self.canvas_size
@@ -380,16 +380,16 @@ class Renderer:
         front = ~outside & (z.min(axis=1) >= _NEAR_M)
         q = pc[front] @ K.T
         uv = q[..., :2] / q[..., 2:3]
-        out: list[list[NDArray]] = [[] for _ in self.scene.levels]
+        out = [_Polygons(_NO_QUADS, []) for _ in self.scene.levels]
         front_layers = layer_of[front]
         for k in np.unique(front_layers):
-            out[k] = list(uv[front_layers == k])
+            out[k] = _Polygons(uv[front_layers == k], [])
         for i in np.flatnonzero(~outside & ~front):
             clipped = _clip_near(pc[i], _NEAR_M) @ K.T
-            out[layer_of[i]].append(clipped[:, :2] / clipped[:, 2:3])
+            out[layer_of[i]].others.append(clipped[:, :2] / clipped[:, 2:3])
         return out
 
-    def _draw_pavement(self, img: NDArray[np.uint8], layers: list[list[NDArray]],
+    def _draw_pavement(self, img: NDArray[np.uint8], layers: list[_Polygons],
                        levels: list[float]) -> None:
         """The runway's pavement and markings, supersampled in their bounding box.
 
@@ -398,8 +398,8 @@ class Renderer:
         edges must be exact to a few hundredths of a pixel, so the pavement is filled
         anti-aliased at ``S`` times the resolution, each polygon shrunk by that growth, and
         averaged down (``INTER_AREA``): what is left is a few hundredths of a pixel."""
-        pts = [poly for layer in layers for poly in layer]
-        if not pts:
+        pts = [v for layer in layers for v in (layer.quads.reshape(-1, 2), *layer.others)]
+        if not any(len(v) for v in pts):
             return
         h, w = img.shape
         allv = np.concatenate(pts)
@@ -413,12 +413,12 @@ class Renderer:
         big = cv2.resize(roi, ((x1 - x0) * S, (y1 - y0) * S), interpolation=cv2.INTER_NEAREST)
         bw, bh = big.shape[1], big.shape[0]
         origin = np.array([x0, y0], float)
-        for level, polys in zip(levels, layers, strict=True):
-            if not polys:
+        for level, layer in zip(levels, layers, strict=True):
+            if not layer.count:
                 continue
-            scaled = _erode_all([S * (poly - origin) + (S - 1) / 2.0 for poly in polys], _AA_GROWTH)
-            if scaled:
-                cv2.fillPoly(big, _fixed(scaled, bw, bh), int(level), cv2.LINE_AA, _SHIFT)
+            scaled = layer.map(lambda v: S * (v - origin) + (S - 1) / 2.0).eroded(_AA_GROWTH)
+            if scaled.count:
+                cv2.fillPoly(big, scaled.fixed(bw, bh), int(level), cv2.LINE_AA, _SHIFT)
         img[y0:y1, x0:x1] = cv2.resize(big, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
 
     def _down_w(self) -> NDArray[np.float64]:
@@ -471,10 +471,10 @@ class Renderer:
             tex = cv2.resize(self._warped_texture(R_cw, p, K_half, half), (w, h - top),
                              interpolation=cv2.INTER_LINEAR)
             cv2.multiply(tex, detail_f[top:], dst=tex)
-            tex += 1.0
+            cv2.add(tex, 1.0, dst=tex)
             cv2.multiply(img[top:], tex, dst=img[top:])
         cv2.multiply(img, trans_f, dst=img)
-        img += add_f
+        cv2.add(img, add_f, dst=img)  # OpenCV's float adds: numpy's in-place add took twice as long
         return img
 
     def _sun_w(self) -> NDArray[np.float64]:
@@ -535,28 +535,45 @@ class Renderer:
         return img
 
 
-def _fixed(polys: list[NDArray], w: int, h: int) -> list[NDArray[np.int32]]:
-    """Polygons as fillPoly's fixed-point vertices, kept within a few image sizes (a vertex near
-    the near plane projects very far)."""
-    limit = 8.0 * max(w, h) * 16
-    quads = [p for p in polys if len(p) == 4]
-    out = [np.clip(np.round(p * 16), -limit, limit).astype(np.int32) for p in polys if len(p) != 4]
-    if quads:
-        out += list(np.clip(np.round(np.stack(quads) * 16), -limit, limit).astype(np.int32))
-    return out
+@dataclass(frozen=True)
+class _Polygons:
+    """A layer's polygons in pixels: the quadrilaterals as one (n, 4, 2) array, the others
+    (clipped at the near plane) one by one. Kept apart because drawing handles them apart: the
+    quadrilaterals at once, the rest in a loop (fillPoly gets the others first)."""
+
+    quads: NDArray[np.float64]
+    others: list[NDArray]
+
+    @property
+    def count(self) -> int:
+        return len(self.quads) + len(self.others)
+
+    def map(self, fn) -> _Polygons:
+        """The polygons with ``fn`` applied to their vertices (an array's rows)."""
+        return _Polygons(fn(self.quads), [fn(p) for p in self.others])
+
+    def fixed(self, w: int, h: int) -> list[NDArray[np.int32]]:
+        """fillPoly's fixed-point vertices, kept within a few image sizes (a vertex near the
+        near plane projects very far)."""
+        limit = 8.0 * max(w, h) * 16
+        out = [np.clip(np.round(p * 16), -limit, limit).astype(np.int32) for p in self.others]
+        if len(self.quads):
+            out += list(np.clip(np.round(self.quads * 16), -limit, limit).astype(np.int32))
+        return out
+
+    def eroded(self, delta: float) -> _Polygons:
+        """Every polygon with each edge moved inward by ``delta`` (:func:`_erode`), the vanished
+        ones dropped."""
+        others = [e for p in self.others for e in [_erode(p, delta)] if e is not None]
+        return _Polygons(_erode_quads(self.quads, delta) if len(self.quads) else self.quads, others)
 
 
+_NO_QUADS = np.zeros((0, 4, 2))
 _NEXT, _PREV = np.array([1, 2, 3, 0]), np.array([3, 0, 1, 2])
 
 
-def _erode_all(polys: list[NDArray], delta: float) -> list[NDArray]:
-    """:func:`_erode` over many polygons: the quadrilaterals at once, the rest (clipped at the
-    near plane) one by one; the vanished ones dropped."""
-    quads = [p for p in polys if len(p) == 4]
-    out = [e for p in polys if len(p) != 4 for e in [_erode(p, delta)] if e is not None]
-    if not quads:
-        return out
-    q = np.stack(quads)  # (n, 4, 2)
+def _erode_quads(q: NDArray, delta: float) -> NDArray[np.float64]:
+    """:func:`_erode` of quadrilaterals (n, 4, 2) at once; the vanished ones dropped."""
     edges = q[:, _NEXT] - q  # np.roll by index: the quadrilaterals' vertices in turn
     length = np.hypot(edges[..., 0], edges[..., 1])
     good = np.all(length > 1e-9, axis=1)
@@ -576,7 +593,7 @@ def _erode_all(polys: list[NDArray], delta: float) -> list[NDArray]:
                                   - v[..., 1] * v[:, _NEXT, 0], axis=1)
     a0, a1 = area(q), area(shrunk)
     good &= (a0 * a1 > 0) & (np.abs(a1) <= np.abs(a0))
-    return out + list(shrunk[good])
+    return shrunk[good]
 
 
 def _erode(poly: NDArray, delta: float) -> NDArray | None:
