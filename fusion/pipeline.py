@@ -332,16 +332,18 @@ class _FilterLoop:
         return len(self.filter.P) if errors is None else errors.start
 
     def disagreement(self, seconds: float, min_frames: int = 5) -> int | None:
-        """The frame from which every camera measurement the filter could have used was gated
-        for ``seconds`` or more (and ``min_frames`` of them): its state and the frames disagree
-        for good, most often because the start came from a false detection. None when that never
+        """The frame from which every frame with lines was gated, or could not be used at the
+        filter's state (the runway predicted behind the camera, a solve that fails there), for
+        ``seconds`` or more (and ``min_frames`` of them): its state and the frames disagree for
+        good, most often because the start came from a false detection. None when that never
         happens (or ``seconds`` is 0)."""
         if seconds <= 0:
             return None
         first = None
         count = 0
         for (t, source, i), status in zip(self.epochs, self.status, strict=True):
-            if self.measurements[source].kind == "attitude" or status == "unavailable":
+            m = self.measurements[source]
+            if m.kind == "attitude" or (status == "unavailable" and m.lines[i] is None):
                 continue
             if status == "accepted":
                 first, count = None, 0

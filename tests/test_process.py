@@ -81,6 +81,29 @@ def test_process_detects_lines_in_images(tmp_path):
     assert rmse[0] < 0.5 and rmse[1] < 5.0 and rmse[2] < 0.5
 
 
+def test_the_guided_pass_gives_the_same_lines_on_any_number_of_processes(tmp_path):
+    """Each frame of the second pass has its own prior (the first pass's smoother), so its
+    frames split over two processes give the same lines as one."""
+    from tools.process import _guided, process_log
+
+    sim = simulate(Scenario(seed=6).replace(approach={"start_distance_m": 900.0,
+                                                      "duration_s": 4.0}))
+    log = tmp_path / "images.mcap"
+    write_simulation(sim, log, simulated_lines=False)
+    config = load_config(None)
+    config = type(config)(runway=type(config.runway)(3000.0, 45.0))
+    res = process_log(log, config)
+    assert res.result is not None and res.result.smoothed is not None
+    one, two = (_guided(res.log, res.runway, config.detector, res.rig, res.result.smoothed,
+                        res.frames, jobs) for jobs in (1, 2))
+    assert one.reasons == two.reasons and sum(x is not None for x in one.lines) > 20
+    for a, b in zip(one.lines, two.lines, strict=True):
+        assert (a is None) == (b is None)
+        if a is not None:
+            for (_, la), (_, lb) in zip(a.items(), b.items(), strict=True):
+                np.testing.assert_array_equal(la.coeffs, lb.coeffs)
+
+
 def _ros_log(sim, path):
     """The simulation recorded as a ROS 2 system would: a FLU ``imu_link``, the camera optical
     frame under ``/tf_static``, CameraInfo with plumb-bob distortion, JPEG images, our own topic

@@ -75,6 +75,7 @@ def _distance(sim: Simulation, frame) -> float:
 def run_condition(name: str, seeds: int, every: int) -> dict:
     tracked: dict[tuple[int, int], list] = {b: [] for b in BANDS}
     acq = {"right": 0, "wrong": 0, "none": 0}
+    acq_bands = {b: {"right": 0, "wrong": 0, "none": 0} for b in BANDS[:3]}
     for seed in range(seeds):
         sim = simulate(Scenario(seed=seed).replace(**CONDITIONS[name]))
         tracker = LineTracker(sim.camera, sim.runway)
@@ -96,13 +97,15 @@ def run_condition(name: str, seeds: int, every: int) -> dict:
                 key = ("none" if not a.found else
                        "right" if np.max(_corner_errors(a.lines, truth)) < 2.0 else "wrong")
                 acq[key] += 1
-    return {"tracked": tracked, "acquisition": acq}
+                acq_bands[band][key] += 1
+    return {"tracked": tracked, "acquisition": acq, "acquisition_bands": acq_bands}
 
 
 def accuracy(seeds: int, every: int) -> str:
     rows = ["| condition | range m | lines found | error median px | p95 px | var z offset | "
             "var z angle |", "|---|---|---|---|---|---|---|"]
     acq_rows = ["| condition | frames < 3 km | right | wrong | none |", "|---|---|---|---|---|"]
+    band_rows = ["| condition | range m | frames | right | wrong | none |", "|---|---|---|---|---|---|"]
     for name in CONDITIONS:
         res = run_condition(name, seeds, every)
         for band, items in res["tracked"].items():
@@ -121,8 +124,12 @@ def accuracy(seeds: int, every: int) -> str:
         n = sum(a.values())
         acq_rows.append(f"| {name} | {n} | {a['right']} ({100 * a['right'] / max(n, 1):.0f} %) | "
                         f"{a['wrong']} | {a['none']} |")
+        for band, a in res["acquisition_bands"].items():
+            band_rows.append(f"| {name} | {band[0]}–{band[1]} | {sum(a.values())} | {a['right']} | "
+                             f"{a['wrong']} | {a['none']} |")
     return "\n".join(["Tracking from a filter-like prediction", "", *rows, "",
-                      "Acquisition with no prior", "", *acq_rows])
+                      "Acquisition with no prior", "", *acq_rows, "", "Acquisition by range", "",
+                      *band_rows])
 
 
 def bias(seed: int) -> str:

@@ -363,7 +363,7 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
         timings["filter_s"] = time.perf_counter() - t1
         if frames.source == "detect" and config.guided_pass and result.smoothed is not None:
             t2 = time.perf_counter()
-            guided = _guided(log, runway, config.detector, rig, result.smoothed, frames)
+            guided = _guided(log, runway, config.detector, rig, result.smoothed, frames, jobs)
             timings["detect_guided_s"] = time.perf_counter() - t2
             t3 = time.perf_counter()
             try:
@@ -402,12 +402,30 @@ def filter_config(config: FilterConfig, lines_from: str) -> FilterConfig:
     return config.replace(line_bias_sigma=sigma, line_bias_time_s=time_s)
 
 
+def guided_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: DetectorConfig,
+                 rig: CameraRig, smoothed: StateHistory
+                 ) -> list[tuple[RunwayLines | None, str, float]]:
+    """:class:`FilterGuidedDetector` over frames (a worker's share: each frame has its own
+    prior, so any split gives the same lines)."""
+    detector = FilterGuidedDetector(camera, runway, config, rig, smoothed)
+    return [detector(image, float(t)) for image, t in zip(images, stamps, strict=True)]
+
+
 def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig,
-            smoothed: StateHistory, first: FrameLines) -> FrameLines:
-    """The second pass (:class:`FilterGuidedDetector`); a frame the first pass saw and this one
-    does not keeps no lines (its first-pass lines had no better prior)."""
-    detector = FilterGuidedDetector(log.camera, runway, config, rig, smoothed)
-    out = [detector(image, float(t)) for image, t in zip(log.images, log.frame_stamps, strict=True)]
+            smoothed: StateHistory, first: FrameLines, jobs: int = 1) -> FrameLines:
+    """The second pass (:class:`FilterGuidedDetector`), in ``jobs`` processes; a frame the first
+    pass saw and this one does not keeps no lines (its first-pass lines had no better prior)."""
+    n = len(log.images)
+    if jobs > 1 and n >= 2 * jobs:
+        bounds = np.linspace(0, n, jobs + 1).astype(int)
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = [pool.submit(guided_chunk, log.images[a:b], log.frame_stamps[a:b],
+                                   log.camera, runway, config, rig, smoothed)
+                       for a, b in itertools.pairwise(bounds)]
+            out = [r for fut in futures for r in fut.result()]
+    else:
+        out = guided_chunk(log.images, log.frame_stamps, log.camera, runway, config, rig,
+                           smoothed)
     return FrameLines([o[0] for o in out], [o[1] for o in out], np.array([o[2] for o in out]),
                       "detect (guided by the first pass's smoother)", first.detect_s)
 
