@@ -45,12 +45,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from fusion.errors import FusionError
 from vision.lines import ImageLine, RunwayLines
+
+if TYPE_CHECKING:  # fusion.measurements imports this module
+    from fusion.measurements import MeasurementMatrices
 
 #: The components, in the order of the states (and of the measurement rows, per observed line).
 COMPONENTS = ("left angle", "left offset", "right angle", "right offset", "threshold angle",
@@ -109,10 +113,10 @@ class CorrelatedLineErrors:
         if Phi is not None:
             Phi[b, :] *= phi
 
-    def with_columns(self, matrices, x: NDArray):
-        """The :class:`fusion.measurements.MeasurementMatrices` of a frame with the states'
-        columns: ``H`` widened to hold them, ``matrices.line_errors`` (``∂h/∂b``) on them, and the
-        innovation less the estimated errors ``H_b b̂`` (``x`` the nominal vector)."""
+    def with_columns(self, matrices: MeasurementMatrices, x: NDArray) -> MeasurementMatrices:
+        """The matrices of a frame with the states' columns: ``H`` widened to hold them,
+        ``matrices.line_errors`` (``∂h/∂b``) on them, and the innovation less the estimated
+        errors ``H_b b̂`` (``x`` the nominal vector)."""
         H = matrices.H
         width = self.start + N_LINE_BIAS
         H = np.pad(H, ((0, 0), (0, width - H.shape[1]))) if H.shape[1] < width else H.copy()

@@ -18,7 +18,12 @@
   (detection, the guided second pass); on those detected lines, the paper's design and the
   ``lines`` mode, each taking the lines' errors as white and estimating their correlated part
   (:data:`vision.detect.CORRELATED_ERRORS`), filtered and smoothed: the RMSE over the final 30 s,
-  the mean NEES and the restarts (``FilterConfig.restart_after_s``).
+  the mean NEES and the restarts (``FilterConfig.restart_after_s``); ``--sigmas 0.05 0.2`` adds
+  the paper's design with those ``line_bias_sigma`` on every component.
+* ``python -m tools.bench_filter correlated [--seeds N]``: the simulated detector's lines with
+  errors correlated exactly as :mod:`fusion.line_bias` models them (σ 0.7, τ 5 s) added; each
+  mode taking them as white and estimating them: RMSE over the final 30 s (filter, smoother)
+  and the mean NEES.
 * ``python -m tools.bench_filter speed``: IMU samples per second of the filter on the default
   approach, in one run with two peers fed the same IMU samples and the same 20 Hz vision
   position fixes: a straightforward filterpy-hosted loop (``KalmanFilter.predict`` per sample on
@@ -63,9 +68,7 @@ def scenarios(seeds: int, plain: bool = False) -> list[Scenario]:
 def _one(args: tuple[Scenario, str]) -> dict[str, tuple]:
     scenario, grade = args
     sim = simulate(scenario.replace(imu={"grade": grade}))
-    rig = CameraRig(sim.camera, sim.R_cb, sim.lever_arm_b)
-    stamps = np.array([f.stamp for f in sim.frames])
-    lines = [f.observation.lines if f.observation is not None else None for f in sim.frames]
+    rig, stamps, lines = _inputs(sim)
     final = (sim.truth.t[-1] - 30.0, sim.truth.t[-1])
     attitude = attitude_fixes(sim)  # 10 Hz, 0.2 mrad: an aircraft INS
     out: dict[str, tuple] = {}
@@ -195,12 +198,17 @@ def accuracy(seeds: int, grade: str, plain: bool = False) -> None:
         print(f"| {name} | " + " | ".join(cells) + f" | {speed} |")
 
 
-def _speed_inputs():
-    sim = simulate(Scenario(seed=0))
+def _inputs(sim) -> tuple[CameraRig, NDArray, list]:
+    """The camera rig, frame stamps and the simulated detector's lines of a simulation."""
     rig = CameraRig(sim.camera, sim.R_cb, sim.lever_arm_b)
     stamps = np.array([f.stamp for f in sim.frames])
     lines = [f.observation.lines if f.observation is not None else None for f in sim.frames]
-    return sim, rig, stamps, lines
+    return rig, stamps, lines
+
+
+def _speed_inputs():
+    sim = simulate(Scenario(seed=0))
+    return (sim, *_inputs(sim))
 
 
 def _time_ours(sim, rig, stamps, lines, smooth: bool = False, mode: str = "line-position"
@@ -334,7 +342,8 @@ def speed() -> None:
         print("\n(smsfusion not installed: `make bench-filter` runs this in .venv-bench with it)")
 
 
-def _detected_one(seed: int) -> list[tuple]:
+def _detected_one(args: tuple[int, tuple[float, ...]]) -> list[tuple]:
+    seed, sigmas = args
     import tempfile
     from pathlib import Path
 
@@ -359,6 +368,9 @@ def _detected_one(seed: int) -> list[tuple]:
                 "lines, correlated errors estimated": FilterConfig(
                     mode="lines", line_bias_sigma=CORRELATED_ERRORS[0],
                     line_bias_time_s=CORRELATED_ERRORS[1])}
+    for sigma in sigmas:  # the paper's design's sensitivity to the model's size
+        variants[f"line-position, σ {sigma:g} on every component"] = FilterConfig(
+            line_bias_sigma=sigma, line_bias_time_s=CORRELATED_ERRORS[1])
     rows = []
     for name, config in variants.items():
         result = run_filter(res.log.imu, stamps, lines, res.rig, res.runway, None, config)
@@ -372,12 +384,48 @@ def _detected_one(seed: int) -> list[tuple]:
     return rows
 
 
-def detected(seeds: int) -> None:
+def _correlated_one(seed: int) -> dict[str, tuple]:
+    from tools.sim.observer import with_correlated_errors
+
+    sim = simulate(Scenario(seed=seed))
+    rig, stamps, lines = _inputs(sim)
+    lines = with_correlated_errors(lines, stamps, 0.7, 5.0, np.random.default_rng(seed))
+    final = (sim.truth.t[-1] - 30.0, sim.truth.t[-1])
+    out = {}
+    for mode in ("line-position", "lines"):
+        for model, sigma in (("white", 0.0), ("estimated", 0.7)):
+            r = run_filter(sim.imu, stamps, lines, rig, sim.runway, sim.earth,
+                           FilterConfig(mode=mode, line_bias_sigma=sigma, line_bias_time_s=5.0))
+            whole = summarize(r.epochs, sim.truth)
+            out[f"{mode}, {model}"] = (
+                summarize(r.epochs, sim.truth, window=final).rmse_position ** 2,
+                summarize(r.smoothed, sim.truth, window=final).rmse_position ** 2,
+                (whole.nees_position, whole.nees_velocity, whole.nees_attitude))
+    return out
+
+
+def correlated(seeds: int) -> None:
+    """The simulated detector's lines with errors correlated exactly as the model says (σ 0.7 of
+    each line's σ, τ 5 s) added: each mode taking them as white and estimating them."""
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        runs = list(pool.map(_correlated_one, range(seeds)))
+    print("| method | filter cross / along / height m | smoothed cross / along / height m | "
+          "NEES pos / vel / att |")
+    print("|---|---|---|---|")
+    for key in runs[0]:
+        f = np.sqrt(np.mean([r[key][0] for r in runs], axis=0))
+        sm = np.sqrt(np.mean([r[key][1] for r in runs], axis=0))
+        nees = np.mean([r[key][2] for r in runs], axis=0)
+        print(f"| {key} | {f[0]:.3f} / {f[1]:.2f} / {f[2]:.3f} | {sm[0]:.3f} / {sm[1]:.2f} / "
+              f"{sm[2]:.3f} | {nees[0]:.1f} / {nees[1]:.1f} / {nees[2]:.1f} |")
+
+
+def detected(seeds: int, sigmas: tuple[float, ...] = ()) -> None:
     print("| seed | method | cross m | along m | height m | NEES pos | vel | att | restarts | "
           "frames with lines |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     with ProcessPoolExecutor(max_workers=2) as pool:
-        for rows in pool.map(_detected_one, range(seeds)):
+        for rows in pool.map(_detected_one, [(seed, sigmas) for seed in range(seeds)]):
             for seed, label, rmse, nees, restarts, found in rows:
                 print(f"| {seed} | {label} | {rmse[0]:.3f} | {rmse[1]:.3f} | {rmse[2]:.3f} | "
                       f"{nees[0]:.2f} | {nees[1]:.2f} | {nees[2]:.2f} | {restarts} | {found} |")
@@ -385,10 +433,12 @@ def detected(seeds: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=("accuracy", "detected", "diagnose", "initialisation",
-                                         "speed"))
+    parser.add_argument("what", choices=("accuracy", "correlated", "detected", "diagnose",
+                                         "initialisation", "speed"))
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--grade", default="tactical")
+    parser.add_argument("--sigmas", type=float, nargs="*", default=(),
+                        help="detected: also the paper's design with these line_bias_sigma")
     parser.add_argument("--plain-draws", action="store_true",
                         help="draw the turn-on biases from each seed instead of stratifying them "
                              "over the runs")
@@ -398,7 +448,9 @@ def main() -> None:
     elif args.what == "speed":
         speed()
     elif args.what == "detected":
-        detected(args.seeds)
+        detected(args.seeds, tuple(args.sigmas))
+    elif args.what == "correlated":
+        correlated(args.seeds)
     elif args.what == "initialisation":
         initialisation(args.seeds, args.plain_draws)
     else:
