@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from fusion.line_bias import N_LINE_BIAS, moved_lines
 from vision.camera import Camera
 from vision.frames import world_to_camera_matrix
 from vision.lines import ImageLine, RunwayLines, fit_line
@@ -140,31 +141,17 @@ def with_correlated_errors(lines: list[RunwayLines | None], times: NDArray, sigm
     """The frames' lines with errors correlated from frame to frame added: the model of
     :mod:`fusion.line_bias` (a first-order Gauss-Markov process per angle and offset of the left
     edge, the right edge and the threshold, stationary σ ``sigma`` in units of each line's own σ,
-    correlation time ``time_s``), drawn exactly at the frames' ``times``. Each line turns about
-    its reference point and shifts along its normal there, as in :func:`perturb_lines`; its
-    covariance is left as it was (the white part's)."""
-    b = rng.normal(0.0, sigma, 6)
+    correlation time ``time_s``), drawn exactly at the frames' ``times`` and applied as
+    :func:`fusion.line_bias.moved_lines` defines them (each line turned about its reference point
+    and shifted along its normal there); the covariances are left as they were (the white
+    part's)."""
+    b = rng.normal(0.0, sigma, N_LINE_BIAS)
     out: list[RunwayLines | None] = []
     previous = None
     for t, frame in zip(np.asarray(times, float), lines, strict=True):
         if previous is not None:
             phi = math.exp(-(t - previous) / time_s)
-            b = phi * b + rng.normal(0.0, sigma * math.sqrt(1.0 - phi * phi), 6)
+            b = phi * b + rng.normal(0.0, sigma * math.sqrt(1.0 - phi * phi), N_LINE_BIAS)
         previous = t
-        if frame is None:
-            out.append(None)
-            continue
-        moved = {}
-        for name, line in frame.items():
-            k = ("left", "right", "threshold").index(name) if name != "far_end" else None
-            if k is None or line.cov is None:
-                moved[name] = line
-                continue
-            point, s_angle, s_offset = line.local_uncertainty()
-            theta = line.theta + s_angle * b[2 * k]
-            normal = np.array([math.cos(theta), math.sin(theta)])
-            rho = float(normal @ point) + s_offset * b[2 * k + 1]
-            moved[name] = ImageLine.from_polar(theta, rho, line.cov)
-        out.append(RunwayLines(moved["left"], moved["right"], moved.get("threshold"),
-                               moved.get("far_end")))
+        out.append(None if frame is None else moved_lines(frame, b))
     return out
