@@ -124,7 +124,7 @@ def run_filter(imu: ImuSamples, frame_stamps: ArrayLike, lines: Sequence[RunwayL
             break
         since = restart
         restarts.append(float(exposure[restart]))
-    # the run the frames agree with most (the last of equals): a restart from false
+    # the run the frames agree with most (the first of equals): a restart from false
     # detections is gated in its turn by the true ones
     _, restarts, result = max(runs, key=lambda r: r[0])
     smoothed = None

@@ -165,16 +165,17 @@ def test_compiled_loop_equals_the_generic_loop(approach, config):
     assert np.sum(fast.dof == 2) > 0  # edges-only frames
     # the same arithmetic; with the line errors numpy's and the loop's sums of H_b b̂ round
     # differently (measured: 2.5e-9 relative at most after 1,100 frames)
-    tol = 1e-12 if config.line_bias is None else 1e-8
+    # relative: the covariances' entries go down to 1e-10 and below
+    rtol, atol = (1e-12, 1e-12) if config.line_bias is None else (1e-7, 1e-14)
     for name in ("epoch_x", "epoch_P", "pred_x", "pred_P", "Phi", "nis", "log_det_S", "correction",
                  "dof"):
-        np.testing.assert_allclose(getattr(fast, name), getattr(generic, name), rtol=tol,
-                                   atol=tol, err_msg=name)
+        np.testing.assert_allclose(getattr(fast, name), getattr(generic, name), rtol=rtol,
+                                   atol=atol, err_msg=name)
     for name in ("pos", "vel", "quat", "p_diag", "b_a", "b_g"):
         np.testing.assert_allclose(getattr(fast.grid, name), getattr(generic.grid, name),
-                                   rtol=tol, atol=tol, err_msg=name)
+                                   rtol=rtol, atol=atol, err_msg=name)
     for a, b in zip(fast.innovation, generic.innovation, strict=True):
-        np.testing.assert_allclose(a, b, rtol=tol, atol=tol)
+        np.testing.assert_allclose(a, b, rtol=rtol, atol=atol)
 
 
 def _accepted_nis(log):

@@ -361,6 +361,7 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
         result = run_filter(log.imu, log.frame_stamps, frames.lines, rig, runway, earth,
                             filter_config(config.filter, frames.source))
         timings["filter_s"] = time.perf_counter() - t1
+        first = result
         if frames.source == "detect" and config.guided_pass and result.smoothed is not None:
             t2 = time.perf_counter()
             guided = _guided(log, runway, config.detector, rig, result.smoothed, frames, jobs)
@@ -373,13 +374,10 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
             except FusionError as exc:  # the second pass must never cost the first
                 notes.append(f"the guided second detection pass is not used: {exc}")
             timings["filter_s"] += time.perf_counter() - t3
-        if result.restarts:
-            times = ", ".join(f"{t - log.frame_stamps[0]:.1f}" for t in result.restarts)
-            notes.append(f"the filter started again {len(result.restarts)} time(s), at {times} s "
-                         f"into the frames: every frame was gated for "
-                         f"{config.filter.restart_after_s:g} s (its state and the frames "
-                         f"disagreed: a false detection before?); the result is the run the "
-                         f"frames agree with most")
+        notes += _restart_notes(first, log, config.filter,
+                                "the " if result is first else "the first detection pass's ")
+        if result is not first:
+            notes += _restart_notes(result, log, config.filter, "the ")
     else:
         notes.append("no runway lines (or no camera model / mounting): nothing to filter; "
                      "the log's IMU is integrated alone from the truth's first pose"
@@ -389,6 +387,18 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
         free = _free_ins(log, earth)
     timings["total_s"] = time.perf_counter() - t0
     return ProcessResult(log, runway, rig, frames, result, free, timings, notes)
+
+
+def _restart_notes(result: FilterResult, log: LogData, config: FilterConfig, which: str
+                   ) -> list[str]:
+    """A note of the filter's restarts (none: no note); ``which`` begins it ("the ")."""
+    if not result.restarts:
+        return []
+    times = ", ".join(f"{t - log.frame_stamps[0]:.1f}" for t in result.restarts)
+    return [f"{which}filter started again {len(result.restarts)} time(s), at {times} s into the "
+            f"frames: every frame with lines was gated, or unusable at its state, for "
+            f"{config.restart_after_s:g} s (its state and the frames disagreed: a false "
+            f"detection before?); its result is the run the frames agree with most"]
 
 
 def filter_config(config: FilterConfig, lines_from: str) -> FilterConfig:
