@@ -31,9 +31,13 @@ class ApproachPrior:
     #: a runway whose threshold spans more pixels than this shows its markings: threshold bars
     #: (a stripe share of at least ``min_bar_share`` across the threshold) or a centreline (at
     #: least ``min_centreline_dn`` above the pavement beside it). Field boundaries and roads
-    #: converge like a runway's edges, but have neither (0 disables the check)
+    #: converge like a runway's edges, but have neither (0 disables the check). On the rendered
+    #: acquisition frames (tools/bench_detect accuracy, 2 seeds) the runway's own candidates
+    #: this wide always had a centreline of 4 DN or more, but a bar share of 0.23 (median);
+    #: a third of the false ones reached a share of 0.3 (a road taken for the right edge, the
+    #: threshold extended along a dark line to it), hence 0.5
     markings_from_px: float = 40.0
-    min_bar_share: float = 0.3
+    min_bar_share: float = 0.5
     min_centreline_dn: float = 3.0
 
 
