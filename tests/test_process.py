@@ -258,20 +258,57 @@ def test_acquisition_backs_off_while_it_keeps_failing(monkeypatch):
 
     detector = process.FrameDetector(Camera.from_fov(64, 36, 60.0),
                                      Runway.from_dimensions(3000.0, 45.0), DetectorConfig())
-    for _ in range(100):
-        detector(Image())
+    for k in range(100):
+        detector(Image(), 0.05 * k)
     # tries at frames 0, 4, 12, 28, 44, 60, 76, 92 (was every 4th: 25)
     assert len(calls) == 8
     while detector.skip:  # up to the next try, which finds a pose: the tries start over
-        detector(Image())
+        detector(Image(), 0.0)
     real_pose_of = detector._pose_of
     detector._pose_of = lambda det: (np.eye(3), np.zeros(3))
-    detector(Image())
+    detector(Image(), 0.0)
     detector._pose_of = real_pose_of
     calls.clear()
     for _ in range(13):
-        detector(Image())
+        detector(Image(), 0.0)
     assert len(calls) == 3  # the next frame, then 4 and 12 frames later
+
+
+class _Frame:
+    """A rendered frame as the detector reads a log's image."""
+
+    def __init__(self, image):
+        self.image = image
+
+    def gray(self):
+        return self.image
+
+
+def test_the_first_pass_keeps_its_lock_while_the_approach_weaves():
+    """Between 2.0 and 1.6 km the default approach weaves its heading at up to 4°/s. Tracked
+    from the last frame's single-frame pose (2° uncertain in roll there, 40 m along the track),
+    the first pass had lines in 25 of the 113 frames after its first lock; from the pose track's
+    prediction every frame after the lock has them, and they are the runway's (every threshold
+    corner within 2 px of each line)."""
+    import tools.process as process
+    from tools.sim.render import frame_truth
+
+    sim = simulate(Scenario(seed=0))
+    detector = process.FrameDetector(sim.camera, sim.runway, process.DetectorConfig())
+    found = []
+    for frame in sim.frames[560:680]:
+        lines, _, _ = detector(_Frame(sim.image(frame)), frame.stamp)
+        if lines is None:
+            found.append(None)
+            continue
+        truth = frame_truth(sim.camera, sim.runway, frame.R_cw, frame.position_w)
+        c = truth.corners_ideal
+        threshold = [] if lines.threshold is None else np.abs(lines.threshold.distance(c[:2]))
+        found.append(max(abs(lines.left.distance(c[[0]])[0]), abs(lines.right.distance(c[[1]])[0]),
+                         *threshold))
+    locked = found[next(i for i, f in enumerate(found) if f is not None):]
+    assert sum(f is not None for f in locked) >= 0.98 * len(locked), found
+    assert max(f for f in locked if f is not None) < 2.0
 
 
 def test_process_estimates_a_camera_latency_the_config_asks_for(tmp_path):

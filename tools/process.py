@@ -56,6 +56,8 @@ from vision.detect import (
     Detection,
     DetectorConfig,
     LineTracker,
+    MotionModel,
+    PoseTrack,
     acquire,
     distort_ideal,
 )
@@ -63,6 +65,7 @@ from vision.errors import VisionError
 from vision.lines import ImageLine, RunwayLines
 from vision.pose import solve_pose
 from vision.runway import Runway
+from vision.uncertainty import estimate_pose
 
 LineSource = Literal["auto", "log", "detect"]
 
@@ -167,10 +170,14 @@ class FrameLines:
 class FrameDetector:
     """Lines frame after frame from images alone: acquisition until three consecutive frames
     agree on the runway (a false acquisition rarely repeats itself), then tracking from the
-    previous frame's pose (held, with a covariance for a frame's motion) as long as the poses
-    stay continuous."""
+    prediction of a constant-velocity filter on the frames' poses
+    (:class:`vision.detect.PoseTrack`) as long as the frames' poses agree with it."""
 
     CONFIRM = 3
+    #: a tracked frame without lines, or whose pose the track's gate rejects (an edge caught
+    #: partly on a neighbouring feature), is dropped, and the track coasts to the next frame, up
+    #: to this many frames in a row; then acquisition starts again
+    MAX_COAST = 5
     #: after a failed acquisition, frames skipped before the next try (acquisition costs ten
     #: tracking steps; a runway not found in one frame is rarely found in the next), doubled
     #: after each further failure up to MAX_RETRY_EVERY: far out, where the runway is too small
@@ -178,35 +185,44 @@ class FrameDetector:
     RETRY_EVERY = 4
     MAX_RETRY_EVERY = 16
 
-    def __init__(self, camera, runway: Runway, config: DetectorConfig) -> None:
+    def __init__(self, camera, runway: Runway, config: DetectorConfig,
+                 motion: MotionModel | None = None) -> None:
         self.camera, self.runway, self.config = camera, runway, config
+        self.motion = motion if motion is not None else MotionModel()
         self.tracker = LineTracker(camera, runway, config)
-        self.pose: tuple[NDArray, NDArray] | None = None
+        self.pose: tuple[NDArray, NDArray] | None = None  # the last acquisition's
+        self.track: PoseTrack | None = None
         self.confirmations = 0
         self.skip = 0
         self.failures = 0  # consecutive failed acquisitions
+        self.coasted = 0  # consecutive tracked frames dropped
 
-    def __call__(self, image) -> tuple[RunwayLines | None, str, float]:
+    def __call__(self, image, t: float) -> tuple[RunwayLines | None, str, float]:
+        """The lines of the frame ``image`` taken at ``t`` (s), why there are none, and the
+        detection's quality."""
         if image is None:
-            self.pose, self.confirmations = None, 0
+            self._lose()
             return None, "no image", 0.0
         try:
-            img = image.gray()
-            if self.confirmations >= self.CONFIRM:
-                det = self._track(img)
+            if self.track is not None:
+                det, reason = self._track(image.gray(), t)
                 if det is not None:
+                    self.coasted = 0
                     return det.lines, "found", det.quality
-                self.pose, self.confirmations = None, 0
-            if self.skip > 0:
+                if self.coasted < self.MAX_COAST:
+                    self.coasted += 1
+                    return None, f"tracking: {reason}", 0.0
+                self._lose()
+            if self.skip > 0:  # not even decoded
                 self.skip -= 1
                 return None, "not searched (acquisition failed on a recent frame)", 0.0
-            det = acquire(img, self.camera, self.runway, self.config)
+            det = acquire(image.gray(), self.camera, self.runway, self.config)
         except (LogError, VisionError) as exc:
-            self.pose, self.confirmations = None, 0
+            self._lose()
             return None, str(exc), 0.0
         pose = self._pose_of(det)
         if pose is None:
-            self.pose, self.confirmations = None, 0
+            self._lose()
             self.skip = min(self.RETRY_EVERY << self.failures, self.MAX_RETRY_EVERY) - 1
             self.failures += 1
             return None, det.reason or "no pose", 0.0
@@ -216,25 +232,38 @@ class FrameDetector:
         self.pose = pose
         if self.confirmations < self.CONFIRM:
             return None, "acquiring", 0.0
+        try:
+            self.track = PoseTrack(estimate_pose(det.lines, self.camera.ideal, self.runway), t,
+                                   self.motion)
+        except VisionError as exc:
+            self._lose()
+            return None, str(exc), 0.0
         return det.lines, "found", det.quality
 
-    def _track(self, img: NDArray[np.uint8]) -> Detection | None:
-        R_cw, p = self.pose
-        distance = float(np.linalg.norm(p - self.runway.corners_w[:2].mean(axis=0)))
-        cov = np.diag([2e-3**2] * 3 + [(1.0 + 0.01 * distance) ** 2] * 3)
-        det = self.tracker.track(img, R_cw, p, cov)
-        if det.found and not det.lines.has_triangle:
-            # the threshold out of view: no single-frame pose, tracked on from the last one
-            # (a few frames; the guided pass then follows the filter)
-            return det
-        pose = self._pose_of(det)
-        if pose is None or not self._continuous(self.pose, pose):
-            return None
-        self.pose = pose
-        return det
+    def _lose(self) -> None:
+        self.pose, self.track, self.confirmations, self.coasted = None, None, 0, 0
+
+    def _track(self, img: NDArray[np.uint8], t: float) -> tuple[Detection | None, str]:
+        """The frame's detection from the track's prediction, or None and why not."""
+        track = self.track
+        track.predict(t)
+        det = self.tracker.track(img, track.R_cw, track.position_w, track.pose_covariance)
+        if not det.found:
+            return None, det.reason or "no lines"
+        if not det.lines.has_triangle:
+            # the threshold out of view: no single-frame pose, the track coasts on it
+            # (the last metres; the guided pass then follows the filter)
+            return det, "found"
+        try:
+            estimate = estimate_pose(det.lines, self.camera.ideal, self.runway)
+        except VisionError as exc:
+            return None, f"no pose from the lines ({exc})"
+        if not track.update(estimate):
+            return None, "the frame's pose is far from the track's prediction"
+        return det, "found"
 
     def _continuous(self, a, b) -> bool:
-        """Two frames' poses 1/20 s or so apart, each solved from one frame's lines: within
+        """Two acquisitions' poses 1/20 s or so apart, each solved from one frame's lines: within
         6 % of the range + 20 m (a single frame's along-track error is about 20 m per pixel of
         threshold error at 1.3 km) and 3° (a false acquisition is off by far more: half or
         twice the range)."""
@@ -288,11 +317,11 @@ class FilterGuidedDetector:
         return R_cw, p_cam, cov
 
 
-def detect_chunk(images: list, camera, runway: Runway, config: DetectorConfig
+def detect_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: DetectorConfig
                  ) -> list[tuple[RunwayLines | None, str, float]]:
     """:class:`FrameDetector` over consecutive frames (a worker's share)."""
     detector = FrameDetector(camera, runway, config)
-    return [detector(image) for image in images]
+    return [detector(image, float(t)) for image, t in zip(images, stamps, strict=True)]
 
 
 def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: int = 1,
@@ -306,7 +335,8 @@ def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: in
     if jobs > 1 and chunks > 1:
         bounds = np.linspace(0, n, chunks + 1).astype(int)
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(detect_chunk, log.images[a:b], log.camera, runway, config)
+            futures = [pool.submit(detect_chunk, log.images[a:b], log.frame_stamps[a:b],
+                                   log.camera, runway, config)
                        for a, b in itertools.pairwise(bounds)]
             for fut in futures:
                 results += fut.result()
@@ -314,8 +344,8 @@ def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: in
                     progress.update(len(results))
     else:
         detector = FrameDetector(log.camera, runway, config)
-        for image in log.images:
-            results.append(detector(image))
+        for image, t in zip(log.images, log.frame_stamps, strict=True):
+            results.append(detector(image, float(t)))
             if progress:
                 progress.update(len(results))
     return FrameLines([r[0] for r in results], [r[1] for r in results],

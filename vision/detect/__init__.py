@@ -23,6 +23,10 @@ form (:func:`vision.pose.solve_pose`), rejects poses outside the approach envelo
 survivors by tracking them: the hypothesis whose lines the image supports best wins, which is what
 separates the runway from a taxiway, a road or a field boundary.
 
+Without an inertial filter (a log's first detection pass), tracking starts from the prediction
+of :class:`PoseTrack` (:mod:`vision.detect.motion`), a constant-velocity filter on the frames'
+single-frame poses.
+
 Pose convention: ``R_cw = C_w^c``, ``position_w`` the camera centre in ``w``; a pose covariance
 is 6x6 over ``[δθ_w, δp_w]`` (:mod:`vision.uncertainty`).
 """
@@ -39,8 +43,10 @@ from vision.detect.detection import (
     DetectorConfig,
     LineFit,
 )
+from vision.detect.motion import MotionModel, PoseTrack
 from vision.detect.tracker import LineTracker, distort_ideal, predicted_corners
 
 __all__ = ["CORRELATED_ERRORS", "INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "OUT_OF_VIEW", "TOO_SMALL",
-           "ApproachPrior", "Detection", "DetectorConfig", "LineFit", "LineTracker", "Segment",
+           "ApproachPrior", "Detection", "DetectorConfig", "LineFit", "LineTracker", "MotionModel",
+           "PoseTrack", "Segment",
            "acquire", "distort_ideal", "find_segments", "predicted_corners"]

@@ -1,0 +1,111 @@
+"""The frame-to-frame pose track (vision.detect.motion) against simulated truth."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
+
+from vision.detect import MotionModel, PoseTrack
+from vision.errors import InvalidInputError
+from vision.pose import CameraPose
+from vision.uncertainty import PoseEstimate, apply_pose_error
+
+DT = 0.05
+#: one frame's pose at 2 km: the roll (about w y) 0.6° and the position 40 m along the track
+#: uncertain, the heading a hundredth of a degree
+MEASUREMENT = np.diag(np.square([math.radians(0.05), math.radians(0.6), math.radians(0.01),
+                                 1.5, 40.0, 2.0]))
+
+
+def _truth(n: int):
+    """A weaving approach: the heading rate swings ±4°/s with a 3 s period, the pitch rate
+    ±1.5°/s; 70 m/s toward the runway."""
+    t = np.arange(n) * DT
+    C = Rotation.from_euler("x", -90, degrees=True)  # any start
+    poses = []
+    for k in range(n):
+        poses.append((C.inv().as_matrix(), np.array([0.0, 3500.0 - 70.0 * t[k], -120.0 + 3.6 * t[k]])))
+        rate = np.radians([1.5 * math.sin(2 * math.pi * t[k] / 5.0), 0.0,
+                           4.0 * math.sin(2 * math.pi * t[k] / 3.0)])
+        C = Rotation.from_rotvec(rate * DT) * C
+    return t, poses
+
+
+def _measured(R_cw, p, rng):
+    R, q = apply_pose_error(R_cw, p, rng.multivariate_normal(np.zeros(6), MEASUREMENT))
+    return PoseEstimate(CameraPose(R, q), MEASUREMENT)
+
+
+def _error(track: PoseTrack, R_cw, p):
+    """Truth minus the track in [δθ_w, δp_w] (C_true = exp([δθ]x) C_track)."""
+    dtheta = Rotation.from_matrix(R_cw.T @ track.R_cw).as_rotvec()
+    return np.concatenate([dtheta, p - track.position_w])
+
+
+def test_the_track_is_consistent_and_follows_a_weaving_approach():
+    """Its 6-dof pose NEES averages within the chi-square bounds of 6 over 300 frames, and its
+    roll, one frame's weak direction, is about half as far off as one frame's (0.54 of it)."""
+    rng = np.random.default_rng(0)
+    t, poses = _truth(320)
+    track = PoseTrack(_measured(*poses[0], rng), t[0])
+    nees, roll = [], []
+    for k in range(1, len(t)):
+        track.predict(t[k])
+        assert track.update(_measured(*poses[k], rng))
+        if k >= 20:
+            e = _error(track, *poses[k])
+            nees.append(e @ np.linalg.solve(track.pose_covariance, e))
+            roll.append(e[1])
+    n = len(nees)
+    # the frames' errors are independent: the mean NEES of n frames within its 99 % bounds,
+    # widened for the track's own correlation over a few frames
+    lo, hi = chi2.ppf([0.005, 0.995], 6 * n / 10) / (n / 10)
+    assert lo <= np.mean(nees) <= hi, np.mean(nees)
+    assert np.sqrt(np.mean(np.square(roll))) < 0.65 * math.sqrt(MEASUREMENT[1, 1])
+
+
+def test_five_frames_without_lines_keep_the_prediction_within_its_bounds():
+    """Coasting through five frames at the heading rate's peak: the prediction stays within
+    3σ of the truth in every axis (a track without rates was 0.7° off in heading)."""
+    rng = np.random.default_rng(1)
+    t, poses = _truth(120)
+    track = PoseTrack(_measured(*poses[0], rng), t[0])
+    for k in range(1, 75):  # the heading rate peaks at 3.75 s
+        track.predict(t[k])
+        track.update(_measured(*poses[k], rng))
+    for k in range(75, 80):
+        track.predict(t[k])
+        e = _error(track, *poses[k])
+        assert np.all(np.abs(e) <= 3 * np.sqrt(np.diag(track.pose_covariance))), (k, e)
+    assert abs(math.degrees(e[2])) < 0.1
+
+
+def test_a_jump_along_the_track_is_gated_out():
+    """A frame whose pose is 300 m farther along the track (a line caught on a neighbouring
+    feature) is refused and leaves the track where it was."""
+    rng = np.random.default_rng(2)
+    t, poses = _truth(60)
+    track = PoseTrack(_measured(*poses[0], rng), t[0])
+    for k in range(1, 59):
+        track.predict(t[k])
+        track.update(_measured(*poses[k], rng))
+    track.predict(t[59])
+    R, p = poses[59]
+    before = track.position_w.copy()
+    assert not track.update(PoseEstimate(CameraPose(R, p + np.array([0.0, 300.0, 0.0])), MEASUREMENT))
+    np.testing.assert_array_equal(track.position_w, before)
+    assert track.update(_measured(R, p, rng))
+
+
+def test_bad_motion_models_and_time_going_back_are_refused():
+    rng = np.random.default_rng(3)
+    _, poses = _truth(2)
+    with pytest.raises(InvalidInputError, match="rate_walk"):
+        PoseTrack(_measured(*poses[0], rng), 0.0, MotionModel(rate_walk=0.0))
+    with pytest.raises(InvalidInputError, match="gate_probability"):
+        PoseTrack(_measured(*poses[0], rng), 0.0, MotionModel(gate_probability=1.0))
+    track = PoseTrack(_measured(*poses[0], rng), 1.0)
+    with pytest.raises(InvalidInputError, match="before"):
+        track.predict(0.5)
