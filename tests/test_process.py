@@ -326,3 +326,33 @@ def test_process_estimates_a_camera_latency_the_config_asks_for(tmp_path):
                  "--config", str(config)]) == 0
     offset = json.loads((out / "summary.json").read_text())["camera_time_offset_s"]
     assert abs(offset["value"] + 0.03) <= 3 * offset["sigma"] and offset["sigma"] < 1e-3, offset
+
+
+def test_the_first_pass_searches_wide_enough_to_recover_from_a_confident_track():
+    """A track 6 m wrong along the track at 500-360 m and sure of itself (0.5 m): searched
+    with the track's covariance alone, the threshold was lost on 8 of 10 frames (a stopway's
+    chevron 10 m before it is as bright and as well supported); with the search's floor the
+    true one is found on most."""
+    import cv2
+
+    import tools.process as process
+    from tools.sim.render import frame_truth
+    from vision.detect import LineTracker, PoseTrack
+    from vision.pose import CameraPose
+    from vision.uncertainty import PoseEstimate
+
+    sim = simulate(Scenario(seed=0))
+    detector = process.FrameDetector(sim.camera, sim.runway, process.DetectorConfig())
+    tracker = LineTracker(sim.camera, sim.runway)
+    quality = [cv2.IMWRITE_JPEG_QUALITY, sim.scenario.render.jpeg_quality]
+    right = 0
+    for frame in sim.frames[1000:1040:4]:
+        jpeg = cv2.imdecode(cv2.imencode(".jpg", sim.image(frame), quality)[1], cv2.IMREAD_GRAYSCALE)
+        wrong = PoseEstimate(CameraPose(frame.R_cw, frame.position_w + np.array([0.0, -6.0, 0.0])),
+                             np.diag([0.3e-3**2] * 3 + [0.5**2] * 3))
+        track = PoseTrack(wrong, frame.stamp)
+        det = tracker.track(jpeg, track.R_cw, track.position_w, detector.search_covariance(track))
+        if det.found and det.lines.threshold is not None:
+            c = frame_truth(sim.camera, sim.runway, frame.R_cw, frame.position_w).corners_ideal
+            right += bool(np.max(np.abs(det.lines.threshold.distance(c[:2]))) < 0.5)
+    assert right >= 6, right

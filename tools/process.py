@@ -247,7 +247,7 @@ class FrameDetector:
         """The frame's detection from the track's prediction, or None and why not."""
         track = self.track
         track.predict(t)
-        det = self.tracker.track(img, track.R_cw, track.position_w, track.pose_covariance)
+        det = self.tracker.track(img, track.R_cw, track.position_w, self.search_covariance(track))
         if not det.found:
             return None, det.reason or "no lines"
         if not det.lines.has_triangle:
@@ -261,6 +261,18 @@ class FrameDetector:
         if not track.update(estimate):
             return None, "the frame's pose is far from the track's prediction"
         return det, "found"
+
+    def search_covariance(self, track: PoseTrack) -> NDArray[np.float64]:
+        """The pose covariance the tracker searches with: the track's, plus 2 mrad and 1 m +
+        1 % of the range. The track averages frames whose errors are correlated (a stopway's
+        chevron taken for the threshold frame after frame), so it can be confidently wrong, and
+        a search that tight holds on to the wrong feature or loses the right one: the prior
+        outweighs the candidates' own evidence (the bars' band). Over seven first passes of the
+        default approach's JPEG frames, started 4.0 to 0.5 km out, 22 frames had lines more
+        than 2 px off with the floor and 50 without (the log's whole pass: 1 against 20)."""
+        distance = float(np.linalg.norm(track.position_w - self.runway.corners_w[:2].mean(axis=0)))
+        floor = np.diag([2e-3**2] * 3 + [(1.0 + 0.01 * distance) ** 2] * 3)
+        return track.pose_covariance + floor
 
     def _continuous(self, a, b) -> bool:
         """Two acquisitions' poses 1/20 s or so apart, each solved from one frame's lines: within
