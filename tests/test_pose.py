@@ -36,6 +36,13 @@ def test_exact_noise_free_over_the_envelope(camera, runway, rng):
     assert np.max(np.linalg.norm(rotation_error(batch.R_cw, R), axis=1)) < 1e-8
 
 
+def test_a_batch_of_no_frames_is_empty(camera, runway):
+    """Acquisition solves every edge pair of a frame in one batch, and a frame may have none."""
+    batch = solve_pose_batch(np.zeros((0, 3, 3)), camera, runway)
+    assert batch.R_cw.shape == (0, 3, 3) and batch.position_w.shape == (0, 3)
+    assert batch.status.shape == (0,)
+
+
 def test_single_frame_matches_truth_and_batch(camera, runway, rng):
     R, p = _envelope(rng, runway, 100)
     batch = solve_pose_batch(lines_from_pose_batch(camera, runway, R, p), camera, runway)

@@ -407,7 +407,7 @@ def _position_batch_r(lines: ArrayLike, camera: Camera, runway: Runway, R_cr: ND
                       anchor: Anchor) -> tuple[NDArray, NDArray]:
     """:func:`position_batch` in the rectangle frame: ``R_cr = C_r^c`` in, centres in ``r`` out."""
     arr, finite = _batch_lines(lines)
-    finite &= np.all(np.isfinite(R_cr.reshape(len(R_cr), -1)), axis=1)
+    finite &= np.all(np.isfinite(R_cr.reshape(len(R_cr), 9)), axis=1)
     R_safe = np.where(finite[:, None, None], R_cr, np.eye(3))
     comps = tuple(R_safe[:, i, j] for i in range(3) for j in range(3))
     with np.errstate(divide="ignore", invalid="ignore"):

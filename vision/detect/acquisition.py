@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 
 import cv2
@@ -14,8 +13,8 @@ from vision.detect.detection import INCONSISTENT, LOW_CONTRAST, Detection, Detec
 from vision.detect.profiles import median, percentile
 from vision.detect.tracker import LineTracker, distort_ideal
 from vision.errors import InvalidInputError, VisionError
-from vision.lines import ImageLine, RunwayLines
-from vision.pose import solve_pose
+from vision.lines import ImageLine
+from vision.pose import solve_pose, solve_pose_batch
 from vision.runway import Runway
 
 
@@ -98,24 +97,25 @@ def find_segments(image: NDArray, camera: Camera, method: str = "ridge",
 
 
 def _pose_plausible(R_cw: NDArray, p: NDArray, runway: Runway, prior: ApproachPrior) -> bool:
+    return bool(_plausible(R_cw[None], p[None], runway, prior)[0])
+
+
+def _plausible(R_cw: NDArray, p: NDArray, runway: Runway, prior: ApproachPrior) -> NDArray[np.bool_]:
+    """Which poses ``(R_cw (n, 3, 3), position_w (n, 3))`` lie in the approach envelope (NaN
+    poses do not)."""
     R_cr, p_r = runway.to_rectangle_frame(R_cw, p)
-    ahead = p_r[1] - runway.half_length  # distance before the threshold
-    height = -p_r[2]
-    if not (prior.range_m[0] <= ahead <= prior.range_m[1]) or height <= 0:
-        return False
-    glide = math.degrees(math.atan2(height, ahead))
-    if not prior.glide_deg[0] <= glide <= prior.glide_deg[1]:
-        return False
-    if abs(p_r[0]) > prior.max_lateral_ratio * ahead + 50.0:
-        return False
-    # the optical axis points down the runway (-y_r), roughly level
-    axis_r = R_cr[2]  # optical axis in r
-    heading = math.degrees(math.atan2(axis_r[0], -axis_r[1]))
-    if abs(heading) > prior.max_heading_deg:
-        return False
-    x_r = R_cr[0]  # image right in r: roll tilts it out of the ground plane
-    roll = math.degrees(math.asin(np.clip(x_r[2], -1.0, 1.0)))
-    return abs(roll) <= prior.max_roll_deg
+    ahead = p_r[:, 1] - runway.half_length  # distance before the threshold
+    height = -p_r[:, 2]
+    with np.errstate(invalid="ignore"):
+        glide = np.degrees(np.arctan2(height, ahead))
+        axis_r = R_cr[:, 2]  # the optical axis in r: down the runway (-y_r), roughly level
+        heading = np.degrees(np.arctan2(axis_r[:, 0], -axis_r[:, 1]))
+        # image right in r: roll tilts it out of the ground plane
+        roll = np.degrees(np.arcsin(np.clip(R_cr[:, 0, 2], -1.0, 1.0)))
+        return ((prior.range_m[0] <= ahead) & (ahead <= prior.range_m[1]) & (height > 0)
+                & (prior.glide_deg[0] <= glide) & (glide <= prior.glide_deg[1])
+                & (np.abs(p_r[:, 0]) <= prior.max_lateral_ratio * ahead + 50.0)
+                & (np.abs(heading) <= prior.max_heading_deg) & (np.abs(roll) <= prior.max_roll_deg))
 
 
 def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorConfig | None = None,
@@ -138,15 +138,19 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
         return not_found(LOW_CONTRAST)
     segments = sorted(segments, key=lambda s: -s.length)[:max_segments]
     hypotheses = _hypotheses(segments, camera, runway, prior)
-    if not hypotheses:
+    if not len(hypotheses[0]):
         return not_found(INCONSISTENT)
     # rank by what a runway looks like before tracking any: a centreline in the middle, no
     # threshold bars beyond the edges (cheap: a few dozen samples each)
     blurred = cv2.GaussianBlur(img, (3, 3), 0.7)
-    hypotheses = sorted(hypotheses, key=lambda h: -_runway_likeness(blurred, camera, runway, h))
+    evidence, R_all, p_all = hypotheses
+    likeness = (np.sqrt(evidence) * (1.0 + np.maximum(_centreline_contrasts(blurred, camera, runway,
+                                                                             R_all, p_all), 0.0) / 5.0)
+                * np.maximum(1.0 - _threshold_overhangs(blurred, camera, runway, R_all, p_all), 0.05))
+    order = np.argsort(-likeness, kind="stable")[:max_hypotheses]
     best: Detection | None = None
     best_score = 0.0
-    for _, R_cw, p in hypotheses[:max_hypotheses]:
+    for R_cw, p in zip(R_all[order], p_all[order], strict=True):
         distance = float(np.linalg.norm(p - runway.corners_w[:2].mean(axis=0)))
         cov = np.diag([1e-3**2] * 3 + [(0.01 * distance + 0.5) ** 2] * 3)
         try:
@@ -192,111 +196,135 @@ def _marked(det: Detection, centre_dn: float, prior: ApproachPrior) -> bool:
             or centre_dn >= prior.min_centreline_dn)
 
 
-def _runway_likeness(img: NDArray, camera: Camera, runway: Runway, hypothesis) -> float:
-    evidence, R_cw, p = hypothesis
-    pose = _Pose(R_cw, p)
-    centre = max(_centreline_contrast(img, camera, runway, pose), 0.0)
-    overhang = _threshold_overhang(img, camera, runway, pose)
-    return math.sqrt(evidence) * (1.0 + centre / 5.0) * max(1.0 - overhang, 0.05)
+def _project_each(camera: Camera, points_w: NDArray, R_cw: NDArray, p: NDArray
+                  ) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """Raw pixels (n, k, 2) of the same ``k`` world points seen from each of ``n`` poses, and
+    which poses see all of them in front of the camera (the others' rows are zeros)."""
+    X = np.einsum("nij,nkj->nki", R_cw, points_w[None, :, :] - p[:, None, :])
+    seen = np.all(X[..., 2] > 0, axis=1)
+    raw = np.zeros((*X.shape[:2], 2), np.float32)
+    if seen.any():
+        ideal = camera.project_camera(X[seen].reshape(-1, 3), distort=False)
+        raw[seen] = distort_ideal(camera, ideal).reshape(-1, X.shape[1], 2).astype(np.float32)
+    return raw, seen
 
 
-@dataclass(frozen=True)
-class _Pose:
-    R_cw: NDArray[np.float64]
-    position_w: NDArray[np.float64]
+def _sample_each(img: NDArray, raw: NDArray, border: int = cv2.BORDER_CONSTANT) -> NDArray:
+    """Bilinear samples of ``img`` at raw pixels (n, k, 2), one remap for all."""
+    flat = raw.reshape(-1, 2)
+    return cv2.remap(img, flat[:, 0:1], flat[:, 1:2], cv2.INTER_LINEAR,
+                     borderMode=border).reshape(raw.shape[:2])
 
 
-def _threshold_overhang(img: NDArray, camera: Camera, runway: Runway, pose) -> float:
+def _threshold_overhangs(img: NDArray, camera: Camera, runway: Runway, R_cw: NDArray, p: NDArray
+                         ) -> NDArray[np.float64]:
     """How much of the threshold's step (the bars, 15 m inside, against the approach side, 15 m
-    out) continues beyond the hypothesized edges, as a share of the step between them: near 0
-    for a runway, near 1 for a part of one (an edge and the centreline). ``img`` is lightly
-    blurred (once per frame, by the caller)."""
+    out) continues beyond the hypothesized edges, as a share of the step between them, for each
+    pose ``(R_cw (n, 3, 3), position_w (n, 3))``: near 0 for a runway, near 1 for a part of one
+    (an edge and the centreline). ``img`` is lightly blurred (once per frame, by the caller)."""
     c = runway.corners_w
     across = c[1] - c[0]
     along = (c[3] - c[0]) / np.linalg.norm(c[3] - c[0])
     u = np.concatenate([np.linspace(0.1, 0.9, 16), np.linspace(-0.4, -0.1, 6),
                         np.linspace(1.1, 1.4, 6)])
     base = c[0] + u[:, None] * across
-    pts = np.concatenate([base + 15.0 * along, base - 15.0 * along])
-    px = camera.project(pts, pose.R_cw, pose.position_w, distort=False)
-    if not np.all(np.isfinite(px)):
-        return 0.0
-    raw = distort_ideal(camera, px).astype(np.float32)
-    vals = cv2.remap(img, raw[:, 0:1], raw[:, 1:2], cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE).ravel()
-    step = vals[:len(u)] - vals[len(u):]
-    inside = median(step[:16])
-    if inside <= 1.0:
-        return 0.0
-    left, right = median(step[16:22]), median(step[22:])
-    return float(np.clip(max(left, right) / inside, 0.0, 1.0))
+    raw, seen = _project_each(camera, np.concatenate([base + 15.0 * along, base - 15.0 * along]),
+                              R_cw, p)
+    step = _sample_each(img, raw, cv2.BORDER_REPLICATE)
+    step = step[:, :len(u)] - step[:, len(u):]
+    out = np.zeros(len(p))
+    for k in np.flatnonzero(seen):
+        inside = median(step[k, :16])
+        if inside > 1.0:
+            left, right = median(step[k, 16:22]), median(step[k, 22:])
+            out[k] = np.clip(max(left, right) / inside, 0.0, 1.0)
+    return out
 
 
-def _centreline_contrast(img: NDArray, camera: Camera, runway: Runway, pose) -> float:
+def _centreline_contrasts(img: NDArray, camera: Camera, runway: Runway, R_cw: NDArray, p: NDArray
+                          ) -> NDArray[np.float64]:
     """How much brighter the runway's centreline is than the pavement either side of it (DN,
-    median over its length): the signature that tells a runway from half of one (an edge and
-    the centreline) or from a taxiway, whose middle is plain. ``img`` is lightly blurred."""
+    the 70th percentile over its length: the dashes cover 60 % of it), for each pose
+    ``(R_cw (n, 3, 3), position_w (n, 3))``: the signature that tells a runway from half of one
+    (an edge and the centreline) or from a taxiway, whose middle is plain. ``img`` is lightly
+    blurred."""
     c = runway.corners_w
     near, far = (c[0] + c[1]) / 2, (c[3] + c[2]) / 2
     across = (c[1] - c[0]) / np.linalg.norm(c[1] - c[0])
     s = np.linspace(0.05, 0.6, 48)[:, None]
     axis = near + s * (far - near)
     offsets = np.array([0.0, -0.2, 0.2, -0.3, 0.3]) * runway.half_width * 2
-    pts = axis[:, None, :] + offsets[None, :, None] * across
-    px = camera.project(pts.reshape(-1, 3), pose.R_cw, pose.position_w, distort=False)
-    if not np.all(np.isfinite(px)):
-        return 0.0
-    raw = distort_ideal(camera, px).astype(np.float32)
-    inside = ((raw[:, 0] >= 0) & (raw[:, 0] <= camera.width - 1) & (raw[:, 1] >= 0)
-              & (raw[:, 1] <= camera.height - 1)).reshape(len(s), -1).all(axis=1)
-    if inside.sum() < 8:
-        return 0.0
-    vals = cv2.remap(img, raw[:, 0:1], raw[:, 1:2], cv2.INTER_LINEAR).reshape(len(s), -1)[inside]
-    # the dashes cover 60 % of the length: the 70th percentile of the contrast along it
-    return percentile(vals[:, 0] - vals[:, 1:].mean(axis=1), 70)
+    pts = (axis[:, None, :] + offsets[None, :, None] * across).reshape(-1, 3)
+    raw, seen = _project_each(camera, pts, R_cw, p)
+    inside = ((raw[..., 0] >= 0) & (raw[..., 0] <= camera.width - 1) & (raw[..., 1] >= 0)
+              & (raw[..., 1] <= camera.height - 1)).reshape(len(p), len(s), -1).all(axis=2)
+    vals = _sample_each(img, raw).reshape(len(p), len(s), -1)
+    contrast = vals[..., 0] - vals[..., 1:].mean(axis=2)
+    out = np.zeros(len(p))
+    for k in np.flatnonzero(seen & (inside.sum(axis=1) >= 8)):
+        out[k] = percentile(contrast[k, inside[k]], 70)
+    return out
+
+
+def _centreline_contrast(img: NDArray, camera: Camera, runway: Runway, pose) -> float:
+    return float(_centreline_contrasts(img, camera, runway, pose.R_cw[None],
+                                       pose.position_w[None])[0])
+
+
+def _threshold_overhang(img: NDArray, camera: Camera, runway: Runway, pose) -> float:
+    return float(_threshold_overhangs(img, camera, runway, pose.R_cw[None],
+                                      pose.position_w[None])[0])
 
 
 def _hypotheses(segments: list[Segment], camera: Camera, runway: Runway, prior: ApproachPrior
-                ) -> list[tuple[float, NDArray, NDArray]]:
+                ) -> tuple[NDArray, NDArray, NDArray]:
     """Edge pairs converging above them, the threshold across their lower ends: the plausible
-    poses, most evidence first (the pair's length, and a centreline between them)."""
-    out = []
-    lines = [s.line for s in segments]
+    poses ``(evidence (n,), R_cw (n, 3, 3), position_w (n, 3))``, most evidence first (the
+    pair's length, and a centreline between them). All pairs are solved in one batch."""
+    lines = np.array([s.line.coeffs for s in segments])
     lows = np.array([s.a if s.a[1] > s.b[1] else s.b for s in segments])
     highs = np.array([s.b if s.a[1] > s.b[1] else s.a for s in segments])
     d = highs - lows
     steep = np.abs(d[:, 1]) >= 0.15 * np.hypot(d[:, 0], d[:, 1])  # edges are not near-horizontal
     candidates = np.flatnonzero(steep)
     lengths = np.array([s.length for s in segments])
-    pairs = _edge_pairs(np.array([line.coeffs for line in lines])[candidates], lows[candidates],
-                        highs[candidates], lengths[candidates])
-    for a, b in zip(*pairs, strict=True):
-        i, j = int(candidates[a]), int(candidates[b])
-        vp = lines[i].intersect(lines[j])
-        v = vp[:2] / vp[2]
-        li, lj = segments[i].length, segments[j].length
-        bottom = max(lows[i][1], lows[j][1])
-        pl, pr = _at_row(lines[i], bottom), _at_row(lines[j], bottom)
-        if pl is None or pr is None or pr[0] - pl[0] < 4.0:
-            continue
-        try:
-            threshold = ImageLine.through(pl, pr)
-            pose = solve_pose(RunwayLines(lines[i], lines[j], threshold), camera.ideal, runway)
-        except VisionError:
-            continue
-        if not _pose_plausible(pose.R_cw, pose.position_w, runway, prior):
-            continue
-        evidence = 2.0 * min(li, lj)
-        # a centreline: a segment between them through the same vanishing point
-        for m in np.flatnonzero(steep):
-            if m in (i, j) or not (lows[i][0] < lows[m][0] < lows[j][0]):
-                continue
-            if abs(lines[m].distance(v[None])[0]) < 3.0:
-                evidence += 1.5 * min(segments[m].length, li, lj)
-                break
-        out.append((evidence, pose.R_cw, pose.position_w))
-    out.sort(key=lambda h: -h[0])
-    return out
+    a, b = _edge_pairs(lines[candidates], lows[candidates], highs[candidates], lengths[candidates])
+    i, j = candidates[a], candidates[b]
+    # the threshold across the lower end of the pair, where the higher of their low ends is
+    bottom = np.maximum(lows[i, 1], lows[j, 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ul = -(lines[i, 1] * bottom + lines[i, 2]) / lines[i, 0]
+        ur = -(lines[j, 1] * bottom + lines[j, 2]) / lines[j, 0]
+    keep = (np.abs(lines[i, 0]) >= 1e-9) & (np.abs(lines[j, 0]) >= 1e-9) & (ur - ul >= 4.0)
+    i, j, ul, ur, bottom = i[keep], j[keep], ul[keep], ur[keep], bottom[keep]
+    threshold = _canonical(np.stack([np.zeros_like(ul), ur - ul, -bottom * (ur - ul)], axis=1))
+    batch = solve_pose_batch(np.stack([lines[i], lines[j], threshold], axis=1), camera.ideal, runway)
+    ok = batch.ok & _plausible(batch.R_cw, batch.position_w, runway, prior)
+    i, j = i[ok], j[ok]
+    R_cw, p = batch.R_cw[ok], batch.position_w[ok]
+    li, lj = lengths[i], lengths[j]
+    evidence = 2.0 * np.minimum(li, lj)
+    # a centreline: the first steep segment between them through the same vanishing point
+    vp = np.cross(lines[i], lines[j])
+    v = vp[:, :2] / vp[:, 2:3]
+    m = np.flatnonzero(steep)
+    between = ((lows[i, 0][:, None] < lows[m, 0][None, :]) & (lows[m, 0][None, :] < lows[j, 0][:, None])
+               & (m[None, :] != i[:, None]) & (m[None, :] != j[:, None])
+               & (np.abs(v @ lines[m, :2].T + lines[m, 2][None, :]) < 3.0))
+    has = between.any(axis=1)
+    first = m[np.argmax(between, axis=1)]
+    evidence = evidence + np.where(has, 1.5 * np.minimum(lengths[first], np.minimum(li, lj)), 0.0)
+    order = np.argsort(-evidence, kind="stable")
+    return evidence[order], R_cw[order], p[order]
+
+
+def _canonical(lines: NDArray) -> NDArray[np.float64]:
+    """Line coefficients (n, 3) as :class:`vision.lines.ImageLine` keeps them: unit normal,
+    oriented so that ``rho >= 0``."""
+    out = lines / np.hypot(lines[:, 0], lines[:, 1])[:, None]
+    a, b, c = out.T
+    flip = (c > 0) | ((c == 0) & ((a < 0) | ((a == 0) & (b < 0))))
+    return np.where(flip[:, None], -out, out)
 
 
 def _edge_pairs(coeffs: NDArray, lows: NDArray, highs: NDArray, lengths: NDArray
@@ -316,10 +344,3 @@ def _edge_pairs(coeffs: NDArray, lows: NDArray, highs: NDArray, lengths: NDArray
     ok &= (np.abs(lows[:, 1][:, None] - lows[:, 1][None, :])
            <= 0.5 * np.abs(lows[:, 0][None, :] - lows[:, 0][:, None]) + 3.0)
     return np.nonzero(ok)
-
-
-def _at_row(line: ImageLine, v: float) -> NDArray | None:
-    a, b, c = line.coeffs
-    if abs(a) < 1e-9:
-        return None
-    return np.array([-(b * v + c) / a, v])
