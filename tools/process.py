@@ -315,9 +315,14 @@ class FilterGuidedDetector:
             return None, str(exc), 0.0
         return det.lines, det.reason or "found", det.quality
 
+    def covers(self, t: float) -> bool:
+        """Whether the smoother's span (with covariance) holds time ``t``."""
+        h = self.history
+        return h.covariance is not None and h.t[0] <= t <= h.t[-1]
+
     def _camera_pose(self, t: float):
         h = self.history
-        if t < h.t[0] or t > h.t[-1] or h.covariance is None:
+        if not self.covers(t):
             return None
         i = int(np.clip(np.searchsorted(h.t, t), 0, len(h.t) - 1))
         C_bw = Rotation.from_quat(h.quaternion[i]).as_matrix()
@@ -466,18 +471,26 @@ def guided_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: 
 def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig,
             smoothed: StateHistory, first: FrameLines, jobs: int = 1) -> FrameLines:
     """The second pass (:class:`FilterGuidedDetector`), in ``jobs`` processes; a frame the first
-    pass saw and this one does not keeps no lines (its first-pass lines had no better prior)."""
+    pass saw and this one does not keeps no lines (its first-pass lines had no better prior).
+    Only the frames inside the smoother's span go to the workers, in equal shares (split over
+    all frames, the worker with the approach's far half had nothing to do)."""
     n = len(log.images)
-    if jobs > 1 and n >= 2 * jobs:
-        bounds = np.linspace(0, n, jobs + 1).astype(int)
+    detector = FilterGuidedDetector(log.camera, runway, config, rig, smoothed)
+    work = np.flatnonzero([image is not None and detector.covers(float(t))
+                           for image, t in zip(log.images, log.frame_stamps, strict=True)])
+    out: list = [None] * n
+    if jobs > 1 and len(work) >= 2 * jobs:
+        shares = np.array_split(work, jobs)
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(guided_chunk, log.images[a:b], log.frame_stamps[a:b],
-                                   log.camera, runway, config, rig, smoothed)
-                       for a, b in itertools.pairwise(bounds)]
-            out = [r for fut in futures for r in fut.result()]
-    else:
-        out = guided_chunk(log.images, log.frame_stamps, log.camera, runway, config, rig,
-                           smoothed)
+            futures = [pool.submit(guided_chunk, [log.images[k] for k in share],
+                                   log.frame_stamps[share], log.camera, runway, config, rig,
+                                   smoothed) for share in shares]
+            for share, fut in zip(shares, futures, strict=True):
+                for k, result in zip(share, fut.result(), strict=True):
+                    out[k] = result
+    for k in range(n):
+        if out[k] is None:
+            out[k] = detector(log.images[k], float(log.frame_stamps[k]))
     return FrameLines([o[0] for o in out], [o[1] for o in out], np.array([o[2] for o in out]),
                       "detect (guided by the first pass's smoother)", first.detect_s)
 
