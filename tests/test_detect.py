@@ -117,6 +117,21 @@ def test_acquisition_without_a_prior(approach):
     assert len(frames) >= 5 and found == len(frames) and wrong == 0, (found, wrong, len(frames))
 
 
+def test_acquisition_ranks_as_many_hypotheses_as_a_busy_frame_has(approach):
+    """The hypotheses of a frame are ranked in one remap: 500 of them (240 samples each) are
+    more rows than OpenCV's remap takes in one column. Each pose's centreline contrast is the
+    one it has alone."""
+    from vision.detect.acquisition import _centreline_contrasts
+
+    f = next(f for f in approach.frames if f.position_w[1] - approach.runway.half_length < 800)
+    img = approach.image(f).astype(np.float32)
+    one = _centreline_contrasts(img, approach.camera, approach.runway, f.R_cw[None], f.position_w[None])
+    many = _centreline_contrasts(img, approach.camera, approach.runway, np.repeat(f.R_cw[None], 500, 0),
+                                 np.repeat(f.position_w[None], 500, 0))
+    assert one[0] > 5.0  # the true pose sees the centreline
+    np.testing.assert_array_equal(many, one[0])
+
+
 def test_predicted_corner_covariance_against_sampling(approach):
     """The first-order corner covariance against the spread of corners of sampled poses."""
     f = approach.frames[50]

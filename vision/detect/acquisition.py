@@ -210,10 +210,11 @@ def _project_each(camera: Camera, points_w: NDArray, R_cw: NDArray, p: NDArray
 
 
 def _sample_each(img: NDArray, raw: NDArray, border: int = cv2.BORDER_CONSTANT) -> NDArray:
-    """Bilinear samples of ``img`` at raw pixels (n, k, 2), one remap for all."""
-    flat = raw.reshape(-1, 2)
-    return cv2.remap(img, flat[:, 0:1], flat[:, 1:2], cv2.INTER_LINEAR,
-                     borderMode=border).reshape(raw.shape[:2])
+    """Bilinear samples of ``img`` at raw pixels (n, k, 2), one remap for all (the maps as an
+    n x k image: OpenCV's remap takes fewer than 32767 rows, and a busy frame's hypotheses
+    times their samples were more as one column)."""
+    return cv2.remap(img, np.ascontiguousarray(raw[..., 0]), np.ascontiguousarray(raw[..., 1]),
+                     cv2.INTER_LINEAR, borderMode=border)
 
 
 def _threshold_overhangs(img: NDArray, camera: Camera, runway: Runway, R_cw: NDArray, p: NDArray
