@@ -109,3 +109,42 @@ def test_bad_motion_models_and_time_going_back_are_refused():
     track = PoseTrack(_measured(*poses[0], rng), 1.0)
     with pytest.raises(InvalidInputError, match="before"):
         track.predict(0.5)
+
+
+def test_a_reversed_track_predicts_the_past_within_its_bounds():
+    """A track run forward over 3 s, reversed, then run back over the same frames (updated)
+    and on without them for five frames: every prediction within 3σ of the truth (a reversal
+    that kept the velocity's sign would be 17 m off after one frame)."""
+    rng = np.random.default_rng(4)
+    t, poses = _truth(100)
+    track = PoseTrack(_measured(*poses[40], rng), t[40])
+    for k in range(41, 100):
+        track.predict(t[k])
+        track.update(_measured(*poses[k], rng))
+    back = track.reversed()
+    for k in range(98, 40, -1):
+        back.predict(-t[k])
+        back.update(_measured(*poses[k], rng))
+    for k in range(40, 35, -1):
+        back.predict(-t[k])
+        e = _error(back, *poses[k])
+        assert np.all(np.abs(e) <= 3 * np.sqrt(np.diag(back.pose_covariance))), (k, e)
+
+
+def test_a_reversed_track_carries_the_pose_velocity_correlation_backward():
+    """Half a second back from a track with (nearly) no process noise, the covariance is the
+    forward one moved by ``p(t - dt) = p(t) - v dt`` (the same for attitude and rate)."""
+    rng = np.random.default_rng(5)
+    t, poses = _truth(60)
+    model = MotionModel(rate_walk=1e-9, velocity_walk=1e-9)
+    track = PoseTrack(_measured(*poses[0], rng), t[0], model)
+    for k in range(1, 60):
+        track.predict(t[k])
+        track.update(_measured(*poses[k], rng))
+    back = track.reversed()
+    back.predict(-t[59] + 0.5)
+    F = np.eye(12)
+    F[0:3, 9:12] = F[3:6, 6:9] = -0.5 * np.eye(3)
+    expected = F @ track.kf.P @ F.T
+    for block in (slice(0, 3), slice(3, 6)):
+        np.testing.assert_allclose(back.kf.P[block, block], expected[block, block], rtol=1e-6)

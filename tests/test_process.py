@@ -356,3 +356,30 @@ def test_the_first_pass_searches_wide_enough_to_recover_from_a_confident_track()
             c = frame_truth(sim.camera, sim.runway, frame.R_cw, frame.position_w).corners_ideal
             right += bool(np.max(np.abs(det.lines.threshold.distance(c[:2]))) < 0.5)
     assert right >= 6, right
+
+
+def test_the_first_pass_tracks_each_lock_backward_beyond_the_range_acquisition_reaches():
+    """Acquisition does not find the default approach's runway beyond about 2.2 km; tracked
+    backward in time from its lock (``track_back = true``), the frames out to 2.5 km have lines
+    too, and they are the runway's (JPEG frames, as the camera's log has them)."""
+    import cv2
+
+    import tools.process as process
+    from tools.sim.render import frame_truth
+
+    sim = simulate(Scenario(seed=0))
+    quality = [cv2.IMWRITE_JPEG_QUALITY, sim.scenario.render.jpeg_quality]
+    frames = sim.frames[420:560]
+    images = [_Frame(cv2.imdecode(cv2.imencode(".jpg", sim.image(f), quality)[1],
+                                  cv2.IMREAD_GRAYSCALE)) for f in frames]
+    stamps = np.array([f.stamp for f in frames])
+    out = process.detect_chunk(images, stamps, sim.camera, sim.runway, process.DetectorConfig(),
+                               track_back=True)
+    back = [k for k, (_, reason, _) in enumerate(out) if reason.startswith("found (tracked back")]
+    assert frames[back[0]].position_w[1] - sim.runway.half_length > 2450 and len(back) >= 60, back
+    for k in back:
+        f, lines = frames[k], out[k][0]
+        c = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w).corners_ideal
+        errors = [abs(lines.left.distance(c[[0]])[0]), abs(lines.right.distance(c[[1]])[0]),
+                  *np.abs(lines.threshold.distance(c[:2]))]
+        assert max(errors) < 2.0, (k, errors)

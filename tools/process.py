@@ -1,9 +1,10 @@
 """``runway-nav process``: a log in, a trajectory, plots and a report out.
 
 Per log: read it (:func:`tools.logdata.load_log`), find the runway lines in its images
-(:mod:`vision.detect`: tracking from the previous frame's pose, acquisition when there is none)
-or take the log's own ``RunwayLines``, run the error-state filter and its smoother
-(:func:`fusion.pipeline.run_filter`), and write into the output folder:
+(:mod:`vision.detect`: acquisition, then tracking from a constant-velocity track of the frames'
+poses, forward and, if the configuration asks, backward from each lock; then a second pass
+guided by the first pass's smoother) or take the log's own ``RunwayLines``, run the error-state
+filter and its smoother (:func:`fusion.pipeline.run_filter`), and write into the output folder:
 
 * ``result.mcap``: filtered and smoothed IMU poses with covariance, the vision-only fixes, the
   detected lines as Foxglove image annotations (raw pixels, over the log's images), and one
@@ -21,6 +22,8 @@ prints the defaults as a file this command accepts.
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import csv
 import itertools
 import json
@@ -132,6 +135,12 @@ class ProcessConfig:
     lines: LineSource = "auto"  # auto: the log's RunwayLines when it has them, else detect
     #: detect a second time with the first pass's smoothed poses as the tracking prior
     guided_pass: bool = True
+    #: also track each first-pass lock backward in time, into the frames before it (beyond the
+    #: range acquisition reaches, about 2.2 km, and at the start of each --jobs chunk). Off:
+    #: on the default approach the lines then reach 2.57 km and are right (95 % within 0.5 px),
+    #: but the filter's model of their errors does not hold that far out: the smoothed height
+    #: of the last 30 s was 2.6 m off instead of 0.17 m (docs/BENCHMARKS.md)
+    track_back: bool = False
     topics: TopicsConfig = field(default_factory=TopicsConfig)
     runway: RunwaySpec = field(default_factory=RunwaySpec)
     earth: EarthConfig = field(default_factory=EarthConfig)
@@ -167,6 +176,16 @@ class FrameLines:
     detect_s: float = 0.0
 
 
+@dataclass
+class _Lock:
+    """A stretch of tracked frames: its first frame, and the track as it stood after up to
+    :attr:`FrameDetector.BACK_FROM` of them (``at``), from which it is run backward."""
+
+    first: int
+    at: int
+    track: PoseTrack
+
+
 class FrameDetector:
     """Lines frame after frame from images alone: acquisition until three consecutive frames
     agree on the runway (a false acquisition rarely repeats itself), then tracking from the
@@ -184,6 +203,11 @@ class FrameDetector:
     #: to acquire for tens of seconds, the tries would cost most of the pass
     RETRY_EVERY = 4
     MAX_RETRY_EVERY = 16
+    #: each lock is also tracked backward in time (:meth:`track_back`), from the track as it
+    #: stood this many frames after the lock (its velocity and rates learnt): the frames before
+    #: a lock, where acquisition failed (the runway too small for it, beyond 2 km) or a chunk
+    #: of frames began, are tracked from a prediction as well
+    BACK_FROM = 20
 
     def __init__(self, camera, runway: Runway, config: DetectorConfig,
                  motion: MotionModel | None = None) -> None:
@@ -196,10 +220,13 @@ class FrameDetector:
         self.skip = 0
         self.failures = 0  # consecutive failed acquisitions
         self.coasted = 0  # consecutive tracked frames dropped
+        self.frame = -1  # the index of the frame last seen
+        self.locks: list[_Lock] = []
 
     def __call__(self, image, t: float) -> tuple[RunwayLines | None, str, float]:
         """The lines of the frame ``image`` taken at ``t`` (s), why there are none, and the
         detection's quality."""
+        self.frame += 1
         if image is None:
             self._lose()
             return None, "no image", 0.0
@@ -208,6 +235,9 @@ class FrameDetector:
                 det, reason = self._track(image.gray(), t)
                 if det is not None:
                     self.coasted = 0
+                    lock = self.locks[-1]
+                    if self.frame - lock.first <= self.BACK_FROM:
+                        lock.at, lock.track = self.frame, copy.deepcopy(self.track)
                     return det.lines, "found", det.quality
                 if self.coasted < self.MAX_COAST:
                     self.coasted += 1
@@ -238,7 +268,48 @@ class FrameDetector:
         except VisionError as exc:
             self._lose()
             return None, str(exc), 0.0
+        self.locks.append(_Lock(self.frame, self.frame, copy.deepcopy(self.track)))
         return det.lines, "found", det.quality
+
+    def track_back(self, images: list, stamps: NDArray, results: list) -> list:
+        """``results`` (this detector's, frame by frame over ``images``) with the frames before
+        each lock tracked backward in time from it (:attr:`BACK_FROM`), down to the previous
+        frame with lines, until :attr:`MAX_COAST` frames in a row have none."""
+        out = list(results)
+        for lock in self.locks:
+            back = lock.track.reversed()
+            for k in range(lock.at - 1, lock.first - 1, -1):  # the lock's own frames again
+                back.predict(-float(stamps[k]))
+                if out[k][0] is not None and out[k][0].has_triangle:
+                    with contextlib.suppress(VisionError):
+                        back.update(estimate_pose(out[k][0], self.camera.ideal, self.runway))
+            misses = 0
+            k = lock.first - 1
+            while k >= 0 and out[k][0] is None and misses <= self.MAX_COAST:
+                back.predict(-float(stamps[k]))
+                det = self._track_with(back, images[k])
+                if det is None:
+                    misses += 1
+                else:
+                    out[k], misses = (det.lines, "found (tracked back from a later lock)",
+                                      det.quality), 0
+                k -= 1
+        return out
+
+    def _track_with(self, track: PoseTrack, image) -> Detection | None:
+        """The frame's lines from ``track``'s prediction (at the frame's time), the track
+        updated with their pose; None where there are none or the gate refuses them."""
+        if image is None:
+            return None
+        try:
+            det = self.tracker.track(image.gray(), track.R_cw, track.position_w,
+                                     self.search_covariance(track))
+            if not det.found or not det.lines.has_triangle:
+                return None
+            taken = track.update(estimate_pose(det.lines, self.camera.ideal, self.runway))
+        except (LogError, VisionError):
+            return None
+        return det if taken else None
 
     def _lose(self) -> None:
         self.pose, self.track, self.confirmations, self.coasted = None, None, 0, 0
@@ -263,15 +334,27 @@ class FrameDetector:
         return det, "found"
 
     def search_covariance(self, track: PoseTrack) -> NDArray[np.float64]:
-        """The pose covariance the tracker searches with: the track's, plus 2 mrad and 1 m +
-        1 % of the range. The track averages frames whose errors are correlated (a stopway's
-        chevron taken for the threshold frame after frame), so it can be confidently wrong, and
-        a search that tight holds on to the wrong feature or loses the right one: the prior
-        outweighs the candidates' own evidence (the bars' band). Over seven first passes of the
-        default approach's JPEG frames, started 4.0 to 0.5 km out, 22 frames had lines more
-        than 2 px off with the floor and 50 without (the log's whole pass: 1 against 20)."""
+        """The pose covariance the tracker searches with: the track's, plus a floor of 1 mrad,
+        1 m across, 1 m + 1 % of the range along the track, and down 1 m + 1 % of the range
+        fading to 1 m at 1.5 km.
+
+        The track averages frames whose errors are correlated, so it can be confidently wrong:
+        near the threshold, where a stopway's chevron 10 m before it is resolved, a search as
+        tight as the track held on to the chevron or lost the threshold (the prior outweighed
+        the candidates' own evidence, the bars' band); the loose height opens the threshold's
+        window there. Far out the same looseness caught other features, the shoulder's and the
+        taxiway's, and ended the backward tracking at 2.2 km. On the default log's first pass
+        (frames with lines, more than 2 px off): the track's covariance alone 586, 20 (forward
+        only); 2 mrad and 1 m + 1 % in every direction 625, 1 (the first lines 2.22 km out);
+        this floor 723, 1 (2.57 km). JPEG frames tracked from 1.55, 0.85 and 0.67 km: 1, 0 and 2
+        frames off (the isotropic floor 0, 12, 1; none 19, 2, 1)."""
         distance = float(np.linalg.norm(track.position_w - self.runway.corners_w[:2].mean(axis=0)))
-        floor = np.diag([2e-3**2] * 3 + [(1.0 + 0.01 * distance) ** 2] * 3)
+        across, along = 1.0, 1.0 + 0.01 * distance
+        down = 1.0 + 0.01 * distance * max(0.0, 1.0 - distance / 1500.0)
+        floor = np.zeros((6, 6))
+        floor[:3, :3] = np.eye(3) * 1e-3**2
+        R_wr = self.runway.R_wr  # the runway's own axes: across, along, down
+        floor[3:, 3:] = R_wr @ np.diag([across**2, along**2, down**2]) @ R_wr.T
         return track.pose_covariance + floor
 
     def _continuous(self, a, b) -> bool:
@@ -334,15 +417,17 @@ class FilterGuidedDetector:
         return R_cw, p_cam, cov
 
 
-def detect_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: DetectorConfig
-                 ) -> list[tuple[RunwayLines | None, str, float]]:
-    """:class:`FrameDetector` over consecutive frames (a worker's share)."""
+def detect_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: DetectorConfig,
+                 track_back: bool = False) -> list[tuple[RunwayLines | None, str, float]]:
+    """:class:`FrameDetector` over consecutive frames (a worker's share), each lock also
+    tracked backward if ``track_back``."""
     detector = FrameDetector(camera, runway, config)
-    return [detector(image, float(t)) for image, t in zip(images, stamps, strict=True)]
+    results = [detector(image, float(t)) for image, t in zip(images, stamps, strict=True)]
+    return detector.track_back(images, stamps, results) if track_back else results
 
 
 def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: int = 1,
-                  progress: Progress | None = None) -> FrameLines:
+                  progress: Progress | None = None, track_back: bool = False) -> FrameLines:
     """Detection over every frame; with ``jobs`` > 1, contiguous chunks in worker processes
     (each chunk acquires afresh), results in frame order."""
     started = time.perf_counter()
@@ -353,7 +438,7 @@ def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: in
         bounds = np.linspace(0, n, chunks + 1).astype(int)
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             futures = [pool.submit(detect_chunk, log.images[a:b], log.frame_stamps[a:b],
-                                   log.camera, runway, config)
+                                   log.camera, runway, config, track_back)
                        for a, b in itertools.pairwise(bounds)]
             for fut in futures:
                 results += fut.result()
@@ -365,6 +450,8 @@ def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: in
             results.append(detector(image, float(t)))
             if progress:
                 progress.update(len(results))
+        if track_back:
+            results = detector.track_back(log.images, log.frame_stamps, results)
     return FrameLines([r[0] for r in results], [r[1] for r in results],
                       np.array([r[2] for r in results]), "detect", time.perf_counter() - started)
 
@@ -508,7 +595,7 @@ def _lines(log: LogData, runway: Runway, config: ProcessConfig, jobs: int,
                           np.zeros(len(log.images)), "detect")
     if log.camera is None:
         raise LogError(f"{log.path}: images but no CameraInfo: the detector needs the camera model")
-    return detect_frames(log, runway, config.detector, jobs, progress)
+    return detect_frames(log, runway, config.detector, jobs, progress, config.track_back)
 
 
 def earth_model(cfg: EarthConfig) -> EarthModel:

@@ -25,6 +25,7 @@ each update.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -107,6 +108,18 @@ class PoseTrack:
         self.position_w = self.position_w + self.velocity_w * dt
         self.R_cw = self.R_cw @ Rotation.from_rotvec(self.rate_w * dt).as_matrix().T
         self.t = float(t)
+
+    def reversed(self) -> PoseTrack:
+        """The same track running backward in time: its clock is ``-t`` (so
+        :meth:`predict` takes ``-t`` of earlier frames), its velocity and angular velocity are
+        negated, and so are their correlations with the pose."""
+        back = copy.deepcopy(self)
+        back.t = -self.t
+        back.velocity_w = -self.velocity_w
+        back.rate_w = -self.rate_w
+        flip = np.concatenate([np.ones(6), -np.ones(6)])
+        back.kf.P = self.kf.P * np.outer(flip, flip)
+        return back
 
     def distance(self, estimate: PoseEstimate) -> float:
         """Squared Mahalanobis distance of a frame's pose from the prediction."""
