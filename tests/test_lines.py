@@ -97,3 +97,16 @@ def test_any_description_of_a_line_is_one_canonical_line(k, q, flip):
     assert line.rho >= 0
     k2, q2 = line.paper_form()
     assert k2 == pytest.approx(k, rel=1e-9, abs=1e-9) and q2 == pytest.approx(q, rel=1e-9, abs=1e-6)
+
+
+def test_many_lines_are_oriented_as_one_is(rng):
+    """canonical_coefficients (acquisition's threshold lines, all at once) and ImageLine's
+    constructor agree, the orientation ties included (a line through the origin, vertical and
+    horizontal ones)."""
+    from vision.lines import canonical_coefficients
+
+    lines = np.vstack([rng.normal(size=(200, 3)) * [1.0, 1.0, 300.0],
+                       [[0.0, -2.0, 0.0], [-3.0, 0.0, 0.0], [0.0, 5.0, 0.0], [-1.0, 1.0, 0.0],
+                        [0.0, -1.0, 40.0], [2.0, 0.0, -7.0]]])
+    expected = np.array([ImageLine(line).coeffs for line in lines])
+    np.testing.assert_allclose(canonical_coefficients(lines), expected, rtol=1e-15, atol=1e-15)

@@ -38,6 +38,14 @@ def _measured(R_cw, p, rng):
     return PoseEstimate(CameraPose(R, q), MEASUREMENT)
 
 
+def _follow(track: PoseTrack, t, poses, frames, rng, sign: float = 1.0) -> None:
+    """``track`` predicted to and updated with each of ``frames`` (indices; ``sign`` -1 for a
+    reversed track's clock)."""
+    for k in frames:
+        track.predict(sign * t[k])
+        track.update(_measured(*poses[k], rng))
+
+
 def _error(track: PoseTrack, R_cw, p):
     """Truth minus the track in [δθ_w, δp_w] (C_true = exp([δθ]x) C_track)."""
     dtheta = Rotation.from_matrix(R_cw.T @ track.R_cw).as_rotvec()
@@ -72,9 +80,7 @@ def test_five_frames_without_lines_keep_the_prediction_within_its_bounds():
     rng = np.random.default_rng(1)
     t, poses = _truth(120)
     track = PoseTrack(_measured(*poses[0], rng), t[0])
-    for k in range(1, 75):  # the heading rate peaks at 3.75 s
-        track.predict(t[k])
-        track.update(_measured(*poses[k], rng))
+    _follow(track, t, poses, range(1, 75), rng)  # the heading rate peaks at 3.75 s
     for k in range(75, 80):
         track.predict(t[k])
         e = _error(track, *poses[k])
@@ -88,9 +94,7 @@ def test_a_jump_along_the_track_is_gated_out():
     rng = np.random.default_rng(2)
     t, poses = _truth(60)
     track = PoseTrack(_measured(*poses[0], rng), t[0])
-    for k in range(1, 59):
-        track.predict(t[k])
-        track.update(_measured(*poses[k], rng))
+    _follow(track, t, poses, range(1, 59), rng)
     track.predict(t[59])
     R, p = poses[59]
     before = track.position_w.copy()
@@ -118,13 +122,9 @@ def test_a_reversed_track_predicts_the_past_within_its_bounds():
     rng = np.random.default_rng(4)
     t, poses = _truth(100)
     track = PoseTrack(_measured(*poses[40], rng), t[40])
-    for k in range(41, 100):
-        track.predict(t[k])
-        track.update(_measured(*poses[k], rng))
+    _follow(track, t, poses, range(41, 100), rng)
     back = track.reversed()
-    for k in range(98, 40, -1):
-        back.predict(-t[k])
-        back.update(_measured(*poses[k], rng))
+    _follow(back, t, poses, range(98, 40, -1), rng, sign=-1.0)
     for k in range(40, 35, -1):
         back.predict(-t[k])
         e = _error(back, *poses[k])
@@ -138,9 +138,7 @@ def test_a_reversed_track_carries_the_pose_velocity_correlation_backward():
     t, poses = _truth(60)
     model = MotionModel(rate_walk=1e-9, velocity_walk=1e-9)
     track = PoseTrack(_measured(*poses[0], rng), t[0], model)
-    for k in range(1, 60):
-        track.predict(t[k])
-        track.update(_measured(*poses[k], rng))
+    _follow(track, t, poses, range(1, 60), rng)
     back = track.reversed()
     back.predict(-t[59] + 0.5)
     F = np.eye(12)

@@ -210,8 +210,10 @@ class FrameDetector:
     BACK_FROM = 20
 
     def __init__(self, camera, runway: Runway, config: DetectorConfig,
-                 motion: MotionModel | None = None) -> None:
+                 motion: MotionModel | None = None, keep_locks: bool = False) -> None:
+        """``keep_locks``: keep each lock's track for :meth:`track_back`."""
         self.camera, self.runway, self.config = camera, runway, config
+        self.keep_locks = keep_locks
         self.motion = motion if motion is not None else MotionModel()
         self.tracker = LineTracker(camera, runway, config)
         self.pose: tuple[NDArray, NDArray] | None = None  # the last acquisition's
@@ -235,9 +237,8 @@ class FrameDetector:
                 det, reason = self._track(image.gray(), t)
                 if det is not None:
                     self.coasted = 0
-                    lock = self.locks[-1]
-                    if self.frame - lock.first <= self.BACK_FROM:
-                        lock.at, lock.track = self.frame, copy.deepcopy(self.track)
+                    if self.locks and self.frame - self.locks[-1].first <= self.BACK_FROM:
+                        self.locks[-1].at, self.locks[-1].track = self.frame, copy.deepcopy(self.track)
                     return det.lines, "found", det.quality
                 if self.coasted < self.MAX_COAST:
                     self.coasted += 1
@@ -268,13 +269,17 @@ class FrameDetector:
         except VisionError as exc:
             self._lose()
             return None, str(exc), 0.0
-        self.locks.append(_Lock(self.frame, self.frame, copy.deepcopy(self.track)))
+        if self.keep_locks:
+            self.locks.append(_Lock(self.frame, self.frame, copy.deepcopy(self.track)))
         return det.lines, "found", det.quality
 
     def track_back(self, images: list, stamps: NDArray, results: list) -> list:
         """``results`` (this detector's, frame by frame over ``images``) with the frames before
         each lock tracked backward in time from it (:attr:`BACK_FROM`), down to the previous
-        frame with lines, until :attr:`MAX_COAST` frames in a row have none."""
+        frame with lines, until :attr:`MAX_COAST` frames in a row have none (the detector
+        must keep its locks)."""
+        if not self.keep_locks:
+            raise ValueError("track_back needs a FrameDetector made with keep_locks=True")
         out = list(results)
         for lock in self.locks:
             back = lock.track.reversed()
@@ -421,7 +426,7 @@ def detect_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: 
                  track_back: bool = False) -> list[tuple[RunwayLines | None, str, float]]:
     """:class:`FrameDetector` over consecutive frames (a worker's share), each lock also
     tracked backward if ``track_back``."""
-    detector = FrameDetector(camera, runway, config)
+    detector = FrameDetector(camera, runway, config, keep_locks=track_back)
     results = [detector(image, float(t)) for image, t in zip(images, stamps, strict=True)]
     return detector.track_back(images, stamps, results) if track_back else results
 
@@ -445,7 +450,7 @@ def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: in
                 if progress:
                     progress.update(len(results))
     else:
-        detector = FrameDetector(log.camera, runway, config)
+        detector = FrameDetector(log.camera, runway, config, keep_locks=track_back)
         for image, t in zip(log.images, log.frame_stamps, strict=True):
             results.append(detector(image, float(t)))
             if progress:

@@ -124,6 +124,17 @@ class ImageLine:
         return _cross(self.coeffs, other.coeffs)
 
 
+def canonical_coefficients(lines: ArrayLike) -> NDArray[np.float64]:
+    """Line coefficients (n, 3) as :class:`ImageLine` keeps them, for many lines at once: unit
+    normal, oriented so that ``rho >= 0`` (the constructor's rule, which it applies with scalar
+    math to one line)."""
+    arr = np.asarray(lines, float).reshape(-1, 3)
+    out = arr / np.hypot(arr[:, 0], arr[:, 1])[:, None]
+    a, b, c = out.T
+    flip = (c > 0) | ((c == 0) & ((a < 0) | ((a == 0) & (b < 0))))
+    return np.where(flip[:, None], -out, out)
+
+
 def _cross(a, b) -> NDArray[np.float64]:
     """``a x b`` of two 3-vectors: ``np.cross`` costs ~10x more on single vectors, and the
     detector's acquisition calls this thousands of times a frame."""

@@ -13,7 +13,7 @@ from vision.detect.detection import INCONSISTENT, LOW_CONTRAST, Detection, Detec
 from vision.detect.profiles import median, percentile
 from vision.detect.tracker import LineTracker, distort_ideal
 from vision.errors import InvalidInputError, VisionError
-from vision.lines import ImageLine
+from vision.lines import ImageLine, canonical_coefficients
 from vision.pose import solve_pose, solve_pose_batch
 from vision.runway import Runway
 
@@ -298,7 +298,7 @@ def _hypotheses(segments: list[Segment], camera: Camera, runway: Runway, prior: 
         ur = -(lines[j, 1] * bottom + lines[j, 2]) / lines[j, 0]
     keep = (np.abs(lines[i, 0]) >= 1e-9) & (np.abs(lines[j, 0]) >= 1e-9) & (ur - ul >= 4.0)
     i, j, ul, ur, bottom = i[keep], j[keep], ul[keep], ur[keep], bottom[keep]
-    threshold = _canonical(np.stack([np.zeros_like(ul), ur - ul, -bottom * (ur - ul)], axis=1))
+    threshold = canonical_coefficients(np.stack([np.zeros_like(ul), ur - ul, -bottom * (ur - ul)], axis=1))
     batch = solve_pose_batch(np.stack([lines[i], lines[j], threshold], axis=1), camera.ideal, runway)
     ok = batch.ok & _plausible(batch.R_cw, batch.position_w, runway, prior)
     i, j = i[ok], j[ok]
@@ -317,15 +317,6 @@ def _hypotheses(segments: list[Segment], camera: Camera, runway: Runway, prior: 
     evidence = evidence + np.where(has, 1.5 * np.minimum(lengths[first], np.minimum(li, lj)), 0.0)
     order = np.argsort(-evidence, kind="stable")
     return evidence[order], R_cw[order], p[order]
-
-
-def _canonical(lines: NDArray) -> NDArray[np.float64]:
-    """Line coefficients (n, 3) as :class:`vision.lines.ImageLine` keeps them: unit normal,
-    oriented so that ``rho >= 0``."""
-    out = lines / np.hypot(lines[:, 0], lines[:, 1])[:, None]
-    a, b, c = out.T
-    flip = (c > 0) | ((c == 0) & ((a < 0) | ((a == 0) & (b < 0))))
-    return np.where(flip[:, None], -out, out)
 
 
 def _edge_pairs(coeffs: NDArray, lows: NDArray, highs: NDArray, lengths: NDArray
