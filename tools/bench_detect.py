@@ -4,6 +4,8 @@
     python -m tools.bench_detect speed [--frames 40]
     python -m tools.bench_detect bias [--seed 2]
     python -m tools.bench_detect correlation [--seed 0]
+    python -m tools.bench_detect acquisition [--seeds 2] [--every 8] [--method ridge]
+                                             [--max-segments 40] [--max-hypotheses 10]
 
 ``accuracy``: for each condition (clear; haze, 6 km visibility; low sun with glare; a 10 m/s
 crosswind, the nose crabbed 8°), all with the parallel taxiway and road as distractors:
@@ -23,6 +25,10 @@ approach: the part of the error every frame shares, which a filter cannot averag
 range band and line component (angle, offset), the normalized error's mean square and its
 autocorrelation over 1, 4 and 8 s: how far from white the detector's errors are, which the
 filter's model of them (``vision.detect.CORRELATED_ERRORS``, ``fusion.line_bias``) must cover.
+
+``acquisition``: acquisition alone on the accuracy command's frames, with the segment method
+and the number of segments and tracked hypotheses of :func:`vision.detect.acquire` chosen:
+right, wrong and none by condition and range, and ms per frame.
 
 ``speed``: ms per 1280x720 frame on the same rendered frames, best of 3: the renderer,
 acquisition, tracking, and OpenCV's LSD and Canny + HoughLinesP (the segment detectors an
@@ -99,6 +105,36 @@ def run_condition(name: str, seeds: int, every: int) -> dict:
                 acq[key] += 1
                 acq_bands[band][key] += 1
     return {"tracked": tracked, "acquisition": acq, "acquisition_bands": acq_bands}
+
+
+def acquisition(seeds: int, every: int, method: str, max_segments: int, max_hypotheses: int
+                ) -> str:
+    """Acquisition alone (the ``accuracy`` command's frames and verdicts) with these settings."""
+    rows = [f"segments {method}, {max_segments} longest, {max_hypotheses} hypotheses tracked", "",
+            "| condition | range m | frames | right | wrong | none |", "|---|---|---|---|---|---|"]
+    elapsed, count = 0.0, 0
+    for name in CONDITIONS:
+        bands = {b: {"right": 0, "wrong": 0, "none": 0} for b in BANDS[:3]}
+        for seed in range(seeds):
+            sim = simulate(Scenario(seed=seed).replace(**CONDITIONS[name]))
+            for f in sim.frames[::every]:
+                truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+                d = _distance(sim, f)
+                if not truth.in_view or d >= 3000 or f.index % (2 * every):
+                    continue
+                img = sim.image(f)
+                t0 = time.perf_counter()
+                a = acquire(img, sim.camera, sim.runway, method=method, max_segments=max_segments,
+                            max_hypotheses=max_hypotheses)
+                elapsed, count = elapsed + time.perf_counter() - t0, count + 1
+                key = ("none" if not a.found else
+                       "right" if np.max(_corner_errors(a.lines, truth)) < 2.0 else "wrong")
+                bands[next(b for b in BANDS if b[0] <= d < b[1])][key] += 1
+        for band, a in bands.items():
+            rows.append(f"| {name} | {band[0]}–{band[1]} | {sum(a.values())} | {a['right']} | "
+                        f"{a['wrong']} | {a['none']} |")
+    rows += ["", f"{1e3 * elapsed / max(count, 1):.1f} ms a frame (mean of {count})"]
+    return "\n".join(rows)
 
 
 def accuracy(seeds: int, every: int) -> str:
@@ -264,11 +300,20 @@ def main() -> int:
     s.add_argument("--frames", type=int, default=40)
     c = sub.add_parser("correlation")
     c.add_argument("--seed", type=int, default=0)
+    q = sub.add_parser("acquisition")
+    q.add_argument("--seeds", type=int, default=2)
+    q.add_argument("--every", type=int, default=8, help="every N-th frame")
+    q.add_argument("--method", default="ridge", choices=("ridge", "hough", "lsd", "ridge+lsd"))
+    q.add_argument("--max-segments", type=int, default=40)
+    q.add_argument("--max-hypotheses", type=int, default=10)
     b = sub.add_parser("bias")
     b.add_argument("--seed", type=int, default=2)
     args = parser.parse_args()
     if args.what == "accuracy":
         print(accuracy(args.seeds, args.every))
+    elif args.what == "acquisition":
+        print(acquisition(args.seeds, args.every, args.method, args.max_segments,
+                          args.max_hypotheses))
     elif args.what == "bias":
         print(bias(args.seed))
     elif args.what == "correlation":

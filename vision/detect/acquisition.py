@@ -65,8 +65,12 @@ def find_segments(image: NDArray, camera: Camera, method: str = "ridge",
       boundaries and terrain texture do not have;
     * ``hough``: Canny edges with thresholds from the gradient's 97th percentile, then
       :func:`cv2.HoughLinesP`;
-    * ``lsd``: OpenCV's line segment detector.
+    * ``lsd``: OpenCV's line segment detector;
+    * ``ridge+lsd``: both (a far runway's step edges are LSD's, not the ridge stage's).
     """
+    if method == "ridge+lsd":
+        return (find_segments(image, camera, "ridge", min_length_px)
+                + find_segments(image, camera, "lsd", min_length_px))
     img = np.asarray(image)
     if img.dtype != np.uint8:
         img = cv2.convertScaleAbs(img)
@@ -87,7 +91,7 @@ def find_segments(image: NDArray, camera: Camera, method: str = "ridge",
     elif method == "lsd":
         found = cv2.createLineSegmentDetector().detect(img)[0]
     else:
-        raise InvalidInputError(f"unknown segment method {method!r} (ridge, hough, lsd)")
+        raise InvalidInputError(f"unknown segment method {method!r} (ridge, hough, lsd, ridge+lsd)")
     raw = np.zeros((0, 4)) if found is None else found.reshape(-1, 4).astype(float)
     if len(raw) == 0:
         return []
