@@ -304,3 +304,16 @@ def test_field_boundaries_converging_like_a_runway_are_not_acquired():
             det = acquire(image, sim.camera, sim.runway, prior=prior)
             wrong[key] += det.found and np.max(_corner_errors(det.lines, truth)) >= 2.0
     assert wrong["checked"] == 0 and wrong["unchecked"] >= 2, wrong
+
+
+def test_segment_methods_and_their_union(approach):
+    """``ridge+lsd`` is both methods' segments; an unknown method is refused by name."""
+    from vision.detect import find_segments
+
+    img = approach.image(approach.frames[0])
+    ridge = find_segments(img, approach.camera, "ridge")
+    lsd = find_segments(img, approach.camera, "lsd")
+    both = find_segments(img, approach.camera, "ridge+lsd")
+    assert len(ridge) and len(lsd) and len(both) == len(ridge) + len(lsd)
+    with pytest.raises(InvalidInputError, match="ridge\\+lsd"):
+        find_segments(img, approach.camera, "canny")
