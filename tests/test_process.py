@@ -328,6 +328,30 @@ def test_process_estimates_a_camera_latency_the_config_asks_for(tmp_path):
     assert abs(offset["value"] + 0.03) <= 3 * offset["sigma"] and offset["sigma"] < 1e-3, offset
 
 
+def test_a_missing_or_damaged_frame_does_not_cost_the_lock():
+    """While tracking, a frame whose image is missing or does not decode coasts like a frame
+    without lines: the next frames are tracked on, not acquired afresh."""
+    import tools.process as process
+    from data.errors import LogError
+
+    class _Damaged:
+        def gray(self):
+            raise LogError("/camera/image at t = 1.0: truncated JPEG")
+
+    sim = simulate(Scenario(seed=3).replace(camera={"width": 640, "height": 360},
+                                            approach={"start_distance_m": 900.0,
+                                                      "duration_s": 2.5}))
+    detector = process.FrameDetector(sim.camera, sim.runway, process.DetectorConfig())
+    reasons = []
+    for k, frame in enumerate(sim.frames):
+        image = None if k == 25 else _Damaged() if k == 30 else _Frame(sim.image(frame))
+        reasons.append(detector(image, frame.stamp)[1])
+    locked = reasons.index("found")
+    assert locked < 10 and reasons[25] == "tracking: no image", reasons
+    assert reasons[30] == "tracking: /camera/image at t = 1.0: truncated JPEG"
+    assert all(r == "found" for k, r in enumerate(reasons) if k > locked and k not in (25, 30)), reasons
+
+
 def test_the_first_pass_searches_wide_enough_to_recover_from_a_confident_track():
     """A track 6 m wrong along the track at 500-360 m and sure of itself (0.5 m): searched
     with the track's covariance alone, the threshold was lost on 8 of 10 frames (a stopway's

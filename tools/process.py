@@ -229,21 +229,21 @@ class FrameDetector:
         """The lines of the frame ``image`` taken at ``t`` (s), why there are none, and the
         detection's quality."""
         self.frame += 1
+        if self.track is not None:  # a frame missing or damaged coasts like one without lines
+            det, reason = self._track(image, t)
+            if det is not None:
+                self.coasted = 0
+                if self.locks and self.frame - self.locks[-1].first <= self.BACK_FROM:
+                    self.locks[-1].at, self.locks[-1].track = self.frame, copy.deepcopy(self.track)
+                return det.lines, "found", det.quality
+            if self.coasted < self.MAX_COAST:
+                self.coasted += 1
+                return None, f"tracking: {reason}", 0.0
+            self._lose()
         if image is None:
             self._lose()
             return None, "no image", 0.0
         try:
-            if self.track is not None:
-                det, reason = self._track(image.gray(), t)
-                if det is not None:
-                    self.coasted = 0
-                    if self.locks and self.frame - self.locks[-1].first <= self.BACK_FROM:
-                        self.locks[-1].at, self.locks[-1].track = self.frame, copy.deepcopy(self.track)
-                    return det.lines, "found", det.quality
-                if self.coasted < self.MAX_COAST:
-                    self.coasted += 1
-                    return None, f"tracking: {reason}", 0.0
-                self._lose()
             if self.skip > 0:  # not even decoded
                 self.skip -= 1
                 return None, "not searched (acquisition failed on a recent frame)", 0.0
@@ -319,11 +319,17 @@ class FrameDetector:
     def _lose(self) -> None:
         self.pose, self.track, self.confirmations, self.coasted = None, None, 0, 0
 
-    def _track(self, img: NDArray[np.uint8], t: float) -> tuple[Detection | None, str]:
+    def _track(self, image, t: float) -> tuple[Detection | None, str]:
         """The frame's detection from the track's prediction, or None and why not."""
         track = self.track
         track.predict(t)
-        det = self.tracker.track(img, track.R_cw, track.position_w, self.search_covariance(track))
+        if image is None:
+            return None, "no image"
+        try:
+            det = self.tracker.track(image.gray(), track.R_cw, track.position_w,
+                                     self.search_covariance(track))
+        except (LogError, VisionError) as exc:
+            return None, str(exc)
         if not det.found:
             return None, det.reason or "no lines"
         if not det.lines.has_triangle:
