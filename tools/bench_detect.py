@@ -6,6 +6,7 @@
     python -m tools.bench_detect correlation [--seed 0]
     python -m tools.bench_detect acquisition [--seeds 2] [--every 8] [--method ridge]
                                              [--max-segments 40] [--max-hypotheses 10]
+    python -m tools.bench_detect first-pass [--seed 0] [--track-back]
 
 ``accuracy``: for each condition (clear; haze, 6 km visibility; low sun with glare; a 10 m/s
 crosswind, the nose crabbed 8°), all with the parallel taxiway and road as distractors:
@@ -29,6 +30,12 @@ filter's model of them (``vision.detect.CORRELATED_ERRORS``, ``fusion.line_bias`
 ``acquisition``: acquisition alone on the accuracy command's frames, with the segment method
 and the number of segments and tracked hypotheses of :func:`vision.detect.acquire` chosen:
 right, wrong and none by condition and range, and ms per frame.
+
+``first-pass``: ``runway-nav process``'s first detection pass (:class:`tools.process.FrameDetector`,
+one process) over every frame of a default approach, JPEG-compressed as the simulated log holds
+them: frames with lines (and of them tracked back from a later lock), acquisition tries, lines
+more than 2 px from the truth (the largest distance of a true threshold corner from its line),
+the 95th percentile of that distance, the farthest frame with lines, and the time.
 
 ``speed``: ms per 1280x720 frame on the same rendered frames, best of 3: the renderer,
 acquisition, tracking, and OpenCV's LSD and Canny + HoughLinesP (the segment detectors an
@@ -135,6 +142,55 @@ def acquisition(seeds: int, every: int, method: str, max_segments: int, max_hypo
                         f"{a['wrong']} | {a['none']} |")
     rows += ["", f"{1e3 * elapsed / max(count, 1):.1f} ms a frame (mean of {count})"]
     return "\n".join(rows)
+
+
+class _Jpeg:
+    """A frame as a log holds it: JPEG bytes, decoded on demand."""
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+    def gray(self) -> np.ndarray:
+        import cv2
+
+        return cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+
+
+def first_pass(seed: int, track_back: bool) -> str:
+    """The first detection pass over a default approach's JPEG frames, against the truth."""
+    import cv2
+
+    from tools import process
+
+    sim = simulate(Scenario(seed=seed))
+    quality = [cv2.IMWRITE_JPEG_QUALITY, sim.scenario.render.jpeg_quality]
+    images = [_Jpeg(cv2.imencode(".jpg", sim.image(f), quality)[1].tobytes()) for f in sim.frames]
+    stamps = np.array([f.stamp for f in sim.frames])
+    detector = process.FrameDetector(sim.camera, sim.runway, process.DetectorConfig(),
+                                     keep_locks=track_back)
+    t0 = time.perf_counter()
+    out = [detector(image, float(t)) for image, t in zip(images, stamps, strict=True)]
+    if track_back:
+        out = detector.track_back(images, stamps, out)
+    elapsed = time.perf_counter() - t0
+    errors, farthest, back = [], 0.0, 0
+    for f, (lines, reason, _) in zip(sim.frames, out, strict=True):
+        if lines is None:
+            continue
+        truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+        errors.append(float(np.max(_corner_errors(lines, truth))))
+        farthest = max(farthest, _distance(sim, f))
+        back += reason.startswith("found (tracked back")
+    e = np.array(errors)
+    return "\n".join([
+        f"| seed {seed}{', track_back' if track_back else ''} | value |", "|---|---|",
+        f"| frames | {len(out)} |", f"| frames with lines | {len(e)} |",
+        f"| of them tracked back from a later lock | {back} |",
+        f"| acquisition tries | {detector.acquisitions} |",
+        f"| lines more than 2 px off | {int(np.sum(e > 2.0))} |",
+        f"| 95th percentile of the corner distance px | {np.percentile(e, 95):.2f} |",
+        f"| farthest frame with lines m | {farthest:.0f} |",
+        f"| time s | {elapsed:.1f} |"])
 
 
 def accuracy(seeds: int, every: int) -> str:
@@ -306,6 +362,9 @@ def main() -> int:
     q.add_argument("--method", default="ridge", choices=("ridge", "hough", "lsd", "ridge+lsd"))
     q.add_argument("--max-segments", type=int, default=40)
     q.add_argument("--max-hypotheses", type=int, default=10)
+    p = sub.add_parser("first-pass")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--track-back", action="store_true")
     b = sub.add_parser("bias")
     b.add_argument("--seed", type=int, default=2)
     args = parser.parse_args()
@@ -314,6 +373,8 @@ def main() -> int:
     elif args.what == "acquisition":
         print(acquisition(args.seeds, args.every, args.method, args.max_segments,
                           args.max_hypotheses))
+    elif args.what == "first-pass":
+        print(first_pass(args.seed, args.track_back))
     elif args.what == "bias":
         print(bias(args.seed))
     elif args.what == "correlation":

@@ -224,6 +224,7 @@ class FrameDetector:
         self.coasted = 0  # consecutive tracked frames dropped
         self.frame = -1  # the index of the frame last seen
         self.locks: list[_Lock] = []
+        self.acquisitions = 0  # tries so far
 
     def __call__(self, image, t: float) -> tuple[RunwayLines | None, str, float]:
         """The lines of the frame ``image`` taken at ``t`` (s), why there are none, and the
@@ -247,6 +248,7 @@ class FrameDetector:
             if self.skip > 0:  # not even decoded
                 self.skip -= 1
                 return None, "not searched (acquisition failed on a recent frame)", 0.0
+            self.acquisitions += 1
             det = acquire(image.gray(), self.camera, self.runway, self.config)
         except (LogError, VisionError) as exc:
             self._lose()
