@@ -85,6 +85,19 @@ def _distance(sim: Simulation, frame) -> float:
     return float(frame.position_w[1] - sim.runway.half_length)
 
 
+def _acquired(det, truth) -> str:
+    """An acquisition's verdict: right when every corner error is under 2 px."""
+    if not det.found:
+        return "none"
+    return "right" if np.max(_corner_errors(det.lines, truth)) < 2.0 else "wrong"
+
+
+def _acquisition_frame(f, every: int, d: float) -> bool:
+    """Whether frame ``f`` (``d`` m out, in view) is one acquisition is judged on: closer than
+    3 km, every ``2 every``-th frame."""
+    return d < 3000 and f.index % (2 * every) == 0
+
+
 def run_condition(name: str, seeds: int, every: int) -> dict:
     tracked: dict[tuple[int, int], list] = {b: [] for b in BANDS}
     acq = {"right": 0, "wrong": 0, "none": 0}
@@ -105,10 +118,8 @@ def run_condition(name: str, seeds: int, every: int) -> dict:
             det = tracker.track(img, R, p, cov)
             tracked[band].append(None if not det.found else
                                  (_corner_errors(det.lines, truth), _normalized(det.lines, truth)))
-            if d < 3000 and f.index % (2 * every) == 0:
-                a = acquire(img, sim.camera, sim.runway)
-                key = ("none" if not a.found else
-                       "right" if np.max(_corner_errors(a.lines, truth)) < 2.0 else "wrong")
+            if _acquisition_frame(f, every, d):
+                key = _acquired(acquire(img, sim.camera, sim.runway), truth)
                 acq[key] += 1
                 acq_bands[band][key] += 1
     return {"tracked": tracked, "acquisition": acq, "acquisition_bands": acq_bands}
@@ -127,16 +138,14 @@ def acquisition(seeds: int, every: int, method: str, max_segments: int, max_hypo
             for f in sim.frames[::every]:
                 truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
                 d = _distance(sim, f)
-                if not truth.in_view or d >= 3000 or f.index % (2 * every):
+                if not truth.in_view or not _acquisition_frame(f, every, d):
                     continue
                 img = sim.image(f)
                 t0 = time.perf_counter()
                 a = acquire(img, sim.camera, sim.runway, method=method, max_segments=max_segments,
                             max_hypotheses=max_hypotheses)
                 elapsed, count = elapsed + time.perf_counter() - t0, count + 1
-                key = ("none" if not a.found else
-                       "right" if np.max(_corner_errors(a.lines, truth)) < 2.0 else "wrong")
-                bands[next(b for b in BANDS if b[0] <= d < b[1])][key] += 1
+                bands[next(b for b in BANDS if b[0] <= d < b[1])][_acquired(a, truth)] += 1
         for band, a in bands.items():
             rows.append(f"| {name} | {band[0]}–{band[1]} | {sum(a.values())} | {a['right']} | "
                         f"{a['wrong']} | {a['none']} |")
