@@ -284,28 +284,45 @@ class _Frame:
         return self.image
 
 
-def test_the_first_pass_keeps_its_lock_while_the_approach_weaves():
+@pytest.fixture(scope="module")
+def default_approach():
+    """The default approach (1280x720 frames rendered on demand)."""
+    return simulate(Scenario(seed=0))
+
+
+def _jpeg(sim, frame) -> _Frame:
+    """A rendered frame JPEG-compressed as the simulated log holds it."""
+    import cv2
+
+    quality = [cv2.IMWRITE_JPEG_QUALITY, sim.scenario.render.jpeg_quality]
+    return _Frame(cv2.imdecode(cv2.imencode(".jpg", sim.image(frame), quality)[1],
+                               cv2.IMREAD_GRAYSCALE))
+
+
+def _line_error(lines, sim, frame) -> float:
+    """The largest distance (px) of a true threshold corner from its detected line."""
+    from tools.sim.render import frame_truth
+
+    c = frame_truth(sim.camera, sim.runway, frame.R_cw, frame.position_w).corners_ideal
+    threshold = [] if lines.threshold is None else np.abs(lines.threshold.distance(c[:2]))
+    return float(max(abs(lines.left.distance(c[[0]])[0]), abs(lines.right.distance(c[[1]])[0]),
+                     *threshold))
+
+
+def test_the_first_pass_keeps_its_lock_while_the_approach_weaves(default_approach):
     """Between 2.0 and 1.6 km the default approach weaves its heading at up to 4°/s. Tracked
     from the last frame's single-frame pose (2° uncertain in roll there, 40 m along the track),
     the first pass had lines in 25 of the 113 frames after its first lock; from the pose track's
     prediction every frame after the lock has them, and they are the runway's (every threshold
     corner within 2 px of each line)."""
     import tools.process as process
-    from tools.sim.render import frame_truth
 
-    sim = simulate(Scenario(seed=0))
+    sim = default_approach
     detector = process.FrameDetector(sim.camera, sim.runway, process.DetectorConfig())
     found = []
     for frame in sim.frames[560:680]:
         lines, _, _ = detector(_Frame(sim.image(frame)), frame.stamp)
-        if lines is None:
-            found.append(None)
-            continue
-        truth = frame_truth(sim.camera, sim.runway, frame.R_cw, frame.position_w)
-        c = truth.corners_ideal
-        threshold = [] if lines.threshold is None else np.abs(lines.threshold.distance(c[:2]))
-        found.append(max(abs(lines.left.distance(c[[0]])[0]), abs(lines.right.distance(c[[1]])[0]),
-                         *threshold))
+        found.append(None if lines is None else _line_error(lines, sim, frame))
     locked = found[next(i for i, f in enumerate(found) if f is not None):]
     assert sum(f is not None for f in locked) >= 0.98 * len(locked), found
     assert max(f for f in locked if f is not None) < 2.0
@@ -352,26 +369,23 @@ def test_a_missing_or_damaged_frame_does_not_cost_the_lock():
     assert all(r == "found" for k, r in enumerate(reasons) if k > locked and k not in (25, 30)), reasons
 
 
-def test_the_first_pass_searches_wide_enough_to_recover_from_a_confident_track():
+def test_the_first_pass_searches_wide_enough_to_recover_from_a_confident_track(default_approach):
     """A track 6 m wrong along the track at 500-360 m and sure of itself (0.5 m): searched
     with the track's covariance alone, the threshold was lost on 8 of 10 frames (a stopway's
     chevron 10 m before it is as bright and as well supported); with the search's floor the
     true one is found on most."""
-    import cv2
-
     import tools.process as process
     from tools.sim.render import frame_truth
     from vision.detect import LineTracker, PoseTrack
     from vision.pose import CameraPose
     from vision.uncertainty import PoseEstimate
 
-    sim = simulate(Scenario(seed=0))
+    sim = default_approach
     detector = process.FrameDetector(sim.camera, sim.runway, process.DetectorConfig())
     tracker = LineTracker(sim.camera, sim.runway)
-    quality = [cv2.IMWRITE_JPEG_QUALITY, sim.scenario.render.jpeg_quality]
     right = 0
     for frame in sim.frames[1000:1040:4]:
-        jpeg = cv2.imdecode(cv2.imencode(".jpg", sim.image(frame), quality)[1], cv2.IMREAD_GRAYSCALE)
+        jpeg = _jpeg(sim, frame).gray()
         wrong = PoseEstimate(CameraPose(frame.R_cw, frame.position_w + np.array([0.0, -6.0, 0.0])),
                              np.diag([0.3e-3**2] * 3 + [0.5**2] * 3))
         track = PoseTrack(wrong, frame.stamp)
@@ -382,28 +396,20 @@ def test_the_first_pass_searches_wide_enough_to_recover_from_a_confident_track()
     assert right >= 6, right
 
 
-def test_the_first_pass_tracks_each_lock_backward_beyond_the_range_acquisition_reaches():
+def test_the_first_pass_tracks_each_lock_backward_beyond_the_range_acquisition_reaches(
+        default_approach):
     """Acquisition does not find the default approach's runway beyond about 2.2 km; tracked
     backward in time from its lock (``track_back = true``), the frames out to 2.5 km have lines
     too, and they are the runway's (JPEG frames, as the camera's log has them)."""
-    import cv2
-
     import tools.process as process
-    from tools.sim.render import frame_truth
 
-    sim = simulate(Scenario(seed=0))
-    quality = [cv2.IMWRITE_JPEG_QUALITY, sim.scenario.render.jpeg_quality]
+    sim = default_approach
     frames = sim.frames[420:560]
-    images = [_Frame(cv2.imdecode(cv2.imencode(".jpg", sim.image(f), quality)[1],
-                                  cv2.IMREAD_GRAYSCALE)) for f in frames]
+    images = [_jpeg(sim, f) for f in frames]
     stamps = np.array([f.stamp for f in frames])
     out = process.detect_chunk(images, stamps, sim.camera, sim.runway, process.DetectorConfig(),
                                track_back=True)
     back = [k for k, (_, reason, _) in enumerate(out) if reason.startswith("found (tracked back")]
     assert frames[back[0]].position_w[1] - sim.runway.half_length > 2450 and len(back) >= 60, back
     for k in back:
-        f, lines = frames[k], out[k][0]
-        c = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w).corners_ideal
-        errors = [abs(lines.left.distance(c[[0]])[0]), abs(lines.right.distance(c[[1]])[0]),
-                  *np.abs(lines.threshold.distance(c[:2]))]
-        assert max(errors) < 2.0, (k, errors)
+        assert out[k][0].threshold is not None and _line_error(out[k][0], sim, frames[k]) < 2.0, k
