@@ -123,23 +123,24 @@ class PoseTrack:
 
     def distance(self, estimate: PoseEstimate) -> float:
         """Squared Mahalanobis distance of a frame's pose from the prediction."""
-        z = self._innovation(estimate)
-        S = self.kf.P[:6, :6] + _symmetric(estimate.covariance)
-        return float(z @ np.linalg.solve(S, z))
+        return self._distance(self._innovation(estimate), _symmetric(estimate.covariance))
 
     def update(self, estimate: PoseEstimate) -> bool:
         """Takes a frame's pose (at the current time) unless the gate rejects it; whether it
-        was taken."""
-        if not self.distance(estimate) <= self.gate:
+        was taken. The error state is zero between updates (each is reset into the nominal)."""
+        z, R = self._innovation(estimate), _symmetric(estimate.covariance)
+        if not self._distance(z, R) <= self.gate:
             return False
-        self.kf.x = np.zeros((12, 1))
-        self.kf.update(self._innovation(estimate), R=_symmetric(estimate.covariance))
+        self.kf.update(z, R=R)
         dx = self.kf.x.ravel()
         self.R_cw, self.position_w = apply_pose_error(self.R_cw, self.position_w, dx[:6])
         self.velocity_w = self.velocity_w + dx[6:9]
         self.rate_w = self.rate_w + dx[9:]
         self.kf.x = np.zeros((12, 1))
         return True
+
+    def _distance(self, z: NDArray, R: NDArray) -> float:
+        return float(z @ np.linalg.solve(self.kf.P[:6, :6] + R, z))
 
     def _innovation(self, estimate: PoseEstimate) -> NDArray[np.float64]:
         """The frame's pose as an error of the prediction: ``C_meas = exp([δθ]x) C_pred``."""
