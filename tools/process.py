@@ -431,11 +431,17 @@ class FilterGuidedDetector:
 
 
 def detect_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: DetectorConfig,
-                 track_back: bool = False) -> list[tuple[RunwayLines | None, str, float]]:
-    """:class:`FrameDetector` over consecutive frames (a worker's share), each lock also
-    tracked backward if ``track_back``."""
+                 track_back: bool = False, progress: Progress | None = None
+                 ) -> list[tuple[RunwayLines | None, str, float]]:
+    """:class:`FrameDetector` over consecutive frames (a worker's share, or all of them in
+    one process, ``progress`` updated after each), each lock also tracked backward if
+    ``track_back``."""
     detector = FrameDetector(camera, runway, config, keep_locks=track_back)
-    results = [detector(image, float(t)) for image, t in zip(images, stamps, strict=True)]
+    results = []
+    for image, t in zip(images, stamps, strict=True):
+        results.append(detector(image, float(t)))
+        if progress:
+            progress.update(len(results))
     return detector.track_back(images, stamps, results) if track_back else results
 
 
@@ -458,13 +464,8 @@ def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: in
                 if progress:
                     progress.update(len(results))
     else:
-        detector = FrameDetector(log.camera, runway, config, keep_locks=track_back)
-        for image, t in zip(log.images, log.frame_stamps, strict=True):
-            results.append(detector(image, float(t)))
-            if progress:
-                progress.update(len(results))
-        if track_back:
-            results = detector.track_back(log.images, log.frame_stamps, results)
+        results = detect_chunk(log.images, log.frame_stamps, log.camera, runway, config,
+                               track_back, progress)
     return FrameLines([r[0] for r in results], [r[1] for r in results],
                       np.array([r[2] for r in results]), "detect", time.perf_counter() - started)
 
