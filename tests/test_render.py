@@ -81,6 +81,30 @@ def test_distorted_lens_bends_the_edges_as_the_camera_model_does():
     assert np.max(np.abs(straight)) > 1.0
 
 
+@pytest.mark.parametrize("distortion", [None, (-0.25, 0.08, 0.0, 0.0, 0.0)])
+def test_vignetting_falls_off_with_the_raw_pixel_radius(distortion):
+    """The gain is 1 - vignetting * r² with r the raw pixel's distance from the principal point
+    (relative to the corner's): rendered with and without it, the images' ratio is that gain,
+    through a distorted lens too (where the canvas pixel is not the raw one)."""
+    camera = _SMALL | ({"distortion": distortion} if distortion else {})
+    base = Scenario(seed=2).replace(camera=camera, approach={"start_distance_m": 900.0,
+                                                             "duration_s": 0.5})
+    images = []
+    for vignetting in (0.0, 0.25):
+        sim = simulate(base.replace(render=_BARE | {"vignetting": vignetting}),
+                       observe_frames=False)
+        f = sim.frames[0]
+        images.append(sim.renderer.render(f.R_cw, f.position_w).astype(float))
+    cam = sim.camera
+    block = 8  # block means: the uint8 rounding of either image averages out
+    h, w = cam.height // block * block, cam.width // block * block
+    ratio = (images[1][:h, :w].reshape(h // block, block, -1, block).mean(axis=(1, 3))
+             / images[0][:h, :w].reshape(h // block, block, -1, block).mean(axis=(1, 3)))
+    v, u = np.mgrid[0:h // block, 0:w // block] * block + (block - 1) / 2
+    r2 = ((u - cam.cx) ** 2 + (v - cam.cy) ** 2) / (cam.cx**2 + cam.cy**2)
+    np.testing.assert_allclose(ratio, 1.0 - 0.25 * r2, atol=0.006)
+
+
 def test_images_are_reproducible_and_noise_is_per_frame(bare):
     sim = simulate(Scenario(seed=2).replace(camera=_SMALL, approach={"duration_s": 1.0}),
                    observe_frames=False)

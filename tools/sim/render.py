@@ -292,13 +292,11 @@ class Renderer:
         rng = np.random.default_rng([seed, 91])
         self.seed = seed
         self._bank: NDArray[np.float32] | None = None
+        self._buffers: dict[str, NDArray[np.float32]] = {}
         self.scene = AirportScene(runway, self.config, rng, designation_text)
         self.texture = _detail_texture(rng)
         self._setup_canvas()
-        h, w = camera.height, camera.width
-        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-        r2 = ((xx - camera.cx) ** 2 + (yy - camera.cy) ** 2) / (camera.cx**2 + camera.cy**2)
-        self.vignette = (1.0 - self.config.vignetting * r2).astype(np.float32)
+        self._vignette_low = self._vignette_on_grid()
 
     def _setup_canvas(self) -> None:
         """The undistorted canvas every raw pixel maps into, and that map (None: no distortion)."""
@@ -316,6 +314,31 @@ class Renderer:
         self.canvas_size = (int(hi[0] - lo[0]) + 1, int(hi[1] - lo[1]) + 1)
         self.map_x = (ideal[:, 0] - lo[0]).reshape(cam.height, cam.width).astype(np.float32)
         self.map_y = (ideal[:, 1] - lo[1]).reshape(cam.height, cam.width).astype(np.float32)
+
+    def _low_res_grid(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Canvas pixel coordinates ``(x, y)`` of the coarse grid the smooth fields live on:
+        where :func:`cv2.resize` puts the coarse pixels' centres when it stretches the grid over
+        the canvas (pixel centres aligned), so that the upsampled fields sit where computed."""
+        w, h = self.canvas_size
+        gw, gh = -(-w // _LOW_RES), -(-h // _LOW_RES)
+        gx = (np.arange(gw) + 0.5) * (w / gw) - 0.5
+        gy = (np.arange(gh) + 0.5) * (h / gh) - 0.5
+        return np.meshgrid(gx, gy)
+
+    def _vignette_on_grid(self) -> NDArray[np.float64]:
+        """The vignetting gain, a function of the raw pixel, at the coarse grid's canvas points.
+
+        It is smooth, so it rides on the coarse haze fields instead of costing a full-resolution
+        multiply; through a distorted lens each canvas point is first mapped to its raw pixel."""
+        cam = self.camera
+        gx, gy = self._low_res_grid()
+        ideal = np.column_stack([gx.ravel(), gy.ravel()]) + self.offset
+        raw = cam.project_camera(np.column_stack([(ideal[:, 0] - cam.cx) / cam.fx,
+                                                  (ideal[:, 1] - cam.cy) / cam.fy,
+                                                  np.ones(len(ideal))]))
+        r2 = ((raw[:, 0] - cam.cx) ** 2 + (raw[:, 1] - cam.cy) ** 2) / (cam.cx**2 + cam.cy**2)
+        gain = np.clip(1.0 - self.config.vignetting * np.nan_to_num(r2, nan=1.0), 0.0, 1.0)
+        return gain.reshape(gx.shape)
 
     @property
     def K_canvas(self) -> NDArray[np.float64]:
@@ -342,8 +365,6 @@ class Renderer:
         if R_cw_end is not None and position_w_end is not None and self.config.exposure_s > 0:
             img = self._motion_blur(img, R_cw, p, np.asarray(R_cw_end, float),
                                     np.asarray(position_w_end, float))
-        if self.config.vignetting > 0:
-            cv2.multiply(img, self.vignette, dst=img)
         if rng is not None:
             img = self._sensor_noise(img, rng)
         return cv2.convertScaleAbs(cv2.max(img, 0.0))
@@ -429,8 +450,7 @@ class Renderer:
         """Detail texture, haze, sky gradient and sun glow on the undistorted canvas."""
         cfg = self.config
         w, h = self.canvas_size
-        gw, gh = w // _LOW_RES + 2, h // _LOW_RES + 2
-        gy, gx = np.mgrid[0:gh, 0:gw].astype(float) * _LOW_RES
+        gx, gy = self._low_res_grid()
         rays_c = np.stack([(gx - K[0, 2]) / K[0, 0], (gy - K[1, 2]) / K[1, 1], np.ones_like(gx)], -1)
         rays_w = rays_c @ R_cw  # C_c^w d_c
         norm = np.linalg.norm(rays_w, axis=-1)
@@ -455,11 +475,13 @@ class Renderer:
         footprint = rng_m / (K[0, 0] * np.maximum(down, 1e-4))
         detail = np.where(ground, 0.12 * np.clip(1.5 / np.maximum(footprint, 1e-3) - 0.5, 0, 1),
                           0.0) if cfg.textures else np.zeros_like(gx)
-        size = (w, h)
-        up = lambda a: cv2.resize(a.astype(np.float32), size, interpolation=cv2.INTER_LINEAR)  # noqa: E731
-        trans_f, detail_f = up(trans), up(detail)
-        add_f = up(airlight * (1.0 - trans) + glow)
-        img = base.astype(np.float32)
+        # vignetting scales the scene and its airlight alike (motion blur and the lens map,
+        # which come after, move the image by a few pixels: the gain hardly changes over that)
+        trans_f = self._upsampled("transmission", trans * self._vignette_low)
+        detail_f = self._upsampled("detail", detail)
+        add_f = self._upsampled("airlight", (airlight * (1.0 - trans) + glow) * self._vignette_low)
+        img = self._buffer("image", (h, w))
+        np.copyto(img, base)
         rows = np.flatnonzero(detail.max(axis=1) > 0)
         if cfg.textures and len(rows):
             # only the rows where the texture shows, warped at half resolution: its finest
@@ -469,13 +491,28 @@ class Renderer:
             K_half = np.diag([0.5, 0.5, 1.0]) @ K
             K_half[1, 2] -= top / 2
             tex = cv2.resize(self._warped_texture(R_cw, p, K_half, half), (w, h - top),
-                             interpolation=cv2.INTER_LINEAR)
+                             self._buffer("texture", (h, w))[top:], interpolation=cv2.INTER_LINEAR)
             cv2.multiply(tex, detail_f[top:], dst=tex)
             cv2.add(tex, 1.0, dst=tex)
             cv2.multiply(img[top:], tex, dst=img[top:])
         cv2.multiply(img, trans_f, dst=img)
         cv2.add(img, add_f, dst=img)  # OpenCV's float adds: numpy's in-place add took twice as long
         return img
+
+    def _buffer(self, name: str, shape: tuple[int, int]) -> NDArray[np.float32]:
+        """A float image kept from frame to frame: a fresh megapixel array costs more in page
+        faults than the arithmetic done in it (which is also why a renderer is not to be shared
+        between threads)."""
+        buf = self._buffers.get(name)
+        if buf is None or buf.shape != shape:
+            buf = self._buffers[name] = np.empty(shape, np.float32)
+        return buf
+
+    def _upsampled(self, name: str, coarse: NDArray) -> NDArray[np.float32]:
+        """A field of the coarse grid resized to the canvas (into the buffer ``name``)."""
+        w, h = self.canvas_size
+        return cv2.resize(coarse.astype(np.float32), (w, h), self._buffer(name, (h, w)),
+                          interpolation=cv2.INTER_LINEAR)
 
     def _sun_w(self) -> NDArray[np.float64]:
         el, az = np.radians(self.config.sun_elevation_deg), np.radians(self.config.sun_azimuth_deg)
@@ -529,7 +566,9 @@ class Renderer:
         i, j = rng.integers(0, h), rng.integers(0, w)
         window = self._noise_bank()[i:i + h, j:j + w]
         sign = -1.0 if rng.random() < 0.5 else 1.0
-        sigma = cv2.sqrt(cv2.max(img, 0.0) * cfg.shot_noise_gain + cfg.read_noise_dn**2)
+        # the image is not negative here (its detail texture would need an 8 σ dip), so the
+        # variance is formed in one pass
+        sigma = cv2.sqrt(cv2.addWeighted(img, cfg.shot_noise_gain, img, 0.0, cfg.read_noise_dn**2))
         # the window is read in place and its sign is the product's scale: no copies
         cv2.add(img, cv2.multiply(window, sigma, scale=sign), dst=img)
         return img
