@@ -132,6 +132,29 @@ def test_acquisition_ranks_as_many_hypotheses_as_a_busy_frame_has(approach):
     np.testing.assert_array_equal(many, one[0])
 
 
+def test_half_a_runway_has_unlike_edges(approach):
+    """The left edge and the centreline, solved as a runway, give a pose whose two edges look
+    unlike (pavement beyond the centreline, ground beyond the edge); the true pose's look alike."""
+    import cv2
+
+    from vision.detect.acquisition import _edge_symmetries
+    from vision.lines import ImageLine, RunwayLines
+    from vision.pose import solve_pose
+
+    f = next(f for f in approach.frames if f.position_w[1] - approach.runway.half_length < 800)
+    cam, runway = approach.camera, approach.runway
+    truth = frame_truth(cam, runway, f.R_cw, f.position_w)
+    c = runway.corners_w
+    centre = cam.project(np.stack([(c[0] + c[1]) / 2, (c[3] + c[2]) / 2]), f.R_cw, f.position_w,
+                         distort=False)
+    half = solve_pose(RunwayLines(truth.lines.left, ImageLine.through(*centre),
+                                  truth.lines.threshold), cam.ideal, runway)
+    img = cv2.GaussianBlur(approach.image(f).astype(np.float32), (3, 3), 0.7)
+    alike = _edge_symmetries(img, cam, runway, np.stack([f.R_cw, half.R_cw]),
+                             np.stack([f.position_w, half.position_w]))
+    assert alike[0] > 0.9 and alike[1] < 0.45, alike  # 0.97 and 0.35
+
+
 def test_predicted_corner_covariance_against_sampling(approach):
     """The first-order corner covariance against the spread of corners of sampled poses."""
     f = approach.frames[50]

@@ -177,6 +177,8 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
             continue
         score *= 1.0 + max(centre, 0.0) / 5.0
         score *= max(1.0 - _threshold_overhang(blurred, camera, runway, pose), 0.0)
+        score *= float(_edge_symmetries(blurred, camera, runway, pose.R_cw[None],
+                                        pose.position_w[None])[0])
         if score > best_score:
             best, best_score = det, score
     if best is None:
@@ -269,6 +271,27 @@ def _centreline_contrasts(img: NDArray, camera: Camera, runway: Runway, R_cw: ND
     for k in np.flatnonzero(seen & (inside.sum(axis=1) >= 8)):
         out[k] = percentile(contrast[k, inside[k]], 70)
     return out
+
+
+def _edge_symmetries(img: NDArray, camera: Camera, runway: Runway, R_cw: NDArray, p: NDArray,
+                     floor_dn: float = 6.0) -> NDArray[np.float64]:
+    """How alike the two edges' steps are (the pavement 10 % of the width inside against the
+    ground as far outside, DN, median along the near 60 % of each edge), for each pose: 1 when
+    they are equal, toward 0 when one edge has a step and the other none. The two sides of a
+    runway look alike; an edge and the centreline (half a runway) do not: the centreline has
+    pavement on both sides. ``floor_dn`` keeps two faint steps alike."""
+    c = runway.corners_w
+    s = np.linspace(0.05, 0.6, 24)[:, None]
+    left, right = c[0] + s * (c[3] - c[0]), c[1] + s * (c[2] - c[1])
+    across = c[1] - c[0]
+    pts = np.concatenate([left + 0.1 * across, left - 0.1 * across, right - 0.1 * across,
+                          right + 0.1 * across])
+    raw, seen = _project_each(camera, pts, R_cw, p)
+    vals = _sample_each(img, raw, cv2.BORDER_REPLICATE).reshape(len(p), 4, len(s))
+    step_left = np.median(vals[:, 0] - vals[:, 1], axis=1)
+    step_right = np.median(vals[:, 2] - vals[:, 3], axis=1)
+    alike = 1.0 - np.abs(step_left - step_right) / (np.abs(step_left) + np.abs(step_right) + floor_dn)
+    return np.where(seen, alike, 1.0)
 
 
 def _centreline_contrast(img: NDArray, camera: Camera, runway: Runway, pose) -> float:
