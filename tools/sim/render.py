@@ -315,15 +315,26 @@ class Renderer:
         self.map_x = (ideal[:, 0] - lo[0]).reshape(cam.height, cam.width).astype(np.float32)
         self.map_y = (ideal[:, 1] - lo[1]).reshape(cam.height, cam.width).astype(np.float32)
 
-    def _low_res_grid(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Canvas pixel coordinates ``(x, y)`` of the coarse grid the smooth fields live on:
-        where :func:`cv2.resize` puts the coarse pixels' centres when it stretches the grid over
-        the canvas (pixel centres aligned), so that the upsampled fields sit where computed."""
+    def _low_res_shape(self) -> tuple[int, int]:
+        """``(rows, columns)`` of the coarse grid the smooth fields are computed on."""
         w, h = self.canvas_size
-        gw, gh = -(-w // _LOW_RES), -(-h // _LOW_RES)
-        gx = (np.arange(gw) + 0.5) * (w / gw) - 0.5
-        gy = (np.arange(gh) + 0.5) * (h / gh) - 0.5
-        return np.meshgrid(gx, gy)
+        return h // _LOW_RES + 2, w // _LOW_RES + 2
+
+    def _low_res_grid(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Canvas pixel coordinates ``(x, y)`` at which the haze, sky and glow fields are
+        computed: multiples of ``_LOW_RES``. (cv2.resize stretches the grid's pixel centres
+        over the canvas, so a field lands up to 2 ``_LOW_RES`` from where it was computed at
+        the far side; the fields are smooth, and docs/BENCHMARKS.md says why it stays.)"""
+        gh, gw = self._low_res_shape()
+        gy, gx = np.mgrid[0:gh, 0:gw].astype(float) * _LOW_RES
+        return gx, gy
+
+    def _resized_grid(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Canvas pixel coordinates ``(x, y)`` where :func:`cv2.resize` puts the coarse grid's
+        pixels when it stretches the grid over the canvas (pixel centres aligned)."""
+        w, h = self.canvas_size
+        gh, gw = self._low_res_shape()
+        return np.meshgrid((np.arange(gw) + 0.5) * (w / gw) - 0.5, (np.arange(gh) + 0.5) * (h / gh) - 0.5)
 
     def _vignette_on_grid(self) -> NDArray[np.float64]:
         """The vignetting gain, a function of the raw pixel, at the coarse grid's canvas points.
@@ -331,7 +342,7 @@ class Renderer:
         It is smooth, so it rides on the coarse haze fields instead of costing a full-resolution
         multiply; through a distorted lens each canvas point is first mapped to its raw pixel."""
         cam = self.camera
-        gx, gy = self._low_res_grid()
+        gx, gy = self._resized_grid()
         ideal = np.column_stack([gx.ravel(), gy.ravel()]) + self.offset
         raw = cam.project_camera(np.column_stack([(ideal[:, 0] - cam.cx) / cam.fx,
                                                   (ideal[:, 1] - cam.cy) / cam.fy,
