@@ -155,6 +155,29 @@ def test_half_a_runway_has_unlike_edges(approach):
     assert alike[0] > 0.9 and alike[1] < 0.45, alike  # 0.97 and 0.35
 
 
+def test_a_threshold_with_the_bars_before_it_is_refused():
+    """78 m out the threshold can be fitted on the designation's near side, 28 m in, the bars
+    then lying before it: the pose that puts the threshold there sees the bars before it; the
+    true pose sees them after it (the stopway's chevrons before it do not count as bars)."""
+    import cv2
+
+    from vision.detect.acquisition import _stripes_before_threshold
+    from vision.pose import CameraPose
+
+    sim = simulate(Scenario(seed=1).replace(camera={"width": 640, "height": 360},
+                                            approach={"start_distance_m": 90.0,
+                                                      "end_distance_m": 70.0}),
+                   observe_frames=False)
+    f, runway = sim.frames[0], sim.runway
+    img = cv2.GaussianBlur(sim.image(f).astype(np.float32), (3, 3), 0.7)
+    c = runway.corners_w
+    along = (c[3] - c[0]) / np.linalg.norm(c[3] - c[0])
+    true = CameraPose(f.R_cw, f.position_w)
+    on_designation = CameraPose(f.R_cw, f.position_w - 28.0 * along)
+    assert not _stripes_before_threshold(img, sim.camera, runway, true)
+    assert _stripes_before_threshold(img, sim.camera, runway, on_designation)
+
+
 def test_predicted_corner_covariance_against_sampling(approach):
     """The first-order corner covariance against the spread of corners of sampled poses."""
     f = approach.frames[50]

@@ -173,7 +173,7 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
         if not _pose_plausible(pose.R_cw, pose.position_w, runway, prior):
             continue
         centre = _centreline_contrast(blurred, camera, runway, pose)
-        if not _marked(det, centre, prior):
+        if not _marked(det, centre, prior) or _stripes_before_threshold(blurred, camera, runway, pose):
             continue
         score *= 1.0 + max(centre, 0.0) / 5.0
         score *= max(1.0 - _threshold_overhang(blurred, camera, runway, pose), 0.0)
@@ -292,6 +292,33 @@ def _edge_symmetries(img: NDArray, camera: Camera, runway: Runway, R_cw: NDArray
     step_right = np.median(vals[:, 2] - vals[:, 3], axis=1)
     alike = 1.0 - np.abs(step_left - step_right) / (np.abs(step_left) + np.abs(step_right) + floor_dn)
     return np.where(seen, alike, 1.0)
+
+
+def _stripes_before_threshold(img: NDArray, camera: Camera, runway: Runway, pose,
+                              min_dn: float = 40.0) -> bool:
+    """Whether the pose's threshold has the threshold bars before it rather than after it: a
+    threshold put on the designation's near side, the bars then lying on the approach side.
+
+    Across the runway at 4 to 24 m before and after the threshold, the spread between the
+    70th and 10th percentiles of 16 samples: bars (half the width or more painted) give a
+    spread of the paint against the asphalt, a stopway's chevrons or the ground before it
+    (a few samples on paint) far less. The bars are before the threshold when that spread is
+    ``min_dn`` or more and twice the one after it."""
+    c = runway.corners_w
+    across = c[1] - c[0]
+    along = (c[3] - c[0]) / np.linalg.norm(c[3] - c[0])
+    u = np.linspace(0.1, 0.9, 16)
+    m = np.array([4.0, 8.0, 12.0, 16.0, 20.0, 24.0])
+    pts = c[0] + u[None, :, None] * across + np.concatenate([-m, m])[:, None, None] * along
+    raw, seen = _project_each(camera, pts.reshape(-1, 3), pose.R_cw[None], pose.position_w[None])
+    if not seen[0]:
+        return False
+    inside = ((raw[0, :, 0] >= 0) & (raw[0, :, 0] <= camera.width - 1) & (raw[0, :, 1] >= 0)
+              & (raw[0, :, 1] <= camera.height - 1)).reshape(2 * len(m), len(u)).all(axis=1)
+    vals = _sample_each(img, raw)[0].reshape(2 * len(m), len(u))
+    spread = np.where(inside, np.percentile(vals, 70, axis=1) - np.percentile(vals, 10, axis=1), 0.0)
+    before, after = spread[:len(m)].max(), spread[len(m):].max()
+    return bool(before >= min_dn and before >= 2.0 * after)
 
 
 def _centreline_contrast(img: NDArray, camera: Camera, runway: Runway, pose) -> float:
