@@ -128,8 +128,10 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     """The runway in a full frame, with no predicted pose (see the module docstring).
 
     Each hypothesis's pose is tracked with a loose prior; the winner has the best support,
-    contrast and share of painted stripes along its lines, and shows the runway's markings
-    where it is large enough to (:attr:`ApproachPrior.markings_from_px`)."""
+    contrast and share of painted stripes along its lines, two edges that look alike
+    (:func:`_edge_symmetries`), shows the runway's markings where it is large enough to
+    (:attr:`ApproachPrior.markings_from_px`) and has no threshold bars before its threshold
+    (:func:`_stripes_before_threshold`)."""
     # a hypothesis's pose comes from the segments themselves: its predicted threshold angle
     # carries no evidence to check the fitted one against
     config = replace(config if config is not None else DetectorConfig(), threshold_angle_sigmas=0.0)
