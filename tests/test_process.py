@@ -396,6 +396,35 @@ def test_the_first_pass_searches_wide_enough_to_recover_from_a_confident_track(d
     assert right >= 6, right
 
 
+def test_a_lock_starts_with_the_rates_of_the_acquisitions_that_confirmed_it(default_approach):
+    """Weaving 2-2.5 km out, the image moves up to ~4 px a frame, more than a far edge's search
+    window: the track of a lock is run through its three confirming frames (here the simulated
+    observer's lines, 0.5 px noise), so that it predicts the next frame's runway to a pixel,
+    where a track from the last frame alone, at rest, is 5 px off."""
+    from scipy.spatial.transform import Rotation
+
+    import tools.process as process
+
+    sim = default_approach
+    band = [k for k, f in enumerate(sim.frames[:-1])
+            if 2000 < f.position_w[1] - sim.runway.half_length < 2500]
+    turn = [Rotation.from_matrix(sim.frames[k + 1].R_cw.T @ sim.frames[k].R_cw).magnitude()
+            for k in band]
+    nxt = band[int(np.argmax(turn))] + 1  # the frame after the fastest turn
+    confirmed = [(sim.frames[k].observation.lines, sim.frames[k].stamp)
+                 for k in range(nxt - 3, nxt)]
+    detector = process.FrameDetector(sim.camera, sim.runway, process.DetectorConfig())
+    track = detector._track_from(confirmed)
+    track.predict(sim.frames[nxt].stamp)
+    predicted = sim.camera.project(sim.runway.corners_w, track.R_cw, track.position_w,
+                                   distort=False)
+    true = sim.camera.project(sim.runway.corners_w, sim.frames[nxt].R_cw,
+                              sim.frames[nxt].position_w, distort=False)
+    # the far corners carry the frames' range error (a pixel 2 km out), not the rates'
+    assert np.max(np.abs(predicted[:2] - true[:2])) < 0.5, predicted - true
+    assert np.max(np.abs(predicted[:, 0] - true[:, 0])) < 0.5, predicted - true
+
+
 def test_the_first_pass_tracks_each_lock_backward_beyond_the_range_acquisition_reaches(
         default_approach):
     """Acquisition does not find the default approach's runway beyond about 2.2 km; tracked

@@ -219,6 +219,7 @@ class FrameDetector:
         self.pose: tuple[NDArray, NDArray] | None = None  # the last acquisition's
         self.track: PoseTrack | None = None
         self.confirmations = 0
+        self.confirmed: list[tuple[RunwayLines, float]] = []  # those acquisitions' lines, times
         self.skip = 0
         self.failures = 0  # consecutive failed acquisitions
         self.coasted = 0  # consecutive tracked frames dropped
@@ -262,12 +263,12 @@ class FrameDetector:
         self.failures = 0
         agree = self.pose is not None and self._continuous(self.pose, pose)
         self.confirmations = self.confirmations + 1 if agree else 1
+        self.confirmed = [*self.confirmed, (det.lines, t)] if agree else [(det.lines, t)]
         self.pose = pose
         if self.confirmations < self.CONFIRM:
             return None, "acquiring", 0.0
         try:
-            self.track = PoseTrack(estimate_pose(det.lines, self.camera.ideal, self.runway), t,
-                                   self.motion)
+            self.track = self._track_from(self.confirmed)
         except VisionError as exc:
             self._lose()
             return None, str(exc), 0.0
@@ -320,6 +321,22 @@ class FrameDetector:
 
     def _lose(self) -> None:
         self.pose, self.track, self.confirmations, self.coasted = None, None, 0, 0
+        self.confirmed = []
+
+    def _track_from(self, confirmed: list[tuple[RunwayLines, float]]) -> PoseTrack:
+        """The pose track of a lock, run through the acquisitions that confirmed it (oldest
+        first): it starts with their rates, where a track from the last frame alone starts at
+        rest. Weaving at 4°/s the image moves 4 px a frame 2 km out, more than a far edge's
+        search window (a share of the runway's width), and the first frame tracked after the
+        lock caught the shoulder. A confirmation the gate refuses leaves the last frame alone."""
+        estimates = [(estimate_pose(lines, self.camera.ideal, self.runway), t)
+                     for lines, t in confirmed]
+        track = PoseTrack(estimates[0][0], estimates[0][1], self.motion)
+        for estimate, t in estimates[1:]:
+            track.predict(t)
+            if not track.update(estimate):
+                return PoseTrack(estimates[-1][0], estimates[-1][1], self.motion)
+        return track
 
     def _track(self, image, t: float) -> tuple[Detection | None, str]:
         """The frame's detection from the track's prediction, or None and why not."""
