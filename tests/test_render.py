@@ -81,6 +81,30 @@ def test_distorted_lens_bends_the_edges_as_the_camera_model_does():
     assert np.max(np.abs(straight)) > 1.0
 
 
+@pytest.mark.parametrize("distance", [1000.0, 2500.0])
+def test_thin_markings_are_drawn_as_a_finer_supersampling_draws_them(distance, monkeypatch):
+    """The pavement and its markings (the edge stripes narrowing to a fifth of a pixel at the far
+    end) drawn at the renderer's supersampling against 32 times: the same image to a few DN.
+    At the former fixed factor of 4 the stripes' far part was drawn inside out."""
+    import tools.sim.render as render
+
+    scenario = Scenario(seed=2).replace(
+        camera=_SMALL, render=_BARE | {"markings": True},
+        approach={"start_distance_m": distance, "duration_s": 0.2})
+    sim = simulate(scenario, observe_frames=False)
+    f = sim.frames[0]
+    image = sim.renderer.render(f.R_cw, f.position_w).astype(float)
+    monkeypatch.setattr(render, "_supersampling", lambda area_px, thinnest_px: 32)
+    reference = sim.renderer.render(f.R_cw, f.position_w).astype(float)
+    c = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w).corners_raw
+    x0, y0 = np.floor(c.min(axis=0)).astype(int) - 2
+    x1, y1 = np.ceil(c.max(axis=0)).astype(int) + 3
+    error = np.abs(image - reference)[y0:y1, x0:x1]
+    # 12 and 7 DN at most, 0.20 and 0.24 DN on average now; 55-69 DN and 3.2-4.1 DN at the
+    # former factor of 4
+    assert error.max() < 15.0 and error.mean() < 0.4, (error.max(), error.mean())
+
+
 @pytest.mark.parametrize("distortion", [None, (-0.25, 0.08, 0.0, 0.0, 0.0)])
 def test_vignetting_falls_off_with_the_raw_pixel_radius(distortion):
     """The gain is 1 - vignetting * r² with r the raw pixel's distance from the principal point

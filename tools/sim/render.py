@@ -42,6 +42,9 @@ _SKY_HORIZON, _SKY_ZENITH = 208.0, 150.0
 _ASPHALT, _SHOULDER, _STOPWAY, _PAINT, _GRASS = 82, 112, 66, 226, 104
 _TEXEL_M = 0.5  # detail texture resolution on the ground
 _AA_GROWTH = 0.65  # px by which cv2.fillPoly(LINE_AA) grows a polygon (measured, see tests)
+_SUPERSAMPLED_PX = 3_200_000  # the pavement's supersampled canvas at most (_supersampling)
+_MAX_SUPERSAMPLING = 16
+_THINNEST_M = 0.9  # the narrowest marking: edge stripes and centreline (Annex 14)
 # 7-segment digits: segments as (x0, y0, x1, y1) in a cell 0.6 wide, 1 tall (y up)
 _SEGMENTS = {"a": (0.0, 0.88, 0.6, 1.0), "b": (0.48, 0.5, 0.6, 1.0), "c": (0.48, 0.0, 0.6, 0.5),
              "d": (0.0, 0.0, 0.6, 0.12), "e": (0.0, 0.0, 0.12, 0.5), "f": (0.0, 0.5, 0.12, 1.0),
@@ -394,7 +397,10 @@ class Renderer:
         for level, layer in zip(self.scene.levels[:first], layers[:first], strict=True):
             if layer.count:
                 cv2.fillPoly(img, layer.fixed(w, h), int(level), cv2.LINE_AA, _SHIFT)
-        self._draw_pavement(img, layers[first:], self.scene.levels[first:])
+        # the thinnest marking (a 0.9 m edge stripe or centreline) where the runway is farthest
+        depth = float(((self.runway.corners_w - p) @ R_cw.T)[:, 2].max())
+        thinnest_px = _THINNEST_M * K[0, 0] / max(depth, _NEAR_M)
+        self._draw_pavement(img, layers[first:], self.scene.levels[first:], thinnest_px)
         return img
 
     def _project_layers(self, R_cw: NDArray, p: NDArray, K: NDArray) -> list[_Polygons]:
@@ -422,14 +428,15 @@ class Renderer:
         return out
 
     def _draw_pavement(self, img: NDArray[np.uint8], layers: list[_Polygons],
-                       levels: list[float]) -> None:
+                       levels: list[float], thinnest_px: float) -> None:
         """The runway's pavement and markings, supersampled in their bounding box.
 
         OpenCV's anti-aliased fill grows a polygon by about 0.65 px (0.56 to 0.71 with the edge's
         direction), its plain fill by half a pixel with a staircase of ±1/2 px; the runway's
         edges must be exact to a few hundredths of a pixel, so the pavement is filled
-        anti-aliased at ``S`` times the resolution, each polygon shrunk by that growth, and
-        averaged down (``INTER_AREA``): what is left is a few hundredths of a pixel."""
+        anti-aliased at ``S`` times the resolution (:func:`_supersampling`), each polygon
+        shrunk by that growth, and averaged down (``INTER_AREA``): what is left is a few
+        hundredths of a pixel."""
         pts = [v for layer in layers for v in (layer.quads.reshape(-1, 2), *layer.others)]
         if not any(len(v) for v in pts):
             return
@@ -440,7 +447,7 @@ class Renderer:
         if x1 <= x0 or y1 <= y0:
             return
         area = (x1 - x0) * (y1 - y0)
-        S = 4 if area <= 200_000 else 2 if area <= 800_000 else 1
+        S = _supersampling(area, thinnest_px)
         roi = img[y0:y1, x0:x1]
         big = cv2.resize(roi, ((x1 - x0) * S, (y1 - y0) * S), interpolation=cv2.INTER_NEAREST)
         bw, bh = big.shape[1], big.shape[0]
@@ -620,6 +627,27 @@ class _Polygons:
 
 _NO_QUADS = np.zeros((0, 4, 2))
 _NEXT, _PREV = np.array([1, 2, 3, 0]), np.array([3, 0, 1, 2])
+
+
+def _supersampling(area_px: int, thinnest_px: float) -> int:
+    """The pavement's supersampling factor for a bounding box of ``area_px`` pixels whose
+    thinnest marking is ``thinnest_px`` wide: 4, 2 or 1 by the box's size (what the step
+    edges need to be exact to a few hundredths of a pixel), raised until that marking is
+    wider than ``2.5 _AA_GROWTH`` supersampled pixels, within ``_SUPERSAMPLED_PX`` supersampled
+    pixels and ``_MAX_SUPERSAMPLING``.
+
+    A polygon thinner than twice the fill's growth cannot be shrunk to compensate it, and an
+    edge stripe is one long quadrilateral whose image narrows toward the far end: beyond where
+    it is ``2 _AA_GROWTH / S`` px wide its compensated outline turns inside out. At the former
+    factor of 4 that was beyond ~3 km from the camera (a 0.9 m stripe, 1108 px focal length),
+    and the edges' far part was drawn wrong by a tenth of a pixel, enough to tilt a far
+    runway's fitted edges and to correlate their errors from frame to frame. A far runway's
+    box is small, so it affords the factor; near the runway the budget holds it at 2, and the
+    stripes' farthest tenth is still drawn so."""
+    base = 4 if area_px <= 200_000 else 2 if area_px <= 800_000 else 1
+    needed = math.ceil(2.5 * _AA_GROWTH / max(thinnest_px, 1e-6))
+    affordable = math.sqrt(_SUPERSAMPLED_PX / max(area_px, 1))
+    return int(max(base, min(needed, affordable, _MAX_SUPERSAMPLING)))
 
 
 def _erode_quads(q: NDArray, delta: float) -> NDArray[np.float64]:

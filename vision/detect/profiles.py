@@ -129,9 +129,12 @@ class Profiles:
     def _stripe_fit(self, rows: NDArray, crests: NDArray, widths: NDArray, first: NDArray,
                     width_free: bool = False) -> NDArray[np.float64]:
         """The outer side of an unresolved stripe, fitted: each profile about its crest is
-        modelled as a step at the boundary ``t0`` (pavement inside, whatever is outside) plus a
-        stripe of the known width over ``[t0 - W, t0]``, blurred by a Gaussian of σ; the three
-        levels are linear (least squares), ``t0`` and σ searched on a grid. The crest alone is
+        modelled as a step at the boundary ``t0`` (pavement inside, whatever is outside, with
+        its own slope) plus a stripe of the known width over ``[t0 - W, t0]``, blurred by a
+        Gaussian of σ; the levels and the slope are linear (least squares), ``t0`` and σ
+        searched on a grid. The slope is for a shoulder narrower than the window, brighter
+        than the ground beyond it: taken as level, the outside pulled the step outward, by
+        0.13 px on average and 0.23 px at a far runway's far end. The crest alone is
         pulled toward the brighter side of the step; the model is not. ``first`` (crest + W/2)
         is kept where the window leaves the profile. ``width_free`` searches the width too
         (0.5 to 2 times ``widths``: the threshold bars run into the designation)."""
@@ -178,7 +181,7 @@ def _fit_candidates(win, rows, bins, basis, stripe_rows, offsets, best_res, best
     """For each job ``a``, profile ``win[rows[a]]`` (about its crest) on the stripe model of
     width ``bins[a]`` tenths of a pixel: the candidate ``(σ, t0)`` of least residual, where it
     beats ``best_res`` (``best_t0`` its ``t0``). The residual of the least-squares fit of
-    candidate k is ``|y|² - |Q_kᵀ y|²`` (``basis[w, k]`` = ``Q_kᵀ``, 3 x n), and a candidate whose
+    candidate k is ``|y|² - |Q_kᵀ y|²`` (``basis[w, k]`` = ``Q_kᵀ``, 4 x n), and a candidate whose
     stripe level (``stripe_rows[w, k] · y``) is not above the pavement's is out. In numpy the
     same was one matrix product per width and a dozen calls around each."""
     n_t = win.shape[1]
@@ -193,13 +196,14 @@ def _fit_candidates(win, rows, bins, basis, stripe_rows, offsets, best_res, best
                 level += stripe_rows[w, k, t] * win[r, t]
             if level <= 0.0:  # a stripe is brighter than the pavement inside
                 continue
-            c0 = c1 = c2 = 0.0
+            c0 = c1 = c2 = c3 = 0.0
             for t in range(n_t):
                 y = win[r, t]
                 c0 += basis[w, k, 0, t] * y
                 c1 += basis[w, k, 1, t] * y
                 c2 += basis[w, k, 2, t] * y
-            res = yy - (c0 * c0 + c1 * c1 + c2 * c2)
+                c3 += basis[w, k, 3, t] * y
+            res = yy - (c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3)
             if res < best_res[r]:
                 best_res[r] = res
                 best_t0[r] = offsets[k]
@@ -217,8 +221,8 @@ def _basis_table(half: int, dt: float, n_widths: int) -> tuple[NDArray, NDArray]
 def _stripe_basis(width: float, half: int, dt: float) -> tuple[NDArray, NDArray]:
     """For every candidate ``(σ, t0)`` (σ-major, :attr:`Profiles._FIT_SIGMAS` by
     :attr:`Profiles._FIT_OFFSETS`), the stripe level's row of the pseudo-inverse (k, n) and the
-    transpose of an orthonormal basis of the stripe model's columns (k, 3, n),
-    ``[1, Φ((t - t0)/σ), Φ((t - t0 + W)/σ) - Φ((t - t0)/σ)]``."""
+    transpose of an orthonormal basis of the stripe model's columns (k, 4, n),
+    ``[1, Φ((t - t0)/σ), Φ((t - t0 + W)/σ) - Φ((t - t0)/σ), (t - t0) Φ((t - t0)/σ)]``."""
     from scipy.special import ndtr
 
     t = np.arange(-half, half + 1) * dt
@@ -226,7 +230,8 @@ def _stripe_basis(width: float, half: int, dt: float) -> tuple[NDArray, NDArray]
     sigma = np.repeat(Profiles._FIT_SIGMAS, len(Profiles._FIT_OFFSETS))[:, None]
     step = ndtr((t[None, :] - t0) / sigma)
     stripe = ndtr((t[None, :] - t0 + width) / sigma) - step
-    B = np.stack([np.ones_like(step), step, stripe], axis=-1)  # (k, n, 3)
+    ramp = (t[None, :] - t0) * step  # the ground outside need not be level (a shoulder's end)
+    B = np.stack([np.ones_like(step), step, stripe, ramp], axis=-1)  # (k, n, 4)
     Q = np.linalg.qr(B)[0]  # (k, n, 3)
     return (np.ascontiguousarray(np.linalg.pinv(B)[:, 2, :]),
             np.ascontiguousarray(Q.transpose(0, 2, 1)))

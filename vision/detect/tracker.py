@@ -290,7 +290,8 @@ class LineTracker:
                                            scale * 30.0 / 50.0)
         else:  # scale: pixels per runway width
             found = self._edge_points(prof, centres, normal, need,
-                                      scale * cfg.edge_stripe_m / (2.0 * self.runway.half_width))
+                                      self._across_edge(name, s, pred) * cfg.edge_stripe_m
+                                      / (2.0 * self.runway.half_width))
         if isinstance(found, str):
             return found
         points, inliers, values, stripes = found
@@ -387,6 +388,20 @@ class LineTracker:
         px = self.camera.project(np.stack([mid, mid + 100.0 * along / np.linalg.norm(along)]),
                                  R_cw, position_w, distort=False)
         return float(np.hypot(*(px[1] - px[0]))) if np.all(np.isfinite(px)) else 0.0
+
+    def _across_edge(self, name: str, s: NDArray, pred: _Prediction) -> NDArray:
+        """The runway's width in pixels at fractions ``s`` along edge ``name``, measured along
+        the edge's normal (the profiles' direction): the other edge's point at the same
+        fraction, its distance from this edge's line. A stripe is that much narrower across
+        its profile than along the image's row when the edge leans, as near the runway."""
+        corners = pred.corners
+        i, j = (1, 2) if name == "left" else (0, 3)
+        a, b = (corners[0], corners[3]) if name == "left" else (corners[1], corners[2])
+        if not (np.all(np.isfinite(corners[j])) and np.all(np.isfinite(b))):
+            return self._feature_scale(name, s, pred)
+        d = (b - a) / max(float(np.hypot(*(b - a))), 1e-12)
+        there = corners[i] + s[:, None] * (corners[j] - corners[i])
+        return np.abs((there - a) @ np.array([-d[1], d[0]]))
 
     def _feature_scale(self, name: str, s: NDArray, pred: _Prediction) -> NDArray:
         """Pixels per runway width at fractions ``s`` along an edge; for the threshold, pixels
