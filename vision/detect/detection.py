@@ -25,7 +25,10 @@ LINE_NAMES = ("left", "right", "threshold")
 #: and ~0.7 over 8 s beyond 2 km (mean square ~1: σ 0.75); the threshold's angle is nearly white
 #: and its offset white inside 1 km, ~0.45 correlated beyond 2 km (σ 0.4 and 0.3). The filter
 #: estimates them as states (``fusion.line_bias``; docs/BENCHMARKS.md for what it does to NEES
-#: and RMSE on detected lines).
+#: and RMSE on detected lines). Those correlations were mostly the renderer's: its edge stripes
+#: were drawn inside out beyond ~3 km from the camera. On converged frames (third session of
+#: 2026-12-15, same command, seed 0) the errors are nearly white (ρ over 1 s 0.0-0.4) and the
+#: model is cautious; it stays until it is measured on real imagery.
 CORRELATED_ERRORS = ((0.75, 0.5, 0.75, 0.5, 0.4, 0.3), 5.0)
 
 
