@@ -50,11 +50,12 @@ def _nees_note(sim, scenario: Scenario) -> list[str]:
     """Why NEES is not 3 here, with this run's own gyro turn-on biases in σ of the grade."""
     z = sim.imu_errors.gyro_turn_on / preset(scenario.imu.grade).gyro_turn_on_bias
     return ["NEES is the mean normalised squared error: about 3 when the covariance tells the "
-            "truth. Detected lines' errors are",
-            "correlated from frame to frame; the filter estimates them as states "
-            "(fusion.line_bias: without, NEES was ~12 / 8 /",
-            "12 in the paper's design and ~35 / 16 / 15 tightly coupled). The paper's design sees "
-            "the heading only through the lateral position, and this run's gyro",
+            "truth. The filter estimates the part of",
+            "the detected lines' errors shared from frame to frame as states (fusion.line_bias; "
+            "taken as white, this log's NEES is ~10 / 5 /",
+            "13 in the paper's design and ~8 / 5 / 4 tightly coupled: python -m tools.bench_filter "
+            "detected). The paper's design sees the heading only through the lateral position, "
+            "and this run's gyro",
             f"turn-on biases are {z[0]:+.1f} / {z[1]:+.1f} / {z[2]:+.1f} sigma of the grade (x, y, "
             "z of the IMU); over 20 seeds its NEES is near 3",
             "(python -m tools.bench_filter accuracy)."]
