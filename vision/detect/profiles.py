@@ -232,7 +232,7 @@ def _stripe_basis(width: float, half: int, dt: float) -> tuple[NDArray, NDArray]
     stripe = ndtr((t[None, :] - t0 + width) / sigma) - step
     ramp = (t[None, :] - t0) * step  # the ground outside need not be level (a shoulder's end)
     B = np.stack([np.ones_like(step), step, stripe, ramp], axis=-1)  # (k, n, 4)
-    Q = np.linalg.qr(B)[0]  # (k, n, 3)
+    Q = np.linalg.qr(B)[0]  # (k, n, 4)
     return (np.ascontiguousarray(np.linalg.pinv(B)[:, 2, :]),
             np.ascontiguousarray(Q.transpose(0, 2, 1)))
 

@@ -389,18 +389,23 @@ class LineTracker:
                                  R_cw, position_w, distort=False)
         return float(np.hypot(*(px[1] - px[0]))) if np.all(np.isfinite(px)) else 0.0
 
+    @staticmethod
+    def _edge_ends(name: str, corners: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """The edge ``name``'s threshold and far corners, then the other edge's."""
+        if name == "left":
+            return corners[0], corners[3], corners[1], corners[2]
+        return corners[1], corners[2], corners[0], corners[3]
+
     def _across_edge(self, name: str, s: NDArray, pred: _Prediction) -> NDArray:
         """The runway's width in pixels at fractions ``s`` along edge ``name``, measured along
         the edge's normal (the profiles' direction): the other edge's point at the same
         fraction, its distance from this edge's line. A stripe is that much narrower across
         its profile than along the image's row when the edge leans, as near the runway."""
-        corners = pred.corners
-        i, j = (1, 2) if name == "left" else (0, 3)
-        a, b = (corners[0], corners[3]) if name == "left" else (corners[1], corners[2])
-        if not (np.all(np.isfinite(corners[j])) and np.all(np.isfinite(b))):
+        a, b, a_other, b_other = self._edge_ends(name, pred.corners)
+        if not (np.all(np.isfinite(b_other)) and np.all(np.isfinite(b))):
             return self._feature_scale(name, s, pred)
         d = (b - a) / max(float(np.hypot(*(b - a))), 1e-12)
-        there = corners[i] + s[:, None] * (corners[j] - corners[i])
+        there = a_other + s[:, None] * (b_other - a_other)
         return np.abs((there - a) @ np.array([-d[1], d[0]]))
 
     def _feature_scale(self, name: str, s: NDArray, pred: _Prediction) -> NDArray:
@@ -409,12 +414,11 @@ class LineTracker:
         if name == "threshold":
             return np.full(len(s), 0.5 * pred.along_px)
         corners = pred.corners
-        i, j = (1, 2) if name == "left" else (0, 3)  # the other edge
-        a, b = (corners[0], corners[3]) if name == "left" else (corners[1], corners[2])
-        if not (np.all(np.isfinite(corners[j])) and np.all(np.isfinite(b))):
+        a, b, a_other, b_other = self._edge_ends(name, corners)
+        if not (np.all(np.isfinite(b_other)) and np.all(np.isfinite(b))):
             return np.full(len(s), float(np.hypot(*(corners[1] - corners[0]))))
         here = a + s[:, None] * (b - a)
-        there = corners[i] + s[:, None] * (corners[j] - corners[i])
+        there = a_other + s[:, None] * (b_other - a_other)
         return np.hypot(*(there - here).T)
 
     def _normal_sigma(self, name: str, s: NDArray, normal: NDArray, corner_cov: NDArray) -> NDArray:
