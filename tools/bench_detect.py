@@ -3,6 +3,7 @@
     python -m tools.bench_detect accuracy [--seeds 2] [--every 8]
     python -m tools.bench_detect speed [--frames 40]
     python -m tools.bench_detect bias [--seed 2]
+    python -m tools.bench_detect edge-thirds [--seed 0] [--near 2100] [--far 2700]
     python -m tools.bench_detect correlation [--seed 0]
     python -m tools.bench_detect acquisition [--seeds 2] [--every 8] [--method ridge]
                                              [--max-segments 40] [--max-hypotheses 10]
@@ -21,6 +22,11 @@ crosswind, the nose crabbed 8°), all with the parallel taxiway and road as dist
 ``bias``: the mean signed error of each line, outward positive (away from the runway across
 an edge, toward the approach across the threshold), tracked from the true pose on a 1.5 km
 approach: the part of the error every frame shares, which a filter cannot average away.
+
+``edge-thirds``: the edges tracked from the true pose, every 6th frame of a default approach
+between two ranges: their inlier points' mean outward offset over the near, middle and far third
+of each edge (a tilt of the fitted edges, which moves the vanishing point, shows as thirds of
+different size).
 
 ``correlation``: every frame of a default approach tracked from a filter-like prediction; per
 range band and line component (angle, offset), the normalized error's mean square and its
@@ -263,6 +269,40 @@ def bias(seed: int) -> str:
     return "\n".join(rows)
 
 
+def edge_thirds(seed: int, near: float, far: float) -> str:
+    """The edges' inlier points' mean outward offset from the true edge over the near, middle
+    and far thirds of each edge (from its threshold corner), tracked from the true pose, every
+    6th frame between ``near`` and ``far`` metres out: a tilt of the fitted edges shows as
+    thirds of different sign or size."""
+    sim = simulate(Scenario(seed=seed))
+    tracker = LineTracker(sim.camera, sim.runway)
+    thirds: dict[str, list[list[float]]] = {"left": [], "right": []}
+    for f in sim.frames[::6]:
+        if not near <= _distance(sim, f) < far:
+            continue
+        truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+        det = tracker.track(sim.image(f), f.R_cw, f.position_w,
+                            np.diag([0.3e-3**2] * 3 + [1.0] * 3))
+        if not truth.in_view or not det.found:
+            continue
+        c = truth.corners_ideal
+        for name, (a, b, other) in (("left", (0, 3, 1)), ("right", (1, 2, 0))):
+            fit, true = det.fits[name], getattr(truth.lines, name)
+            points = fit.points[fit.inliers]
+            outward = -np.sign(true.distance(c[[other]])[0])
+            along = (points - c[a]) @ (c[b] - c[a]) / np.sum((c[b] - c[a]) ** 2)
+            offset = outward * true.distance(points)
+            thirds[name].append([float(np.mean(offset[(along >= k / 3) & (along < (k + 1) / 3)]))
+                                 if np.any((along >= k / 3) & (along < (k + 1) / 3)) else np.nan
+                                 for k in range(3)])
+    rows = [f"| edge (seed {seed}, {near:.0f}-{far:.0f} m, every 6th frame) | frames | near third px "
+            "| middle third px | far third px |", "|---|---|---|---|---|"]
+    for name, values in thirds.items():
+        m = np.nanmean(np.array(values), axis=0) if values else np.full(3, np.nan)
+        rows.append(f"| {name} | {len(values)} | {m[0]:+.3f} | {m[1]:+.3f} | {m[2]:+.3f} |")
+    return "\n".join(rows)
+
+
 def correlation(seed: int) -> str:
     sim = simulate(Scenario(seed=seed))
     tracker = LineTracker(sim.camera, sim.runway)
@@ -376,6 +416,10 @@ def main() -> int:
     p.add_argument("--track-back", action="store_true")
     b = sub.add_parser("bias")
     b.add_argument("--seed", type=int, default=2)
+    e = sub.add_parser("edge-thirds")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--near", type=float, default=2100.0, help="metres out, from")
+    e.add_argument("--far", type=float, default=2700.0, help="metres out, to")
     args = parser.parse_args()
     if args.what == "accuracy":
         print(accuracy(args.seeds, args.every))
@@ -386,6 +430,8 @@ def main() -> int:
         print(first_pass(args.seed, args.track_back))
     elif args.what == "bias":
         print(bias(args.seed))
+    elif args.what == "edge-thirds":
+        print(edge_thirds(args.seed, args.near, args.far))
     elif args.what == "correlation":
         print(correlation(args.seed))
     else:
