@@ -26,6 +26,25 @@ CORNER_NAMES = ("threshold_left", "threshold_right", "far_right", "far_left")
 LINE_CORNERS = {"left": (0, 3), "right": (1, 2), "threshold": (0, 1), "far_end": (3, 2)}
 
 
+#: ICAO Annex 14 (5.2.4) threshold markings: the number of stripes by runway width (m)
+THRESHOLD_STRIPES = {18: 4, 23: 6, 30: 8, 45: 12, 60: 16}
+THRESHOLD_STRIPE_LENGTH_M = 30.0
+
+
+def threshold_stripes(width_m: float) -> NDArray[np.float64]:
+    """The threshold stripes of a runway ``width_m`` wide (ICAO Annex 14, 5.2.4), as
+    ``(start, end)`` pairs of metres across it from its left edge: stripes and spaces of equal
+    width from 3 m inside each edge, the space between the two middle stripes double. The
+    number of stripes is the standard's for the nearest tabulated width (or in proportion to
+    45 m for 12, at least 4)."""
+    n = THRESHOLD_STRIPES.get(round(width_m), max(4, int(width_m / 45.0 * 12) // 2 * 2))
+    stripe = (width_m - 6.0) / (2 * n)  # n stripes, n - 2 spaces and a double one
+    left = 3.0 + 2.0 * stripe * np.arange(n // 2)
+    right = width_m - 3.0 - 2.0 * stripe * np.arange(n // 2)[::-1] - stripe
+    starts = np.concatenate([left, right])
+    return np.column_stack([starts, starts + stripe])
+
+
 def rectangle_corners(half_length: float, half_width: float) -> NDArray[np.float64]:
     L, l = half_length, half_width
     return np.array([[-l, L, 0.0], [l, L, 0.0], [l, -L, 0.0], [-l, -L, 0.0]])

@@ -33,7 +33,7 @@ from tools.sim.scenario import RenderConfig
 from vision.camera import Camera
 from vision.lines import RunwayLines
 from vision.pose import lines_from_pose
-from vision.runway import Runway
+from vision.runway import THRESHOLD_STRIPE_LENGTH_M, Runway, threshold_stripes
 
 _SHIFT = 4  # fillPoly sub-pixel bits: vertices at 1/16 px
 _NEAR_M = 1.0  # near clipping plane, metres in front of the camera
@@ -217,13 +217,9 @@ class AirportScene:
     def _markings(self, designation_text: str) -> None:
         l, length = self.l, self.length
         paint: list[NDArray] = [_box(-l, -l + 0.9, 0.0, length), _box(l - 0.9, l, 0.0, length)]
-        # threshold piano keys: from the threshold, 30 m long, to within 3 m of the edges
-        n_keys = {18: 4, 23: 6, 30: 8, 45: 12}.get(round(2 * l), max(4, int(2 * l / 45 * 12) // 2 * 2))
-        usable = 2 * l - 6.0
-        key_w = usable / (2 * n_keys + 1)  # a stripe, a space, ..., and a double space in the middle
-        for k in range(n_keys // 2):
-            x0 = -l + 3.0 + 2 * k * key_w
-            paint += [_box(x0, x0 + key_w, 0.0, 30.0), _box(-x0 - key_w, -x0, 0.0, 30.0)]
+        # threshold piano keys (Annex 14): from the threshold, to within 3 m of the edges
+        paint += [_box(a - l, b - l, 0.0, THRESHOLD_STRIPE_LENGTH_M)
+                  for a, b in threshold_stripes(2 * l)]
         # designation: 9 m digits 12 m past the keys
         cell_w, cell_h, s0 = 5.4, 9.0, 42.0
         text = designation_text[:3]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import cv2
@@ -15,7 +16,7 @@ from vision.detect.tracker import LineTracker, distort_ideal
 from vision.errors import InvalidInputError, VisionError
 from vision.lines import ImageLine, canonical_coefficients
 from vision.pose import solve_pose, solve_pose_batch
-from vision.runway import Runway
+from vision.runway import Runway, threshold_stripes
 
 
 @dataclass(frozen=True)
@@ -181,6 +182,9 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
         score *= max(1.0 - _threshold_overhang(blurred, camera, runway, pose), 0.0)
         score *= float(_edge_symmetries(blurred, camera, runway, pose.R_cw[None],
                                         pose.position_w[None])[0])
+        match = _threshold_pattern_match(blurred, camera, runway, pose)
+        if math.isfinite(match):
+            score *= 0.5 + max(match, 0.0)
         if score > best_score:
             best, best_score = det, score
     if best is None:
@@ -321,6 +325,42 @@ def _stripes_before_threshold(img: NDArray, camera: Camera, runway: Runway, pose
     spread = np.where(inside, np.percentile(vals, 70, axis=1) - np.percentile(vals, 10, axis=1), 0.0)
     before, after = spread[:len(m)].max(), spread[len(m):].max()
     return bool(before >= min_dn and before >= 2.0 * after)
+
+
+def _threshold_pattern(runway: Runway, u: NDArray) -> NDArray[np.float64]:
+    """The Annex 14 threshold stripes (:func:`vision.runway.threshold_stripes`) at fractions
+    ``u`` of the runway's width: 1 on a stripe, 0 between."""
+    x = u * 2.0 * runway.half_width
+    stripes = threshold_stripes(2.0 * runway.half_width)
+    return np.any((x[:, None] >= stripes[:, 0]) & (x[:, None] < stripes[:, 1]), axis=1).astype(float)
+
+
+def _threshold_pattern_match(img: NDArray, camera: Camera, runway: Runway, pose,
+                             min_stripe_px: float = 2.5) -> float:
+    """How well the pavement 8 and 16 m inside the pose's threshold matches the Annex 14
+    stripes (normalized correlation across the runway, in [-1, 1]); NaN where the stripes are
+    narrower than ``min_stripe_px`` in the image or not all in it."""
+    c = runway.corners_w
+    across = c[1] - c[0]
+    along = (c[3] - c[0]) / np.linalg.norm(c[3] - c[0])
+    u = np.linspace(0.02, 0.98, 96)
+    pts = np.concatenate([c[0] + u[:, None] * across + m * along for m in (8.0, 16.0)])
+    raw, seen = _project_each(camera, pts, pose.R_cw[None], pose.position_w[None])
+    if not seen[0]:
+        return math.nan
+    r = raw[0]
+    stripes = threshold_stripes(2.0 * runway.half_width)
+    stripe_px = float(np.hypot(*(r[len(u) - 1] - r[0]))) * float(
+        stripes[0, 1] - stripes[0, 0]) / (2.0 * runway.half_width)
+    pattern = _threshold_pattern(runway, u)
+    if stripe_px < min_stripe_px or not (
+            np.all(r[:, 0] >= 0) and np.all(r[:, 0] <= camera.width - 1) and np.all(r[:, 1] >= 0)
+            and np.all(r[:, 1] <= camera.height - 1)):
+        return math.nan
+    vals = _sample_each(img, raw)[0].reshape(2, len(u)).mean(axis=0)
+    a, b = vals - vals.mean(), pattern - pattern.mean()
+    norm = float(np.linalg.norm(a) * np.linalg.norm(b))
+    return float(a @ b / norm) if norm > 0 else math.nan
 
 
 def _centreline_contrast(img: NDArray, camera: Camera, runway: Runway, pose) -> float:
