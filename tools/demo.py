@@ -52,8 +52,8 @@ def _nees_note(sim, scenario: Scenario) -> list[str]:
     return ["NEES is the mean normalised squared error: about 3 when the covariance tells the "
             "truth. The filter estimates the part of",
             "the detected lines' errors shared from frame to frame as states (fusion.line_bias; "
-            "taken as white, this log's NEES is ~10 / 5 /",
-            "13 in the paper's design and ~8 / 5 / 4 tightly coupled: python -m tools.bench_filter "
+            "taken as white, this log's NEES is ~8 / 5 /",
+            "11 in the paper's design and ~6 / 5 / 3 tightly coupled: python -m tools.bench_filter "
             "detected). The paper's design sees the heading only through the lateral position, "
             "and this run's gyro",
             f"turn-on biases are {z[0]:+.1f} / {z[1]:+.1f} / {z[2]:+.1f} sigma of the grade (x, y, "
