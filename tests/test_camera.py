@@ -51,3 +51,13 @@ def test_bad_intrinsics(kwargs):
     base.update(kwargs)
     with pytest.raises(InvalidInputError):
         Camera(**base)
+
+
+def test_in_image_is_the_pixel_centres_from_0_to_size_minus_1():
+    cam = Camera.from_fov(640, 360, 60.0)
+    px = np.array([[0.0, 0.0], [639.0, 359.0], [-0.01, 10.0], [10.0, 359.01], [np.nan, 5.0],
+                   [1.5, 1.5], [637.5, 10.0]])
+    np.testing.assert_array_equal(cam.in_image(px), [True, True, False, False, False, True, True])
+    np.testing.assert_array_equal(cam.in_image(px, margin=2.0),
+                                  [False, False, False, False, False, False, False])
+    assert cam.in_image(px.reshape(7, 1, 2)).shape == (7, 1)

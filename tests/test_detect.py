@@ -157,27 +157,35 @@ def test_half_a_runway_has_unlike_edges(approach):
     assert alike[0] > 0.9 and alike[1] < 0.45, alike  # 0.97 and 0.35
 
 
-def test_a_threshold_with_the_bars_before_it_is_refused():
-    """78 m out the threshold can be fitted on the designation's near side, 28 m in, the bars
-    then lying before it: the pose that puts the threshold there sees the bars before it; the
-    true pose sees them after it (the stopway's chevrons before it do not count as bars)."""
+@pytest.fixture(scope="module")
+def near_threshold():
+    """A 640x360 frame 90 m out, lightly blurred as acquisition samples it, with its true pose
+    and the pose that puts the threshold 28 m in (on the designation's near side):
+    ``(sim, image, true pose, pose on the designation)``."""
     import cv2
 
-    from vision.detect.acquisition import _stripes_before_threshold
     from vision.pose import CameraPose
 
     sim = simulate(Scenario(seed=1).replace(camera={"width": 640, "height": 360},
                                             approach={"start_distance_m": 90.0,
                                                       "end_distance_m": 70.0}),
                    observe_frames=False)
-    f, runway = sim.frames[0], sim.runway
+    f, c = sim.frames[0], sim.runway.corners_w
     img = cv2.GaussianBlur(sim.image(f).astype(np.float32), (3, 3), 0.7)
-    c = runway.corners_w
     along = (c[3] - c[0]) / np.linalg.norm(c[3] - c[0])
-    true = CameraPose(f.R_cw, f.position_w)
-    on_designation = CameraPose(f.R_cw, f.position_w - 28.0 * along)
-    assert not _stripes_before_threshold(img, sim.camera, runway, true)
-    assert _stripes_before_threshold(img, sim.camera, runway, on_designation)
+    return (sim, img, CameraPose(f.R_cw, f.position_w),
+            CameraPose(f.R_cw, f.position_w - 28.0 * along))
+
+
+def test_a_threshold_with_the_bars_before_it_is_refused(near_threshold):
+    """78 m out the threshold can be fitted on the designation's near side, 28 m in, the bars
+    then lying before it: the pose that puts the threshold there sees the bars before it; the
+    true pose sees them after it (the stopway's chevrons before it do not count as bars)."""
+    from vision.detect.acquisition import _stripes_before_threshold
+
+    sim, img, true, on_designation = near_threshold
+    assert not _stripes_before_threshold(img, sim.camera, sim.runway, true)
+    assert _stripes_before_threshold(img, sim.camera, sim.runway, on_designation)
 
 
 def test_threshold_stripes_follow_annex_14():
@@ -198,25 +206,14 @@ def test_threshold_stripes_follow_annex_14():
     assert abs((starts[6] - ends[5] - 1) / 1000.0 - 2 * 39.0 / 24.0) < 2e-3
 
 
-def test_the_threshold_stripes_are_matched_where_the_threshold_is():
+def test_the_threshold_stripes_are_matched_where_the_threshold_is(near_threshold):
     """90 m out, the pavement 8 and 16 m inside the true threshold matches the Annex 14 stripes;
     inside a threshold put 28 m in (the designation's near side) it does not."""
-    import cv2
-
     from vision.detect.acquisition import _threshold_pattern_match
-    from vision.pose import CameraPose
 
-    sim = simulate(Scenario(seed=1).replace(camera={"width": 640, "height": 360},
-                                            approach={"start_distance_m": 90.0,
-                                                      "end_distance_m": 70.0}),
-                   observe_frames=False)
-    f, runway = sim.frames[0], sim.runway
-    img = cv2.GaussianBlur(sim.image(f).astype(np.float32), (3, 3), 0.7)
-    c = runway.corners_w
-    along = (c[3] - c[0]) / np.linalg.norm(c[3] - c[0])
-    true = _threshold_pattern_match(img, sim.camera, runway, CameraPose(f.R_cw, f.position_w))
-    inside = _threshold_pattern_match(img, sim.camera, runway,
-                                      CameraPose(f.R_cw, f.position_w - 28.0 * along))
+    sim, img, true_pose, on_designation = near_threshold
+    true = _threshold_pattern_match(img, sim.camera, sim.runway, true_pose)
+    inside = _threshold_pattern_match(img, sim.camera, sim.runway, on_designation)
     assert true > 0.8 and inside < 0.2, (true, inside)
 
 

@@ -161,6 +161,13 @@ class Camera:
         points_c = (pts - np.asarray(position_w, float)) @ np.asarray(R_cw, float).T
         return self.project_camera(points_c, distort=distort)
 
+    def in_image(self, pixels: ArrayLike, margin: float = 0.0) -> NDArray[np.bool_]:
+        """Which pixels ``(..., 2)`` (raw) lie inside the image, ``margin`` px from its border
+        at least (pixel centres 0 to width - 1; NaN is outside)."""
+        px = np.asarray(pixels, float)
+        return ((px[..., 0] >= margin) & (px[..., 0] <= self.width - 1 - margin)
+                & (px[..., 1] >= margin) & (px[..., 1] <= self.height - 1 - margin))
+
     def undistort(self, pixels: ArrayLike) -> NDArray[np.float64]:
         """Distorted pixels to ideal (pinhole) pixels of the same ``K``."""
         px = np.asarray(pixels, float).reshape(-1, 2)

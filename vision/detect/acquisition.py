@@ -229,6 +229,13 @@ def _sample_each(img: NDArray, raw: NDArray, border: int = cv2.BORDER_CONSTANT) 
                      cv2.INTER_LINEAR, borderMode=border)
 
 
+def _runway_axes(runway: Runway) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(across, along)`` in ``w``: the threshold from its left to its right corner (full
+    width), and the unit vector along the left edge from the threshold toward the far end."""
+    c = runway.corners_w
+    return c[1] - c[0], (c[3] - c[0]) / np.linalg.norm(c[3] - c[0])
+
+
 def _threshold_overhangs(img: NDArray, camera: Camera, runway: Runway, R_cw: NDArray, p: NDArray
                          ) -> NDArray[np.float64]:
     """How much of the threshold's step (the bars, 15 m inside, against the approach side, 15 m
@@ -236,8 +243,7 @@ def _threshold_overhangs(img: NDArray, camera: Camera, runway: Runway, R_cw: NDA
     pose ``(R_cw (n, 3, 3), position_w (n, 3))``: near 0 for a runway, near 1 for a part of one
     (an edge and the centreline). ``img`` is lightly blurred (once per frame, by the caller)."""
     c = runway.corners_w
-    across = c[1] - c[0]
-    along = (c[3] - c[0]) / np.linalg.norm(c[3] - c[0])
+    across, along = _runway_axes(runway)
     u = np.concatenate([np.linspace(0.1, 0.9, 16), np.linspace(-0.4, -0.1, 6),
                         np.linspace(1.1, 1.4, 6)])
     base = c[0] + u[:, None] * across
@@ -269,8 +275,7 @@ def _centreline_contrasts(img: NDArray, camera: Camera, runway: Runway, R_cw: ND
     offsets = np.array([0.0, -0.2, 0.2, -0.3, 0.3]) * runway.half_width * 2
     pts = (axis[:, None, :] + offsets[None, :, None] * across).reshape(-1, 3)
     raw, seen = _project_each(camera, pts, R_cw, p)
-    inside = ((raw[..., 0] >= 0) & (raw[..., 0] <= camera.width - 1) & (raw[..., 1] >= 0)
-              & (raw[..., 1] <= camera.height - 1)).reshape(len(p), len(s), -1).all(axis=2)
+    inside = camera.in_image(raw).reshape(len(p), len(s), -1).all(axis=2)
     vals = _sample_each(img, raw).reshape(len(p), len(s), -1)
     contrast = vals[..., 0] - vals[..., 1:].mean(axis=2)
     out = np.zeros(len(p))
@@ -311,16 +316,14 @@ def _stripes_before_threshold(img: NDArray, camera: Camera, runway: Runway, pose
     (a few samples on paint) far less. The bars are before the threshold when that spread is
     ``min_dn`` or more and twice the one after it."""
     c = runway.corners_w
-    across = c[1] - c[0]
-    along = (c[3] - c[0]) / np.linalg.norm(c[3] - c[0])
+    across, along = _runway_axes(runway)
     u = np.linspace(0.1, 0.9, 16)
     m = np.array([4.0, 8.0, 12.0, 16.0, 20.0, 24.0])
     pts = c[0] + u[None, :, None] * across + np.concatenate([-m, m])[:, None, None] * along
     raw, seen = _project_each(camera, pts.reshape(-1, 3), pose.R_cw[None], pose.position_w[None])
     if not seen[0]:
         return False
-    inside = ((raw[0, :, 0] >= 0) & (raw[0, :, 0] <= camera.width - 1) & (raw[0, :, 1] >= 0)
-              & (raw[0, :, 1] <= camera.height - 1)).reshape(2 * len(m), len(u)).all(axis=1)
+    inside = camera.in_image(raw[0]).reshape(2 * len(m), len(u)).all(axis=1)
     vals = _sample_each(img, raw)[0].reshape(2 * len(m), len(u))
     spread = np.where(inside, np.percentile(vals, 70, axis=1) - np.percentile(vals, 10, axis=1), 0.0)
     before, after = spread[:len(m)].max(), spread[len(m):].max()
@@ -341,8 +344,7 @@ def _threshold_pattern_match(img: NDArray, camera: Camera, runway: Runway, pose,
     stripes (normalized correlation across the runway, in [-1, 1]); NaN where the stripes are
     narrower than ``min_stripe_px`` in the image or not all in it."""
     c = runway.corners_w
-    across = c[1] - c[0]
-    along = (c[3] - c[0]) / np.linalg.norm(c[3] - c[0])
+    across, along = _runway_axes(runway)
     u = np.linspace(0.02, 0.98, 96)
     pts = np.concatenate([c[0] + u[:, None] * across + m * along for m in (8.0, 16.0)])
     raw, seen = _project_each(camera, pts, pose.R_cw[None], pose.position_w[None])
@@ -353,9 +355,7 @@ def _threshold_pattern_match(img: NDArray, camera: Camera, runway: Runway, pose,
     stripe_px = float(np.hypot(*(r[len(u) - 1] - r[0]))) * float(
         stripes[0, 1] - stripes[0, 0]) / (2.0 * runway.half_width)
     pattern = _threshold_pattern(runway, u)
-    if stripe_px < min_stripe_px or not (
-            np.all(r[:, 0] >= 0) and np.all(r[:, 0] <= camera.width - 1) and np.all(r[:, 1] >= 0)
-            and np.all(r[:, 1] <= camera.height - 1)):
+    if stripe_px < min_stripe_px or not np.all(camera.in_image(r)):
         return math.nan
     vals = _sample_each(img, raw)[0].reshape(2, len(u)).mean(axis=0)
     a, b = vals - vals.mean(), pattern - pattern.mean()

@@ -224,9 +224,7 @@ class LineTracker:
         return a, b, normal
 
     def _inside(self, raw: NDArray, margin: float = 2.0) -> NDArray[np.bool_]:
-        cam = self.camera
-        return ((raw[:, 0] >= margin) & (raw[:, 0] <= cam.width - 1 - margin)
-                & (raw[:, 1] >= margin) & (raw[:, 1] <= cam.height - 1 - margin))
+        return self.camera.in_image(raw, margin)
 
     def _entry(self, a: NDArray, b: NDArray) -> float | None:
         """The fraction of the segment ``a b`` (undistorted) at which it enters the image from
@@ -275,8 +273,7 @@ class LineTracker:
         steps = np.arange(-reach, reach + 1e-9, cfg.step_px)
         grid = centres[:, None, :] + steps[None, :, None] * normal  # (n, m, 2) ideal
         raw = distort_ideal(cam, grid.reshape(-1, 2)).reshape(grid.shape).astype(np.float32)
-        valid = ((raw[..., 0] >= 0) & (raw[..., 0] <= cam.width - 1) & (raw[..., 1] >= 0)
-                 & (raw[..., 1] <= cam.height - 1))
+        valid = cam.in_image(raw)
         profiles = _sample(img, raw)
         grad = correlate1d(profiles, _derivative_kernel(cfg.derivative_sigma_px / cfg.step_px),
                            axis=1, mode="nearest") / cfg.step_px
