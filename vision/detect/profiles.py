@@ -55,24 +55,30 @@ class Profiles:
 
     def _gradient_floor(self) -> NDArray[np.float64]:
         """Per profile, the least gradient a peak needs: ``floor_noise_factor`` times the
-        profile's own gradient noise (1.4826 × the median |gradient| in its window), between
-        half of ``min_gradient`` and ``min_gradient``. Haze attenuates the markings and the
-        terrain's texture alike: with one absolute floor the side stripes' dark outer flank fell
-        below it beyond 1 km in 6 km visibility and the bright inner flank was taken, 0.7 px
-        inward; where the texture is busy (clear air, far away) the floor stays whole, so that
-        the texture's own peaks do not count."""
+        profile's own gradient noise (:attr:`noise`), between half of ``min_gradient`` and
+        ``min_gradient``. Haze attenuates the markings and the terrain's texture alike: with one
+        absolute floor the side stripes' dark outer flank fell below it beyond 1 km in 6 km
+        visibility and the bright inner flank was taken, 0.7 px inward; where the texture is busy
+        (clear air, far away) the floor stays whole, so that the texture's own peaks do not
+        count."""
         k = self.cfg.floor_noise_factor
         base = self.cfg.min_gradient
         if k <= 0:
             return np.full(len(self.grad), base)
+        return np.clip(k * self.noise, 0.5 * base, base)
+
+    @functools.cached_property
+    def noise(self) -> NDArray[np.float64]:
+        """Per profile, the gradient's noise in its window (DN per pixel, inf where the window
+        is empty): 1.4826 × the median |gradient|, the σ of Gaussian noise; the sensor's and
+        the texture's, which the window's one or two edges barely move."""
         # the median of each row's window: NaN sorts last, so it sits at the window's count / 2
         a = np.where(self.window, np.abs(self.grad), np.nan)
         a.sort(axis=1)
         count = self.window.sum(axis=1)
         rows = np.arange(len(a))
         lo, hi = np.maximum(count - 1, 0) // 2, np.maximum(count, 1) // 2
-        noise = np.where(count > 0, 1.4826 * 0.5 * (a[rows, lo] + a[rows, hi]), np.inf)
-        return np.clip(k * noise, 0.5 * base, base)
+        return np.where(count > 0, 1.4826 * 0.5 * (a[rows, lo] + a[rows, hi]), np.inf)
 
     def boundary(self, rows: NDArray, ks: NDArray, polarity: int,
                  stripe_px: NDArray | None = None, width_free: bool = False

@@ -302,9 +302,10 @@ class LineTracker:
         first = fit_line(points[inliers], 1.0)
         close = np.abs(first.distance(points)) <= 2.5 * max(self._point_sigma(points[inliers],
                                                                                first), 0.1)
-        if close.sum() >= min(cfg.min_inliers, n // 2):
+        if close.sum() >= min(cfg.min_inliers, n // 2) and not np.array_equal(close, inliers):
             inliers = close
-        line = self._fit_with_covariance(points[inliers], floor, end_floor)
+            first = fit_line(points[inliers], 1.0)
+        line = self._fit_with_covariance(points[inliers], first, floor, end_floor)
         contrast = median(np.abs(values[inliers]))
         return LineFit(line, points, inliers, n, contrast, float(np.mean(stripes[inliers])))
 
@@ -435,15 +436,14 @@ class LineTracker:
         r = line.distance(points)
         return 1.4826 * median(np.abs(r - median(r)))
 
-    def _fit_with_covariance(self, points: NDArray, offset_floor: float,
+    def _fit_with_covariance(self, points: NDArray, unit: ImageLine, offset_floor: float,
                              end_floor: float) -> ImageLine:
         """TLS line with the covariance of correlated, biased point errors: the robust residual
         spread, inflated by sqrt(correlation length / spacing); then, about the decoupling point,
         ``offset_floor`` px added to the offset and ``end_floor`` px at the segment's ends to the
         angle (edge-location biases the scatter does not show)."""
         cfg = self.config
-        # one TLS fit: its covariance for unit point noise scales with σ² (fit_line)
-        unit = fit_line(points, 1.0)
+        # ``unit``: the points' TLS fit for unit point noise; its covariance scales with σ²
         sigma = max(self._point_sigma(points, unit), 0.05)
         spacing = (median(np.hypot(*np.diff(points, axis=0).T))
                    if len(points) > 1 else 1.0)
