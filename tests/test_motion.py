@@ -1,5 +1,6 @@
 """The frame-to-frame pose track (vision.detect.motion) against simulated truth."""
 
+import itertools
 import math
 
 import numpy as np
@@ -7,7 +8,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from vision.detect import MotionModel, PoseTrack
+from vision.detect import CameraRotations, MotionModel, PoseTrack
 from vision.errors import InvalidInputError
 from vision.pose import CameraPose
 from vision.uncertainty import PoseEstimate, apply_pose_error
@@ -146,3 +147,71 @@ def test_a_reversed_track_carries_the_pose_velocity_correlation_backward():
     expected = F @ track.kf.P @ F.T
     for block in (slice(0, 3), slice(3, 6)):
         np.testing.assert_allclose(back.kf.P[block, block], expected[block, block], rtol=1e-6)
+
+
+def _step(poses, a: int, b: int):
+    """The camera's rotation from frame ``a`` to ``b`` in its own frame at ``a``:
+    ``C_c^w(b) = C_c^w(a) ΔC`` (what :meth:`CameraRotations.between` measures)."""
+    return poses[a][0] @ poses[b][0].T
+
+
+def test_a_gyro_rotation_holds_the_attitude_where_the_rates_are_unknown():
+    """Locked on three frames (their rates unknown to 2°/s, where the heading weaves at
+    4°/s), then ten frames without lines: with the gyro's rotation between frames the attitude
+    stays where the lock put it and within 3σ of the truth; turned by the rates it drifts (a
+    lock's edges were predicted 1.5-2 px off at 2.2 km, beyond the 2 px search window)."""
+    rng = np.random.default_rng(6)
+    t, poses = _truth(80)
+    first = 60  # the heading rate at 2.5°/s and rising
+    drift = {}
+    for aided in (False, True):
+        track = PoseTrack(_measured(*poses[first], np.random.default_rng(7)), t[first])
+        for k in range(first + 1, first + 3):
+            track.predict(t[k], _step(poses, k - 1, k) if aided else None)
+            track.update(_measured(*poses[k], rng))
+        locked = _error(track, *poses[first + 2])[:3]
+        for k in range(first + 3, first + 13):
+            track.predict(t[k], _step(poses, k - 1, k) if aided else None)
+            e = _error(track, *poses[k])
+            if aided:
+                assert np.all(np.abs(e) <= 3 * np.sqrt(np.diag(track.pose_covariance))), (k, e)
+        drift[aided] = np.linalg.norm(e[:3] - locked)
+    assert drift[True] < 1e-9 and drift[False] > math.radians(0.2), drift
+
+
+def test_camera_rotations_from_the_simulated_gyro_against_the_truth():
+    """The camera's rotation between frames integrated from the simulated (noisy, biased)
+    tactical gyro, through a mounting turned 12° in pitch and yaw: within 0.1 mrad of the
+    truth frame to frame (measured 0.03 at most) and over 2 s (0.09), either way in time; the
+    body rotation taken as the camera's (the mounting left out) is 0.4 mrad off per frame."""
+    from tools.sim.scenario import Scenario
+    from tools.sim.simulator import simulate
+
+    sim = simulate(Scenario(seed=1).replace(
+        camera={"width": 320, "height": 180, "mount_pitch_deg": -12.0, "mount_yaw_deg": -12.0},
+        approach={"start_distance_m": 900.0, "duration_s": 3.0}))
+    rotations = CameraRotations(sim.imu.t, sim.imu.gyro, sim.R_cb)
+    unmounted = CameraRotations(sim.imu.t, sim.imu.gyro, np.eye(3))
+    f = sim.frames
+    worst = worst_unmounted = 0.0
+    for a, b in itertools.pairwise(f):
+        true = a.R_cw @ b.R_cw.T
+        worst = max(worst, Rotation.from_matrix(rotations.between(a.stamp, b.stamp).T @ true).magnitude())
+        worst_unmounted = max(worst_unmounted, Rotation.from_matrix(
+            unmounted.between(a.stamp, b.stamp).T @ true).magnitude())
+    assert worst < 1e-4 < 0.3e-3 < worst_unmounted, (worst, worst_unmounted)
+    a, b = f[5], f[45]
+    for x, y in ((a, b), (b, a)):
+        error = Rotation.from_matrix(rotations.between(x.stamp, y.stamp).T @ (x.R_cw @ y.R_cw.T))
+        assert error.magnitude() < 1e-4
+    assert rotations.between(f[0].stamp, sim.imu.t[-1] + 1.0) is None
+
+
+def test_camera_rotations_refuse_bad_gyro_samples():
+    t = np.arange(5) * 0.01
+    with pytest.raises(InvalidInputError, match="increasing"):
+        CameraRotations(t[::-1], np.zeros((5, 3)), np.eye(3))
+    with pytest.raises(InvalidInputError, match="finite"):
+        CameraRotations(t, np.full((5, 3), np.nan), np.eye(3))
+    with pytest.raises(InvalidInputError, match="two gyro samples"):
+        CameraRotations(t[:1], np.zeros((1, 3)), np.eye(3))

@@ -37,11 +37,13 @@ filter's model of them (``vision.detect.CORRELATED_ERRORS``, ``fusion.line_bias`
 and the number of segments and tracked hypotheses of :func:`vision.detect.acquire` chosen:
 right, wrong and none by condition and range, and ms per frame.
 
-``first-pass``: ``runway-nav process``'s first detection pass (:class:`tools.process.FrameDetector`,
-one process) over every frame of a default approach, JPEG-compressed as the simulated log holds
-them: frames with lines (and of them tracked back from a later lock), acquisition tries, lines
-more than 2 px from the truth (the largest distance of a true threshold corner from its line),
-the 95th percentile of that distance, the farthest frame with lines, and the time.
+``first-pass``: ``runway-nav process``'s first detection pass
+(:class:`tools.process.FrameDetector`, one process, gyro-aided from the simulated IMU as
+``process`` is from the log's) over every frame of a default approach, JPEG-compressed as the
+simulated log holds them: frames with lines (and of them tracked back from a later lock),
+acquisition tries, lines more than 2 px from the truth (the largest distance of a true threshold
+corner from its line), the 95th percentile of that distance, the farthest frame with lines, and
+the time.
 
 ``speed``: ms per 1280x720 frame on the same rendered frames, best of 3: the renderer,
 acquisition, tracking, and OpenCV's LSD and Canny + HoughLinesP (the segment detectors an
@@ -58,7 +60,7 @@ import numpy as np
 from tools.sim.render import frame_truth
 from tools.sim.scenario import RENDER_PRESETS, Scenario
 from tools.sim.simulator import Simulation, simulate
-from vision.detect import LineTracker, acquire, find_segments
+from vision.detect import CameraRotations, LineTracker, acquire, find_segments
 from vision.uncertainty import apply_pose_error
 
 CONDITIONS = {
@@ -182,7 +184,8 @@ def first_pass(seed: int, track_back: bool) -> str:
     images = [_Jpeg(cv2.imencode(".jpg", sim.image(f), quality)[1].tobytes()) for f in sim.frames]
     stamps = np.array([f.stamp for f in sim.frames])
     detector = process.FrameDetector(sim.camera, sim.runway, process.DetectorConfig(),
-                                     keep_locks=track_back)
+                                     keep_locks=track_back,
+                                     rotations=CameraRotations(sim.imu.t, sim.imu.gyro, sim.R_cb))
     t0 = time.perf_counter()
     out = [detector(image, float(t)) for image, t in zip(images, stamps, strict=True)]
     if track_back:

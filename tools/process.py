@@ -56,6 +56,7 @@ from tools.logdata import LogData, load_log
 from tools.sim.scenario import EarthConfig
 from vision.detect import (
     CORRELATED_ERRORS,
+    CameraRotations,
     Detection,
     DetectorConfig,
     LineTracker,
@@ -210,10 +211,14 @@ class FrameDetector:
     BACK_FROM = 20
 
     def __init__(self, camera, runway: Runway, config: DetectorConfig,
-                 motion: MotionModel | None = None, keep_locks: bool = False) -> None:
-        """``keep_locks``: keep each lock's track for :meth:`track_back`."""
+                 motion: MotionModel | None = None, keep_locks: bool = False,
+                 rotations: CameraRotations | None = None) -> None:
+        """``keep_locks``: keep each lock's track for :meth:`track_back`; ``rotations``: the
+        camera's rotation between frames from the log's gyro, which then turns the track's
+        attitude from frame to frame (see :meth:`_predict`)."""
         self.camera, self.runway, self.config = camera, runway, config
         self.keep_locks = keep_locks
+        self.rotations = rotations
         self.motion = motion if motion is not None else MotionModel()
         self.tracker = LineTracker(camera, runway, config)
         self.pose: tuple[NDArray, NDArray] | None = None  # the last acquisition's
@@ -287,14 +292,14 @@ class FrameDetector:
         for lock in self.locks:
             back = lock.track.reversed()
             for k in range(lock.at - 1, lock.first - 1, -1):  # the lock's own frames again
-                back.predict(-float(stamps[k]))
+                self._predict(back, float(stamps[k]), backward=True)
                 if out[k][0] is not None and out[k][0].has_triangle:
                     with contextlib.suppress(VisionError):
                         back.update(estimate_pose(out[k][0], self.camera.ideal, self.runway))
             misses = 0
             k = lock.first - 1
             while k >= 0 and out[k][0] is None and misses <= self.MAX_COAST:
-                back.predict(-float(stamps[k]))
+                self._predict(back, float(stamps[k]), backward=True)
                 det = self._track_with(back, images[k])
                 if det is None:
                     misses += 1
@@ -333,15 +338,25 @@ class FrameDetector:
                      for lines, t in confirmed]
         track = PoseTrack(estimates[0][0], estimates[0][1], self.motion)
         for estimate, t in estimates[1:]:
-            track.predict(t)
+            self._predict(track, t)
             if not track.update(estimate):
                 return PoseTrack(estimates[-1][0], estimates[-1][1], self.motion)
         return track
 
+    def _predict(self, track: PoseTrack, t: float, backward: bool = False) -> None:
+        """``track`` moved to the frame time ``t`` (a reversed track's clock runs at ``-t``),
+        turned by the gyro's rotation where :attr:`rotations` covers the step: the camera
+        weaves faster than a few frames' poses measure its rate (at lock, from the three
+        confirming frames, the next frames' edges were predicted 1.5-2 px off at 2.2 km, where
+        the search window is 2 px wide and the shoulder's outer edge lies beyond it)."""
+        now = -track.t if backward else track.t
+        step = None if self.rotations is None else self.rotations.between(now, t)
+        track.predict(-t if backward else t, step)
+
     def _track(self, image, t: float) -> tuple[Detection | None, str]:
         """The frame's detection from the track's prediction, or None and why not."""
         track = self.track
-        track.predict(t)
+        self._predict(track, t)
         if image is None:
             return None, "no image"
         try:
@@ -448,12 +463,13 @@ class FilterGuidedDetector:
 
 
 def detect_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: DetectorConfig,
-                 track_back: bool = False, progress: Progress | None = None
+                 track_back: bool = False, progress: Progress | None = None,
+                 rotations: CameraRotations | None = None
                  ) -> list[tuple[RunwayLines | None, str, float]]:
     """:class:`FrameDetector` over consecutive frames (a worker's share, or all of them in
     one process, ``progress`` updated after each), each lock also tracked backward if
-    ``track_back``."""
-    detector = FrameDetector(camera, runway, config, keep_locks=track_back)
+    ``track_back``, gyro-aided with ``rotations``."""
+    detector = FrameDetector(camera, runway, config, keep_locks=track_back, rotations=rotations)
     results = []
     for image, t in zip(images, stamps, strict=True):
         results.append(detector(image, float(t)))
@@ -463,9 +479,11 @@ def detect_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: 
 
 
 def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: int = 1,
-                  progress: Progress | None = None, track_back: bool = False) -> FrameLines:
+                  progress: Progress | None = None, track_back: bool = False,
+                  rotations: CameraRotations | None = None) -> FrameLines:
     """Detection over every frame; with ``jobs`` > 1, contiguous chunks in worker processes
-    (each chunk acquires afresh), results in frame order."""
+    (each chunk acquires afresh), results in frame order; gyro-aided with ``rotations``
+    (:func:`camera_rotations`)."""
     started = time.perf_counter()
     n = len(log.images)
     results: list[tuple[RunwayLines | None, str, float]] = []
@@ -474,7 +492,7 @@ def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: in
         bounds = np.linspace(0, n, chunks + 1).astype(int)
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             futures = [pool.submit(detect_chunk, log.images[a:b], log.frame_stamps[a:b],
-                                   log.camera, runway, config, track_back)
+                                   log.camera, runway, config, track_back, None, rotations)
                        for a, b in itertools.pairwise(bounds)]
             for fut in futures:
                 results += fut.result()
@@ -482,7 +500,7 @@ def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: in
                     progress.update(len(results))
     else:
         results = detect_chunk(log.images, log.frame_stamps, log.camera, runway, config,
-                               track_back, progress)
+                               track_back, progress, rotations)
     return FrameLines([r[0] for r in results], [r[1] for r in results],
                       np.array([r[2] for r in results]), "detect", time.perf_counter() - started)
 
@@ -515,7 +533,8 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
     rig = None
     if log.camera is not None and mounting is not None:
         rig = CameraRig(log.camera, mounting[0], mounting[1])
-    frames = _lines(log, runway, config, jobs, progress)
+    frames = _lines(log, runway, config, jobs, progress,
+                    camera_rotations(log, mounting[0]) if mounting is not None else None)
     if progress is not None:
         progress.update(progress.total)
     timings["detect_s"] = frames.detect_s
@@ -613,8 +632,15 @@ def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig
                       "detect (guided by the first pass's smoother)", first.detect_s)
 
 
+def camera_rotations(log: LogData, R_cb: NDArray) -> CameraRotations | None:
+    """The camera's rotations between frames from the log's gyro (None: too few samples)."""
+    if log.imu is None or len(log.imu.t) < 2:
+        return None
+    return CameraRotations(log.imu.t, log.imu.gyro, R_cb)
+
+
 def _lines(log: LogData, runway: Runway, config: ProcessConfig, jobs: int,
-           progress: Progress | None) -> FrameLines:
+           progress: Progress | None, rotations: CameraRotations | None = None) -> FrameLines:
     use_log = config.lines == "log" or (config.lines == "auto" and log.log_lines is not None)
     if use_log:
         if log.log_lines is None:
@@ -626,7 +652,8 @@ def _lines(log: LogData, runway: Runway, config: ProcessConfig, jobs: int,
                           np.zeros(len(log.images)), "detect")
     if log.camera is None:
         raise LogError(f"{log.path}: images but no CameraInfo: the detector needs the camera model")
-    return detect_frames(log, runway, config.detector, jobs, progress, config.track_back)
+    return detect_frames(log, runway, config.detector, jobs, progress, config.track_back,
+                         rotations)
 
 
 def earth_model(cfg: EarthConfig) -> EarthModel:

@@ -43,10 +43,10 @@ from vision.detect.detection import (
     DetectorConfig,
     LineFit,
 )
-from vision.detect.motion import MotionModel, PoseTrack
+from vision.detect.motion import CameraRotations, MotionModel, PoseTrack
 from vision.detect.tracker import LineTracker, distort_ideal, predicted_corners
 
 __all__ = ["CORRELATED_ERRORS", "INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "OUT_OF_VIEW", "TOO_SMALL",
-           "ApproachPrior", "Detection", "DetectorConfig", "LineFit", "LineTracker", "MotionModel",
-           "PoseTrack", "Segment",
+           "ApproachPrior", "CameraRotations", "Detection", "DetectorConfig", "LineFit", "LineTracker",
+           "MotionModel", "PoseTrack", "Segment",
            "acquire", "distort_ideal", "find_segments", "predicted_corners"]

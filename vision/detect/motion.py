@@ -31,8 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
-from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation, Slerp
 from scipy.stats import chi2
 
 from vision.errors import InvalidInputError
@@ -55,9 +55,14 @@ class MotionModel:
     #: a frame's pose farther than this probability's chi-square bound (6 dof) from the
     #: prediction is not used
     gate_probability: float = 0.9999
+    #: attitude random walk, rad/√s, of a rotation measured by a gyro (:class:`CameraRotations`):
+    #: a tactical gyro's noise is ~0.1°/√h; this covers its bias over seconds, the camera's
+    #: exposure time and the stamps' jitter
+    gyro_walk: float = math.radians(0.2)
 
     def validate(self) -> None:
-        for name in ("rate_walk", "velocity_walk", "initial_speed_sigma", "initial_rate_sigma"):
+        for name in ("rate_walk", "velocity_walk", "initial_speed_sigma", "initial_rate_sigma",
+                     "gyro_walk"):
             if not getattr(self, name) > 0:
                 raise InvalidInputError(f"motion model {name} must be positive")
         if not 0 < self.gate_probability < 1:
@@ -89,13 +94,16 @@ class PoseTrack:
         """6x6 covariance of ``[δθ_w, δp_w]`` at the current time."""
         return self.kf.P[:6, :6].copy()
 
-    def predict(self, t: float) -> None:
-        """Moves the pose to time ``t`` (seconds; not before the current time)."""
+    def predict(self, t: float, rotation: NDArray | None = None) -> None:
+        """Moves the pose to time ``t`` (seconds; not before the current time). ``rotation``:
+        the camera's measured rotation over the step (``ΔC`` of :meth:`CameraRotations.between`,
+        ``C_c^w(t) = C_c^w(now) ΔC``), which then moves the attitude in place of the angular
+        velocity, with the error of :attr:`MotionModel.gyro_walk`."""
         dt = float(t) - self.t
         if not dt >= 0:
             raise InvalidInputError(f"pose track: time {t} before the track's {self.t}")
         F = np.eye(12)
-        F[0:3, 9:12] = F[3:6, 6:9] = np.eye(3) * dt
+        F[3:6, 6:9] = np.eye(3) * dt
         Q = np.zeros((12, 12))
         # rates walking randomly, integrated into attitude and position (white acceleration)
         for value, rate, walk in ((slice(0, 3), slice(9, 12), self.model.rate_walk),
@@ -104,9 +112,20 @@ class PoseTrack:
             Q[value, value] = np.eye(3) * q * dt**3 / 3
             Q[value, rate] = Q[rate, value] = np.eye(3) * q * dt**2 / 2
             Q[rate, rate] = np.eye(3) * q * dt
+        if rotation is None:
+            F[0:3, 9:12] = np.eye(3) * dt
+        else:  # the attitude's error is the gyro's: C_true = exp([δθ]x) C keeps δθ under C ΔC
+            Q[0:3, 0:3] = np.eye(3) * self.model.gyro_walk**2 * dt
+            Q[0:3, 9:12] = Q[9:12, 0:3] = 0.0
         self.kf.predict(F=F, Q=Q)
         self.position_w = self.position_w + self.velocity_w * dt
-        self.R_cw = self.R_cw @ Rotation.from_rotvec(self.rate_w * dt).as_matrix().T
+        if rotation is None:
+            self.R_cw = self.R_cw @ Rotation.from_rotvec(self.rate_w * dt).as_matrix().T
+        else:
+            step = np.asarray(rotation, float)
+            if dt > 0:  # the rate it measured, in w: C_c^w ΔC C_w^c = exp([ω_w dt]x)
+                self.rate_w = self.R_cw.T @ Rotation.from_matrix(step).as_rotvec() / dt
+            self.R_cw = step.T @ self.R_cw
         self.t = float(t)
 
     def reversed(self) -> PoseTrack:
@@ -147,6 +166,56 @@ class PoseTrack:
         R_meas = np.asarray(estimate.pose.R_cw, float)
         dtheta = Rotation.from_matrix(R_meas.T @ self.R_cw).as_rotvec()
         return np.concatenate([dtheta, np.asarray(estimate.pose.position_w, float) - self.position_w])
+
+
+class CameraRotations:
+    """The camera's rotation between two instants, integrated from a rigidly mounted gyro.
+
+    ``t`` (n,) s and ``gyro`` (n, 3) rad/s are rate samples in the IMU's body frame b, ``R_cb``
+    = ``C_b^c``. The body's attitude relative to its first sample, ``C_b^b0``, is integrated with
+    the trapezoidal rate over each interval (the earth's rotation, 15°/h, is below the noise
+    over a few frames) and interpolated between samples (slerp).
+    """
+
+    def __init__(self, t: ArrayLike, gyro: ArrayLike, R_cb: ArrayLike) -> None:
+        t = np.asarray(t, float).reshape(-1)
+        gyro = np.asarray(gyro, float)
+        R_cb = np.asarray(R_cb, float)
+        if gyro.shape != (len(t), 3) or len(t) < 2:
+            raise InvalidInputError("camera rotations need at least two gyro samples (n, 3)")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(gyro))) or np.any(np.diff(t) <= 0):
+            raise InvalidInputError("gyro samples must be finite, their times increasing")
+        if R_cb.shape != (3, 3):
+            raise InvalidInputError("R_cb must be 3x3")
+        steps = Rotation.from_rotvec(0.5 * (gyro[1:] + gyro[:-1]) * np.diff(t)[:, None])
+        self.t, self.R_cb = t, R_cb
+        self._attitude = Slerp(t, _accumulate(steps))
+
+    def covers(self, t0: float, t1: float) -> bool:
+        return bool(self.t[0] <= min(t0, t1) and max(t0, t1) <= self.t[-1])
+
+    def between(self, t0: float, t1: float) -> NDArray[np.float64] | None:
+        """``ΔC`` with ``C_c^w(t1) = C_c^w(t0) ΔC`` (the camera's rotation in its own frame at
+        ``t0``; ``t1`` may come first); None outside the gyro's time span."""
+        if not self.covers(t0, t1):
+            return None
+        a, b = self._attitude([t0, t1])
+        body = (a.inv() * b).as_matrix()  # C_b(t1)^b(t0)
+        return self.R_cb @ body @ self.R_cb.T
+
+
+def _accumulate(steps: Rotation) -> Rotation:
+    """``[I, s0, s0 s1, ...]``: the attitudes the increments compose to, in order (Hamilton
+    quaternions multiplied in a loop of floats: Rotation's own product costs 20 µs a call)."""
+    q = steps.as_quat()  # x, y, z, w
+    out = np.empty((len(q) + 1, 4))
+    x, y, z, w = 0.0, 0.0, 0.0, 1.0
+    out[0] = x, y, z, w
+    for i, (bx, by, bz, bw) in enumerate(q.tolist(), start=1):
+        x, y, z, w = (w * bx + x * bw + y * bz - z * by, w * by - x * bz + y * bw + z * bx,
+                      w * bz + x * by - y * bx + z * bw, w * bw - x * bx - y * by - z * bz)
+        out[i] = x, y, z, w
+    return Rotation.from_quat(out)
 
 
 def _symmetric(P: NDArray) -> NDArray[np.float64]:
