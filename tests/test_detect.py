@@ -1,5 +1,6 @@
 """Runway line detection on rendered frames, against the renderer's truth."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -47,7 +48,9 @@ def _prior(frame, rng, runway):
 
 def test_tracked_lines_against_rendered_truth(approach):
     """Every frame found; lines within 0.5 px of the true corners (median 0.2); offsets and
-    angles normalized by their own covariance have a variance near 1 (not 10, not 0.1)."""
+    angles normalized by their own covariance have a variance near 1 (not 10, not 0.1): 0.25,
+    cautious, since the edges taken from a stripe's inner flank, 5 % of them a pixel inward,
+    are fitted by the stripe model (0.5 before); the floors stay (docs/BENCHMARKS.md)."""
     tracker = LineTracker(approach.camera, approach.runway)
     rng = np.random.default_rng(5)
     errors, z = [], []
@@ -64,11 +67,10 @@ def test_tracked_lines_against_rendered_truth(approach):
             z.append(true.distance(point[None])[0] / s_offset)
             z.append(((line.theta - true.theta + np.pi / 2) % np.pi - np.pi / 2) / s_angle)
     errors = np.concatenate(errors)
-    # 0.13 and 0.68 px (under 0.6 with the renderer's stripes off the standard, a triple
-    # middle space)
-    assert np.median(errors) < 0.25 and np.percentile(errors, 95) < 0.75
+    # 0.13 and 0.62 px (0.68 with the inner flanks taken as the edge)
+    assert np.median(errors) < 0.25 and np.percentile(errors, 95) < 0.7
     z = np.array(z)
-    assert 0.3 < np.var(z) < 2.0, np.var(z)
+    assert 0.2 < np.var(z) < 2.0, np.var(z)
 
 
 def test_distortion_is_handled_through_the_camera_model():
@@ -338,18 +340,19 @@ def test_a_tilted_threshold_is_dropped_against_the_predicted_angle(seed):
     assert len(z) >= 0.7 * frames and np.abs(z).max() < 5.0 and 0.4 <= np.var(z) <= 1.6, z
 
 
-def _edge_bias_in_haze(config):
-    """Mean outward error (px) of the tracked edges, 1-2 km out in 6 km visibility, from the
-    true pose (1280 px camera, every 12th frame)."""
-    sim = simulate(Scenario(seed=2).replace(approach={"start_distance_m": 2100.0},
-                                            render=RENDER_PRESETS["haze"]))
+def _edge_bias_in_haze(config, width: int = 1280, near: float = 1000.0, far: float = 2000.0):
+    """Mean outward error (px) of the tracked edges, ``near``-``far`` m out in 6 km
+    visibility, from the true pose (a ``width`` px camera, every 12th frame)."""
+    sim = simulate(Scenario(seed=2).replace(
+        camera={"width": width, "height": width * 9 // 16},
+        approach={"start_distance_m": far + 100.0}, render=RENDER_PRESETS["haze"]))
     tracker = LineTracker(sim.camera, sim.runway, config)
     inside = {"left": 1, "right": 0}
     errors = []
     for f in sim.frames[::12]:
         d = float(f.position_w[1] - sim.runway.half_length)
         truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
-        if not (1000 <= d < 2000 and truth.in_view):
+        if not (near <= d < far and truth.in_view):
             continue
         det = tracker.track(sim.image(f), f.R_cw, f.position_w,
                             np.diag([0.3e-3**2] * 3 + [0.5**2] * 3))
@@ -365,8 +368,11 @@ def _edge_bias_in_haze(config):
 def test_edges_in_haze_are_not_taken_inward():
     """In haze the side stripes' dark outer flank falls below an absolute gradient floor and the
     bright inner flank was taken, 0.80 px inward (measured, 48 edge fits); the floor that follows
-    each profile's own gradient noise takes the outer side (measured -0.03 px)."""
-    assert _edge_bias_in_haze(DetectorConfig(floor_noise_factor=0.0)).mean() < -0.5
+    each profile's own gradient noise takes the outer side (measured -0.03 px), and so, on its
+    own, does the stripe model fitted from the inner flank (-0.15 px)."""
+    assert _edge_bias_in_haze(DetectorConfig(floor_noise_factor=0.0,
+                                             inner_flank_stripes=False)).mean() < -0.5
+    assert abs(_edge_bias_in_haze(DetectorConfig(floor_noise_factor=0.0)).mean()) < 0.25
     assert abs(_edge_bias_in_haze(DetectorConfig()).mean()) < 0.25
 
 
@@ -403,3 +409,52 @@ def test_segment_methods_and_their_union(approach):
     assert len(ridge) and len(lsd) and len(both) == len(ridge) + len(lsd)
     with pytest.raises(InvalidInputError, match="ridge\\+lsd"):
         find_segments(img, approach.camera, "canny")
+
+
+def test_edges_in_haze_at_low_resolution_are_not_taken_inward():
+    """At 640 px the side stripe's outer flank onto a shoulder nearly as bright is too faint to
+    count in haze, and the stripe's bright inner flank was taken instead: 0.6-1 px inward in
+    six edges of seven 0.6-1.2 km out (mean -0.75 px); the stripe model now turns the inner
+    flank into the stripe's outer side (measured mean -0.21 px, none beyond -0.5)."""
+    assert _edge_bias_in_haze(DetectorConfig(inner_flank_stripes=False), 640, 600.0,
+                              1200.0).mean() < -0.5
+    outward = _edge_bias_in_haze(DetectorConfig(), 640, 600.0, 1200.0)
+    assert outward.mean() > -0.35 and np.all(outward > -0.6), outward
+
+
+def _haze_line_z(config: DetectorConfig) -> tuple[float, float]:
+    """Variance of the tracked edges' offset and angle errors in their own σ, 1.2-2.4 km out in
+    6 km visibility, from a filter-like prior (1280 px camera, every 8th frame, JPEG)."""
+    sim = simulate(Scenario(seed=4).replace(render=RENDER_PRESETS["haze"],
+                                            approach={"start_distance_m": 2450.0,
+                                                      "end_distance_m": 1200.0}))
+    tracker = LineTracker(sim.camera, sim.runway, config)
+    rng = np.random.default_rng(11)
+    offsets, angles = [], []
+    for f in sim.frames[::8]:
+        truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+        if not truth.in_view:
+            continue
+        R, p, cov = _prior(f, rng, sim.runway)
+        image = cv2.imdecode(cv2.imencode(".jpg", sim.image(f), [cv2.IMWRITE_JPEG_QUALITY, 90])[1],
+                             cv2.IMREAD_GRAYSCALE)
+        det = tracker.track(image, R, p, cov)
+        assert det.found, det.reason
+        for name in ("left", "right"):
+            line, true = getattr(det.lines, name), getattr(truth.lines, name)
+            point, s_angle, s_offset = line.local_uncertainty()
+            offsets.append(true.distance(point[None])[0] / s_offset)
+            angles.append(((line.theta - true.theta + np.pi / 2) % np.pi - np.pi / 2) / s_angle)
+    return float(np.var(offsets)), float(np.var(angles))
+
+
+def test_a_fading_edge_states_its_bias_in_haze():
+    """Beyond 1 km in haze the edges fade toward the peak floor, and their points move together
+    (neighbouring peaks pull them), which their scatter does not show: without the contrast
+    term their normalized errors' variance is 1.9 (offset) and 5.0 (angle) here; with it 1.2
+    and 2.4 (measured; tools/bench_detect accuracy for all conditions)."""
+    offset, angle = _haze_line_z(DetectorConfig(contrast_offset_px=(0.0, 0.0),
+                                                contrast_end_px=(0.0, 0.0)))
+    assert offset > 1.5 and angle > 4.0, (offset, angle)
+    offset, angle = _haze_line_z(DetectorConfig())
+    assert offset < 1.5 and angle < 3.0, (offset, angle)

@@ -134,8 +134,10 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     (:attr:`ApproachPrior.markings_from_px`) and has no threshold bars before its threshold
     (:func:`_stripes_before_threshold`)."""
     # a hypothesis's pose comes from the segments themselves: its predicted threshold angle
-    # carries no evidence to check the fitted one against
-    config = replace(config if config is not None else DetectorConfig(), threshold_angle_sigmas=0.0)
+    # carries no evidence to check the fitted one against; nor can it hold an edge fitted from
+    # a stripe's inner flank (on the accuracy command's frames that took one false runway more)
+    config = replace(config if config is not None else DetectorConfig(), threshold_angle_sigmas=0.0,
+                     inner_flank_stripes=False)
     tracker = LineTracker(camera, runway, config)
     prior = prior if prior is not None else ApproachPrior()
     img = tracker.prepare(image)

@@ -61,10 +61,29 @@ class DetectorConfig:
     end_floor_px: float = 0.1  # σ of the bias at a segment's ends (the angle's)
     #: offset bias of unresolved markings, px × (px per 100 m along the runway)²: edges, threshold
     unresolved_bias: tuple[float, float] = (0.6, 3.0)
+    #: σ (px) of the bias of a fading line, added to the offset and at the segment's ends to the
+    #: angle: ``contrast_offset_px · (g / C)²`` and ``contrast_end_px · (g / C)²``, g the
+    #: ``min_gradient``, C the inliers' median gradient (edges, threshold). As a line fades
+    #: toward the peak floor (haze, distance) neighbouring peaks pull it, and its points move
+    #: together, which their scatter does not show. Fitted to the rendered frames' errors
+    #: (JPEG, the accuracy command's frames) so that no condition and range is overconfident,
+    #: the floors above staying as they were (cautious in clear air). In 6 km visibility
+    #: (``python -m tools.bench_detect accuracy``) the normalized offset and angle errors have
+    #: a variance of 0.63 / 0.99 at 1-2 km and 1.46 / 1.37 at 2-3 km; without the term the
+    #: edges' were 1.9 / 5.0 at 1.2-2.4 km (tests/test_detect.py::
+    #: test_a_fading_edge_states_its_bias_in_haze). The threshold has none: its offset is
+    #: not overconfident in haze, and a wider angle σ lets the tilted-threshold check
+    #: (``threshold_angle_sigmas``) keep thresholds caught on a neighbouring feature (haze,
+    #: 2-3 km: p95 2.5 px without, 3.6 px with 0.7)
+    contrast_offset_px: tuple[float, float] = (0.4, 0.0)
+    contrast_end_px: tuple[float, float] = (0.55, 0.0)
     #: the search window's cap: this share of the runway's width (edges) or of 50 m along it
     #: (threshold) in pixels
     feature_fraction: float = 0.15
     edge_stripe_m: float = 0.9  # runway side stripe width (Annex 14: 0.9 m, 0.45 m if narrow)
+    #: where an edge's outer flank is too faint to count, fit the stripe from its inner flank
+    #: (LineTracker._edge_points); acquisition, without a prior to hold such a fit to, does not
+    inner_flank_stripes: bool = True
     #: a threshold fitted at an angle this many σ (its own and the prediction's, combined) from
     #: the predicted one is dropped and the frame keeps its edges: a straight line through the
     #: threshold on one side and a neighbouring feature on the other (a chevron, the bars' far
@@ -80,6 +99,10 @@ class DetectorConfig:
             raise InvalidInputError("detector max_search_px must be >= min_search_px")
         if not self.floor_noise_factor >= 0:
             raise InvalidInputError("detector floor_noise_factor must be >= 0")
+        for name in ("offset_floor_px", "unresolved_bias", "contrast_offset_px", "contrast_end_px"):
+            if len(getattr(self, name)) != 2 or not all(v >= 0 for v in getattr(self, name)):
+                raise InvalidInputError(f"detector {name} must be two numbers >= 0 "
+                                        "(edges, threshold)")
         if not self.threshold_angle_sigmas >= 0:
             raise InvalidInputError("detector threshold_angle_sigmas must be >= 0")
         if not 0 < self.relative_peak <= 1 or not 0 < self.min_inlier_fraction <= 1:

@@ -84,8 +84,10 @@ class Profiles:
                  stripe_px: NDArray | None = None, width_free: bool = False
                  ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         """The boundary's offsets at peaks ``ks`` of profiles ``rows``: the peak itself
-        (sub-pixel), or for a bright stripe inside a darkening peak that the blur does not
-        resolve, the stripe's outer side.
+        (sub-pixel), or for a bright stripe that the blur does not resolve, the stripe's outer
+        side. ``polarity`` -1: the peaks are where the image darkens outward (a stripe's outer
+        flank); +1: where it brightens outward (its inner flank, taken where the outer one is
+        too faint: a shoulder nearly as bright as the stripe, in haze); 0: the peaks as they are.
 
         An unresolved stripe (narrower than ``2σ``, the blur) is a ridge whose flanks' peaks
         lie about ``σ`` either side of its centre, wherever its sides are; so the boundary is the
@@ -98,23 +100,25 @@ class Profiles:
         mag = np.abs(g)
         offsets = self.steps[ks] + _vertex(mag[rows, ks - 1], mag[rows, ks], mag[rows, ks + 1]) * dt
         flags = np.zeros(len(rows), bool)
-        if polarity != -1 or len(rows) == 0:
+        if polarity == 0 or len(rows) == 0:
             return offsets, flags
-        back = np.arange(1, self.reach + 1)
-        idx = ks[:, None] - back[None, :]  # nearest first
-        inside = idx >= 1
-        idx_c = np.where(inside, idx, 1)
+        m = g.shape[1]
+        # the other flank: a peak of the other sign within the blur's reach, inward of an
+        # outer flank (polarity -1) or outward of an inner one (+1), nearest first
+        idx = ks[:, None] + polarity * np.arange(1, self.reach + 1)[None, :]
+        inside = (idx >= 1) & (idx <= m - 2)
+        idx_c = np.clip(idx, 1, m - 2)
         floor = np.maximum(0.15 * mag[rows, ks], 1.0)
-        partner = (inside & self.any_peak[rows[:, None], idx_c] & (g[rows[:, None], idx_c] > 0)
-                   & (g[rows[:, None], idx_c] >= floor[:, None]))
+        partner = (inside & self.any_peak[rows[:, None], idx_c]
+                   & (-polarity * g[rows[:, None], idx_c] >= floor[:, None]))
         has = partner.any(axis=1)
-        j = np.where(has, ks - 1 - np.argmax(partner, axis=1), ks)
-        # the stripe's crest between the partner j and the peak k
-        span = ks[:, None] - np.arange(0, self.reach + 1)[None, :]
-        in_span = span >= j[:, None]
-        crest_vals = np.where(in_span, self.profile[rows[:, None], np.maximum(span, 0)], -np.inf)
-        c = ks - np.argmax(crest_vals, axis=1)
-        ridge = has & (c > j) & (c < ks)
+        j = np.where(has, ks + polarity * (1 + np.argmax(partner, axis=1)), ks)
+        # the stripe's crest between the peak k and its partner j
+        span = ks[:, None] + polarity * np.arange(0, self.reach + 1)[None, :]
+        in_span = (polarity * (j[:, None] - span) >= 0) & (span >= 0) & (span < m)
+        crest_vals = np.where(in_span, self.profile[rows[:, None], np.clip(span, 0, m - 1)], -np.inf)
+        c = ks + polarity * np.argmax(crest_vals, axis=1)
+        ridge = has & (polarity * (c - ks) > 0) & (polarity * (j - c) > 0)
         flags = ridge
         if not ridge.any():
             return offsets, flags
@@ -126,6 +130,14 @@ class Profiles:
         idx = np.flatnonzero(ridge)[unresolved]
         offsets[idx] = self._stripe_fit(r[unresolved], cc[unresolved], width[unresolved],
                                         centre[unresolved] + width[unresolved] / 2.0, width_free)
+        if polarity > 0:  # a resolved stripe's boundary is its outer flank, the partner
+            resolved = np.flatnonzero(ridge)[~unresolved]
+            rj, jj = rows[resolved], j[resolved]
+            offsets[resolved] = self.steps[jj] + _vertex(mag[rj, jj - 1], mag[rj, jj],
+                                                         mag[rj, jj + 1]) * dt
+            # the stripe share is evidence of the outer flank's paint; an inner flank whose
+            # outer one is too faint to count is not (acquisition scores by it)
+            flags = np.zeros(len(rows), bool)
         return offsets, flags
 
     #: the stripe model's grids: blur σ (px) and the boundary's offset from the crest (px)

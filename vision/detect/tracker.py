@@ -293,9 +293,9 @@ class LineTracker:
             return found
         points, inliers, values, stripes = found
         # bias floor: the markings' blur grows as they shrink (px per 100 m along the runway)
-        unresolved = (cfg.unresolved_bias[1 if name == "threshold" else 0]
-                      / max(pred.along_px, 0.1) ** 2)
-        floor = math.hypot(cfg.offset_floor_px[1 if name == "threshold" else 0], unresolved)
+        kind = 1 if name == "threshold" else 0
+        unresolved = cfg.unresolved_bias[kind] / max(pred.along_px, 0.1) ** 2
+        floor = math.hypot(cfg.offset_floor_px[kind], unresolved)
         end_floor = math.hypot(cfg.end_floor_px, unresolved)
         # refit once on everything near the inliers' line (RANSAC's inliers are of a 2-point
         # line); the first fit's covariance is never used
@@ -305,8 +305,11 @@ class LineTracker:
         if close.sum() >= min(cfg.min_inliers, n // 2) and not np.array_equal(close, inliers):
             inliers = close
             first = fit_line(points[inliers], 1.0)
-        line = self._fit_with_covariance(points[inliers], first, floor, end_floor)
         contrast = median(np.abs(values[inliers]))
+        faded = (cfg.min_gradient / max(contrast, 1e-3)) ** 2
+        line = self._fit_with_covariance(points[inliers], first,
+                                         math.hypot(floor, cfg.contrast_offset_px[kind] * faded),
+                                         math.hypot(end_floor, cfg.contrast_end_px[kind] * faded))
         return LineFit(line, points, inliers, n, contrast, float(np.mean(stripes[inliers])))
 
     def _edge_points(self, prof: Profiles, centres: NDArray, normal: NDArray, need: float,
@@ -316,14 +319,26 @@ class LineTracker:
         Markings are bright paint: first the boundary where the image darkens outward (the outer
         side of an edge stripe), then either polarity with the majority kept (no markings)."""
         cfg = self.config
-        for polarity in (-1, 0):
+        # brightening outward (the second pass's majority): a bright stripe's inner flank where
+        # its outer one is too faint to count (a shoulder nearly as bright as the stripe, in
+        # haze), which the stripe model turns into the outer side, then the flank itself; at
+        # 640 px in 6 km visibility the edges were taken 0.9 px inward in three frames of four
+        # 0.6-1.2 km out
+        passes = ((-1, True), (0, True), (0, False)) if cfg.inner_flank_stripes else \
+            ((-1, True), (0, False))
+        for polarity, ridge in passes:
             rows, ks = prof.peaks(polarity)
+            side = polarity
             if polarity == 0 and len(rows):
-                keep = np.sign(prof.grad[rows, ks]) == np.sign(median(prof.grad[rows, ks]))
+                majority = np.sign(median(prof.grad[rows, ks]))
+                keep = np.sign(prof.grad[rows, ks]) == majority
                 rows, ks = rows[keep], ks[keep]
+                if ridge and majority < 0:
+                    continue  # the raw peaks follow
+                side = 1 if ridge else 0
             if len(rows) < need:
                 continue
-            offsets, stripes = prof.boundary(rows, ks, polarity,
+            offsets, stripes = prof.boundary(rows, ks, side,
                                              None if stripe_px is None else stripe_px[rows])
             points = centres[rows] + offsets[:, None] * normal
             inliers = ransac_line(points, cfg, np.random.default_rng(len(points)))
