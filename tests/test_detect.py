@@ -451,10 +451,10 @@ def _haze_line_z(config: DetectorConfig) -> tuple[float, float]:
 def test_a_fading_edge_states_its_bias_in_haze():
     """Beyond 1 km in haze the edges fade toward the peak floor, and their points move together
     (neighbouring peaks pull them), which their scatter does not show: without the contrast
-    term their normalized errors' variance is 1.9 (offset) and 5.0 (angle) here; with it 1.2
-    and 2.4 (measured; tools/bench_detect accuracy for all conditions)."""
-    offset, angle = _haze_line_z(DetectorConfig(contrast_offset_px=(0.0, 0.0),
-                                                contrast_end_px=(0.0, 0.0)))
-    assert offset > 1.5 and angle > 4.0, (offset, angle)
+    term (the default) their normalized errors' variance is 1.9 (offset) and 5.0 (angle) here;
+    with the fitted one 1.2 and 2.4 (measured)."""
     offset, angle = _haze_line_z(DetectorConfig())
+    assert offset > 1.5 and angle > 4.0, (offset, angle)
+    offset, angle = _haze_line_z(DetectorConfig(contrast_offset_px=(0.4, 0.0),
+                                                contrast_end_px=(0.55, 0.0)))
     assert offset < 1.5 and angle < 3.0, (offset, angle)

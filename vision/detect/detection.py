@@ -65,18 +65,18 @@ class DetectorConfig:
     #: angle: ``contrast_offset_px · (g / C)²`` and ``contrast_end_px · (g / C)²``, g the
     #: ``min_gradient``, C the inliers' median gradient (edges, threshold). As a line fades
     #: toward the peak floor (haze, distance) neighbouring peaks pull it, and its points move
-    #: together, which their scatter does not show. Fitted to the rendered frames' errors
-    #: (JPEG, the accuracy command's frames) so that no condition and range is overconfident,
-    #: the floors above staying as they were (cautious in clear air). In 6 km visibility
-    #: (``python -m tools.bench_detect accuracy``) the normalized offset and angle errors have
-    #: a variance of 0.63 / 0.99 at 1-2 km and 1.46 / 1.37 at 2-3 km; without the term the
-    #: edges' were 1.9 / 5.0 at 1.2-2.4 km (tests/test_detect.py::
-    #: test_a_fading_edge_states_its_bias_in_haze). The threshold has none: its offset is
-    #: not overconfident in haze, and a wider angle σ lets the tilted-threshold check
-    #: (``threshold_angle_sigmas``) keep thresholds caught on a neighbouring feature (haze,
-    #: 2-3 km: p95 2.5 px without, 3.6 px with 0.7)
-    contrast_offset_px: tuple[float, float] = (0.4, 0.0)
-    contrast_end_px: tuple[float, float] = (0.55, 0.0)
+    #: together, which their scatter does not show. Off by default: the floors above are
+    #: cautious in clear air, where far lines fade as much, and the term costs accuracy there.
+    #: (0.4, 0) and (0.55, 0), fitted to the accuracy command's frames (JPEG) so that no cell
+    #: is overconfident, take the edges' normalized offset / angle variance at 1.2-2.4 km in 6 km
+    #: visibility from 1.9 / 5.0 to 1.2 / 2.4 (tests/test_detect.py::
+    #: test_a_fading_edge_states_its_bias_in_haze) and a hazy log's attitude NEES from 8.8 to
+    #: 4.0, but the default approach's smoothed height RMSE from 0.49 to 0.74 m
+    #: (docs/BENCHMARKS.md). The threshold's would let the tilted-threshold check keep
+    #: thresholds caught on a neighbouring feature (haze, 2-3 km: p95 2.5 px without, 3.6 px
+    #: with 0.7 on its angle)
+    contrast_offset_px: tuple[float, float] = (0.0, 0.0)
+    contrast_end_px: tuple[float, float] = (0.0, 0.0)
     #: the search window's cap: this share of the runway's width (edges) or of 50 m along it
     #: (threshold) in pixels
     feature_fraction: float = 0.15
