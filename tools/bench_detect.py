@@ -8,6 +8,8 @@
     python -m tools.bench_detect acquisition [--seeds 2] [--every 8] [--method ridge]
                                              [--max-segments 40] [--max-hypotheses 10]
     python -m tools.bench_detect first-pass [--seed 0] [--track-back]
+    python -m tools.bench_detect lock [--seed 0] [--frames 12] [--contrast-offset 0.4 0]
+                                      [--contrast-end 0.55 0]
 
 ``accuracy``: for each condition (clear; haze, 6 km visibility; low sun with glare; a 10 m/s
 crosswind, the nose crabbed 8°), all with the parallel taxiway and road as distractors:
@@ -44,6 +46,11 @@ simulated log holds them: frames with lines (and of them tracked back from a lat
 acquisition tries, lines more than 2 px from the truth (the largest distance of a true threshold
 corner from its line), the 95th percentile of that distance, the farthest frame with lines, and
 the time.
+
+``lock``: the first pass's first lock on the same frames, with and without the gyro's rotation
+between frames, with and without the fading-line term of the lines' covariance: over the frames
+after it, the largest (and median) distance of the predicted
+edges' ends from the true edges, and of the true threshold corners from the fitted edges.
 
 ``speed``: ms per 1280x720 frame on the same rendered frames, best of 3: the renderer,
 acquisition, tracking, and OpenCV's LSD and Canny + HoughLinesP (the segment detectors an
@@ -209,6 +216,63 @@ def first_pass(seed: int, track_back: bool) -> str:
         f"| 95th percentile of the corner distance px | {np.percentile(e, 95):.2f} |",
         f"| farthest frame with lines m | {farthest:.0f} |",
         f"| time s | {elapsed:.1f} |"])
+
+
+def _edge_offsets(sim: Simulation, frame, corners: np.ndarray) -> np.ndarray:
+    """Distances (px) of undistorted corners (4, 2) from the true edges at their ends."""
+    truth = frame_truth(sim.camera, sim.runway, frame.R_cw, frame.position_w)
+    return np.abs(np.concatenate([truth.lines.left.distance(corners[[0, 3]]),
+                                  truth.lines.right.distance(corners[[1, 2]])]))
+
+
+def lock(seed: int, frames: int, contrast_offset: tuple[float, float] = (0.4, 0.0),
+         contrast_end: tuple[float, float] = (0.55, 0.0)) -> str:
+    """The first pass's first lock on a default approach's JPEG frames, with and without the
+    gyro's rotations, the detector as configured by default and with the fading-line term
+    (:class:`DetectorConfig` ``contrast_*``, which moves the lock's start): the largest
+    distance of the predicted edges' ends from the true edges, and of the true threshold
+    corners from the fitted edges, over the frames after it."""
+    import copy
+
+    import cv2
+
+    from tools import process
+    from vision.detect import predicted_corners
+
+    sim = simulate(Scenario(seed=seed))
+    quality = [cv2.IMWRITE_JPEG_QUALITY, sim.scenario.render.jpeg_quality]
+    rows = [f"| seed {seed}, {frames} frames after the lock | lock m | predicted edges px, max "
+            "(median) | fitted edges px, max (median) |", "|---|---|---|---|"]
+    gyro = CameraRotations(sim.imu.t, sim.imu.gyro, sim.R_cb)
+    fading = process.DetectorConfig(contrast_offset_px=tuple(contrast_offset),
+                                    contrast_end_px=tuple(contrast_end))
+    for label, rotations, config in (
+            ("pose track alone", None, process.DetectorConfig()),
+            ("gyro-aided", gyro, process.DetectorConfig()),
+            ("pose track alone, fading-line term", None, fading),
+            ("gyro-aided, fading-line term", gyro, fading)):
+        detector = process.FrameDetector(sim.camera, sim.runway, config, rotations=rotations)
+        predicted, fitted, at = [], [], None
+        for f in sim.frames:
+            if detector.track is not None:
+                ahead = copy.deepcopy(detector.track)
+                detector._predict(ahead, float(f.stamp))
+                corners, _ = predicted_corners(sim.camera, sim.runway, ahead.R_cw,
+                                               ahead.position_w, None)
+                predicted.append(_edge_offsets(sim, f, corners).max())
+            image = _Jpeg(cv2.imencode(".jpg", sim.image(f), quality)[1].tobytes())
+            lines, _, _ = detector(image, float(f.stamp))
+            if predicted and lines is not None:
+                truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+                fitted.append(float(np.max(_corner_errors(lines, truth)[:2])))
+            if at is None and detector.track is not None:
+                at = _distance(sim, f)
+            if len(predicted) >= frames:
+                break
+        p, e = np.array(predicted), np.array(fitted)
+        rows.append(f"| {label} | {at:.0f} | {p.max():.2f} ({np.median(p):.2f}) | "
+                    f"{e.max():.2f} ({np.median(e):.2f}) |")
+    return "\n".join(rows)
 
 
 def accuracy(seeds: int, every: int) -> str:
@@ -417,6 +481,13 @@ def main() -> int:
     p = sub.add_parser("first-pass")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--track-back", action="store_true")
+    k = sub.add_parser("lock")
+    k.add_argument("--seed", type=int, default=0)
+    k.add_argument("--frames", type=int, default=12, help="frames after the lock")
+    k.add_argument("--contrast-offset", type=float, nargs=2, default=(0.4, 0.0),
+                   metavar=("EDGES", "THRESHOLD"), help="the fading-line term's offset part, px")
+    k.add_argument("--contrast-end", type=float, nargs=2, default=(0.55, 0.0),
+                   metavar=("EDGES", "THRESHOLD"), help="its part at the segment's ends, px")
     b = sub.add_parser("bias")
     b.add_argument("--seed", type=int, default=2)
     e = sub.add_parser("edge-thirds")
@@ -431,6 +502,8 @@ def main() -> int:
                           args.max_hypotheses))
     elif args.what == "first-pass":
         print(first_pass(args.seed, args.track_back))
+    elif args.what == "lock":
+        print(lock(args.seed, args.frames, args.contrast_offset, args.contrast_end))
     elif args.what == "bias":
         print(bias(args.seed))
     elif args.what == "edge-thirds":
