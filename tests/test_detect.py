@@ -453,7 +453,8 @@ def test_a_fading_edge_states_its_bias_in_haze():
     (neighbouring peaks pull them), which their scatter does not show: without the contrast
     term (the default) their normalized errors' variance is 1.9 (offset) and 5.0 (angle) here;
     with the fitted one 1.2 and 2.4 (measured)."""
-    offset, angle = _haze_line_z(DetectorConfig())
+    offset, angle = _haze_line_z(DetectorConfig(contrast_offset_px=(0.0, 0.0),
+                                                contrast_end_px=(0.0, 0.0)))
     assert offset > 1.5 and angle > 4.0, (offset, angle)
     offset, angle = _haze_line_z(DetectorConfig(contrast_offset_px=(0.4, 0.0),
                                                 contrast_end_px=(0.55, 0.0)))

@@ -346,9 +346,10 @@ class FrameDetector:
     def _predict(self, track: PoseTrack, t: float, backward: bool = False) -> None:
         """``track`` moved to the frame time ``t`` (a reversed track's clock runs at ``-t``),
         turned by the gyro's rotation where :attr:`rotations` covers the step: the camera
-        weaves faster than a few frames' poses measure its rate (at lock, from the three
-        confirming frames, the next frames' edges were predicted 1.5-2 px off at 2.2 km, where
-        the search window is 2 px wide and the shoulder's outer edge lies beyond it)."""
+        weaves faster than a few frames' poses measure its rate (at a lock, from three
+        confirming frames, the next frames' edges were predicted up to 1.4 px off at 2.2 km,
+        0.6 px gyro-aided, where the search window is 2 px wide and the shoulder's outer edge
+        lies just beyond it: ``python -m tools.bench_detect lock``)."""
         now = -track.t if backward else track.t
         step = None if self.rotations is None else self.rotations.between(now, t)
         track.predict(-t if backward else t, step)
@@ -534,7 +535,7 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
     if log.camera is not None and mounting is not None:
         rig = CameraRig(log.camera, mounting[0], mounting[1])
     frames = _lines(log, runway, config, jobs, progress,
-                    camera_rotations(log, mounting[0]) if mounting is not None else None)
+                    None if mounting is None else mounting[0])
     if progress is not None:
         progress.update(progress.total)
     timings["detect_s"] = frames.detect_s
@@ -632,15 +633,18 @@ def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig
                       "detect (guided by the first pass's smoother)", first.detect_s)
 
 
-def camera_rotations(log: LogData, R_cb: NDArray) -> CameraRotations | None:
-    """The camera's rotations between frames from the log's gyro (None: too few samples)."""
-    if log.imu is None or len(log.imu.t) < 2:
+def camera_rotations(log: LogData, R_cb: NDArray | None) -> CameraRotations | None:
+    """The camera's rotations between frames from the log's gyro through the mounting
+    ``R_cb`` (None without a mounting or with too few samples: the first pass then follows
+    the frames' poses alone)."""
+    if R_cb is None or log.imu is None or len(log.imu.t) < 2:
         return None
     return CameraRotations(log.imu.t, log.imu.gyro, R_cb)
 
 
 def _lines(log: LogData, runway: Runway, config: ProcessConfig, jobs: int,
-           progress: Progress | None, rotations: CameraRotations | None = None) -> FrameLines:
+           progress: Progress | None, R_cb: NDArray | None = None) -> FrameLines:
+    """The frames' lines: the log's, or detected (gyro-aided through the mounting ``R_cb``)."""
     use_log = config.lines == "log" or (config.lines == "auto" and log.log_lines is not None)
     if use_log:
         if log.log_lines is None:
@@ -653,7 +657,7 @@ def _lines(log: LogData, runway: Runway, config: ProcessConfig, jobs: int,
     if log.camera is None:
         raise LogError(f"{log.path}: images but no CameraInfo: the detector needs the camera model")
     return detect_frames(log, runway, config.detector, jobs, progress, config.track_back,
-                         rotations)
+                         camera_rotations(log, R_cb))
 
 
 def earth_model(cfg: EarthConfig) -> EarthModel:

@@ -205,17 +205,15 @@ class CameraRotations:
 
 
 def _accumulate(steps: Rotation) -> Rotation:
-    """``[I, s0, s0 s1, ...]``: the attitudes the increments compose to, in order (Hamilton
-    quaternions multiplied in a loop of floats: Rotation's own product costs 20 µs a call)."""
-    q = steps.as_quat()  # x, y, z, w
-    out = np.empty((len(q) + 1, 4))
-    x, y, z, w = 0.0, 0.0, 0.0, 1.0
-    out[0] = x, y, z, w
-    for i, (bx, by, bz, bw) in enumerate(q.tolist(), start=1):
-        x, y, z, w = (w * bx + x * bw + y * bz - z * by, w * by - x * bz + y * bw + z * bx,
-                      w * bz + x * by - y * bx + z * bw, w * bw - x * bx - y * by - z * bz)
-        out[i] = x, y, z, w
-    return Rotation.from_quat(out)
+    """``[I, s0, s0 s1, ...]``: the attitudes the increments compose to, in order; a prefix
+    product in log2(n) batched compositions (Hillis-Steele), where one composition a sample
+    costs 20 µs each in a loop."""
+    q = np.vstack([Rotation.identity().as_quat(), steps.as_quat()])
+    shift = 1
+    while shift < len(q):
+        q[shift:] = (Rotation.from_quat(q[:-shift]) * Rotation.from_quat(q[shift:])).as_quat()
+        shift *= 2
+    return Rotation.from_quat(q)
 
 
 def _symmetric(P: NDArray) -> NDArray[np.float64]:
