@@ -170,12 +170,16 @@ def test_a_gyro_rotation_holds_the_attitude_where_the_rates_are_unknown():
             track.predict(t[k], _step(poses, k - 1, k) if aided else None)
             track.update(_measured(*poses[k], rng))
         locked = _error(track, *poses[first + 2])[:3]
+        attitude_var = np.diag(track.pose_covariance)[:3].copy()
         for k in range(first + 3, first + 13):
             track.predict(t[k], _step(poses, k - 1, k) if aided else None)
             e = _error(track, *poses[k])
             if aided:
                 assert np.all(np.abs(e) <= 3 * np.sqrt(np.diag(track.pose_covariance))), (k, e)
         drift[aided] = np.linalg.norm(e[:3] - locked)
+        if aided:  # the attitude's variance grows by the gyro's random walk alone
+            grown = np.diag(track.pose_covariance)[:3] - attitude_var
+            np.testing.assert_allclose(grown, MotionModel().gyro_walk**2 * 10 * DT, rtol=1e-9)
     assert drift[True] < 1e-9 and drift[False] > math.radians(0.2), drift
 
 

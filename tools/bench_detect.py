@@ -256,7 +256,7 @@ def lock(seed: int, frames: int, contrast_offset: tuple[float, float] = (0.4, 0.
         for f in sim.frames:
             if detector.track is not None:
                 ahead = copy.deepcopy(detector.track)
-                detector._predict(ahead, float(f.stamp))
+                detector.predict(ahead, float(f.stamp))
                 corners, _ = predicted_corners(sim.camera, sim.runway, ahead.R_cw,
                                                ahead.position_w, None)
                 predicted.append(_edge_offsets(sim, f, corners).max())

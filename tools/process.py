@@ -215,7 +215,7 @@ class FrameDetector:
                  rotations: CameraRotations | None = None) -> None:
         """``keep_locks``: keep each lock's track for :meth:`track_back`; ``rotations``: the
         camera's rotation between frames from the log's gyro, which then turns the track's
-        attitude from frame to frame (see :meth:`_predict`)."""
+        attitude from frame to frame (see :meth:`predict`)."""
         self.camera, self.runway, self.config = camera, runway, config
         self.keep_locks = keep_locks
         self.rotations = rotations
@@ -292,14 +292,14 @@ class FrameDetector:
         for lock in self.locks:
             back = lock.track.reversed()
             for k in range(lock.at - 1, lock.first - 1, -1):  # the lock's own frames again
-                self._predict(back, float(stamps[k]), backward=True)
+                self.predict(back, float(stamps[k]), backward=True)
                 if out[k][0] is not None and out[k][0].has_triangle:
                     with contextlib.suppress(VisionError):
                         back.update(estimate_pose(out[k][0], self.camera.ideal, self.runway))
             misses = 0
             k = lock.first - 1
             while k >= 0 and out[k][0] is None and misses <= self.MAX_COAST:
-                self._predict(back, float(stamps[k]), backward=True)
+                self.predict(back, float(stamps[k]), backward=True)
                 det = self._track_with(back, images[k])
                 if det is None:
                     misses += 1
@@ -338,12 +338,12 @@ class FrameDetector:
                      for lines, t in confirmed]
         track = PoseTrack(estimates[0][0], estimates[0][1], self.motion)
         for estimate, t in estimates[1:]:
-            self._predict(track, t)
+            self.predict(track, t)
             if not track.update(estimate):
                 return PoseTrack(estimates[-1][0], estimates[-1][1], self.motion)
         return track
 
-    def _predict(self, track: PoseTrack, t: float, backward: bool = False) -> None:
+    def predict(self, track: PoseTrack, t: float, backward: bool = False) -> None:
         """``track`` moved to the frame time ``t`` (a reversed track's clock runs at ``-t``),
         turned by the gyro's rotation where :attr:`rotations` covers the step: the camera
         weaves faster than a few frames' poses measure its rate (at a lock, from three
@@ -357,7 +357,7 @@ class FrameDetector:
     def _track(self, image, t: float) -> tuple[Detection | None, str]:
         """The frame's detection from the track's prediction, or None and why not."""
         track = self.track
-        self._predict(track, t)
+        self.predict(track, t)
         if image is None:
             return None, "no image"
         try:
