@@ -153,35 +153,37 @@ def fit_line(pixels: ArrayLike, sigma_px: float | None = None) -> ImageLine:
     pts = np.asarray(pixels, float).reshape(-1, 2)
     if len(pts) < 2:
         raise InvalidInputError(f"a line fit needs at least 2 points, got {len(pts)}")
-    if not np.all(np.isfinite(pts)):
+    total = pts.sum(axis=0)
+    # a NaN or an Inf makes the sum non-finite; one sum costs less than an elementwise test
+    if not (math.isfinite(total[0]) and math.isfinite(total[1])):
         raise InvalidInputError("line fit points contain NaN or Inf")
     # cv2.fitLine (DIST_L2) is the same estimator but works in float32, which is too coarse for
     # the covariance of a short segment 1,000 px from the origin. The direction is the scatter
     # matrix's principal axis, in closed form (the SVD's first right singular vector; the SVD
     # call cost more than the rest of the fit, which the detector runs ten times a frame)
-    centroid = pts.mean(axis=0)
+    centroid = total / len(pts)
     d = pts - centroid
-    sxx, syy, sxy = float(d[:, 0] @ d[:, 0]), float(d[:, 1] @ d[:, 1]), float(d[:, 0] @ d[:, 1])
+    (sxx, sxy), (_, syy) = (d.T @ d).tolist()
     phi = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
-    direction = np.array([math.cos(phi), math.sin(phi)])
-    normal = np.array([-direction[1], direction[0]])
-    s = d @ direction
-    spread = float(s @ s)
+    c, s = math.cos(phi), math.sin(phi)
+    # the scatter along the direction (c, s), Σs_i², from the scatter matrix
+    spread = c * c * sxx + 2.0 * c * s * sxy + s * s * syy
     if spread <= 0.0:
         raise InvalidInputError("line fit points coincide: they do not define a line")
     if sigma_px is None:
         if len(pts) < 3:
             raise InvalidInputError("estimating the line noise needs at least 3 points")
-        r = d @ normal
-        sigma_px = math.sqrt(float(r @ r) / (len(pts) - 2))
-    theta = math.atan2(normal[1], normal[0])
-    rho = float(normal @ centroid)
+        across = max(s * s * sxx - 2.0 * c * s * sxy + c * c * syy, 0.0)  # Σr_i² along the normal
+        sigma_px = math.sqrt(across / (len(pts) - 2))
+    theta = math.atan2(c, -s)  # the normal (-s, c)
+    u0, v0 = float(centroid[0]), float(centroid[1])
+    rho = -s * u0 + c * v0
     var_theta = sigma_px**2 / spread
     var_offset = sigma_px**2 / len(pts)
-    # rho = n(theta) . centroid: d rho / d theta = direction-component of the centroid
-    drho_dtheta = float(np.array([-math.sin(theta), math.cos(theta)]) @ centroid)
-    J = np.array([[1.0, 0.0], [drho_dtheta, 1.0]])
-    cov = J @ np.diag([var_theta, var_offset]) @ J.T
+    # rho = n(theta) . centroid: d rho / d theta = direction-component of the centroid; the
+    # covariance is J diag(var_theta, var_offset) J^T with J = [[1, 0], [k, 1]]
+    k = -(c * u0 + s * v0)
+    cov = np.array([[var_theta, k * var_theta], [k * var_theta, k * k * var_theta + var_offset]])
     return ImageLine.from_polar(theta, rho, cov)
 
 

@@ -438,14 +438,16 @@ class LineTracker:
         """σ of the predicted line's displacement along ``normal`` at fractions ``s`` of it,
         from the covariance of its two end corners."""
         i, j = {"left": (0, 3), "right": (1, 2), "threshold": (0, 1)}[name]
-        idx = [2 * i, 2 * i + 1, 2 * j, 2 * j + 1]
-        C = corner_cov[np.ix_(idx, idx)]
-        if not np.all(np.isfinite(C)):
-            C = corner_cov[np.ix_(idx[:2], idx[:2])]
-            var = normal @ C @ normal
-            return np.full(len(s), math.sqrt(max(var, 0.0)))
-        w = np.stack([(1 - s)[:, None] * normal, s[:, None] * normal], axis=1).reshape(len(s), 4)
-        return np.sqrt(np.maximum(np.einsum("ni,ij,nj->n", w, C, w), 0.0))
+        # the displacement at s is n·((1 - s) δc_i + s δc_j): its variance is a quadratic in s
+        # with the corners' projected variances and covariance as coefficients
+        n = normal
+        var_i = float(n @ corner_cov[2 * i:2 * i + 2, 2 * i:2 * i + 2] @ n)
+        var_j = float(n @ corner_cov[2 * j:2 * j + 2, 2 * j:2 * j + 2] @ n)
+        cov_ij = float(n @ corner_cov[2 * i:2 * i + 2, 2 * j:2 * j + 2] @ n)
+        if not (math.isfinite(var_j) and math.isfinite(cov_ij)):  # the far corner behind
+            return np.full(len(s), math.sqrt(max(var_i, 0.0)))
+        var = (1 - s) ** 2 * var_i + 2.0 * s * (1 - s) * cov_ij + s**2 * var_j
+        return np.sqrt(np.maximum(var, 0.0))
 
     def _point_sigma(self, points: NDArray, line: ImageLine) -> float:
         r = line.distance(points)
@@ -463,14 +465,14 @@ class LineTracker:
         spacing = (median(np.hypot(*np.diff(points, axis=0).T))
                    if len(points) > 1 else 1.0)
         inflation = math.sqrt(max(1.0, cfg.correlation_px / max(spacing, 1e-6)))
-        line = ImageLine(unit.coeffs, unit.cov * (sigma * inflation) ** 2)
-        point, _, _ = line.local_uncertainty()
-        tangent = np.array([-line.coeffs[1], line.coeffs[0]])
+        # the decoupling point does not move with the covariance's scale: the unit fit's
+        point, _, _ = unit.local_uncertainty()
+        tangent = np.array([-unit.coeffs[1], unit.coeffs[0]])
         half_length = max(float(np.max(np.abs((points - point) @ tangent))), 1.0)
         t = float(point @ tangent)
         J = np.array([[1.0, 0.0], [t, 1.0]])  # (angle, offset at point) -> (theta, rho)
         extra = np.diag([(end_floor / half_length) ** 2, offset_floor**2])
-        return ImageLine(line.coeffs, line.cov + J @ extra @ J.T)
+        return ImageLine(unit.coeffs, unit.cov * (sigma * inflation) ** 2 + J @ extra @ J.T)
 
 
 
