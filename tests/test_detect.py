@@ -136,6 +136,60 @@ def test_acquisition_ranks_as_many_hypotheses_as_a_busy_frame_has(approach):
     np.testing.assert_array_equal(many, one[0])
 
 
+@pytest.mark.parametrize("seed, crosswind_mps, index", [(1, 0.0, 672), (1, 10.0, 560)])
+def test_acquisition_tracks_the_runway_among_its_first_hypotheses(seed, crosswind_mps, index):
+    """1.6 and 2.0 km out (1280x720), the runway's hypothesis has its threshold where its edges'
+    segments end, short of the bars: their step then seems to overhang its edges. With the
+    overhang's full weight in the ranking it came tenth and twelfth, behind edges without a
+    centreline, and the five tracked missed it."""
+    sim = simulate(Scenario(seed=seed).replace(approach={"crosswind_mps": crosswind_mps}))
+    f = sim.frames[index]
+    truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+    det = acquire(sim.image(f), sim.camera, sim.runway)
+    assert det.found and np.max(_corner_errors(det.lines, truth)) < 1.0
+
+
+def _early_and_full(sim, frame, monkeypatch) -> dict:
+    """Acquisition of ``frame`` as it is and with every ranked hypothesis tracked: for each, the
+    hypotheses tracked and the largest distance of a true corner from its lines (px)."""
+    from vision.detect import ApproachPrior
+
+    truth = frame_truth(sim.camera, sim.runway, frame.R_cw, frame.position_w)
+    image = sim.image(frame)
+    calls = []
+    track = LineTracker.track
+    monkeypatch.setattr(LineTracker, "track",
+                        lambda self, *a, **k: calls.append(1) or track(self, *a, **k))
+    results = {}
+    for key, prior in (("early", None), ("full", ApproachPrior(conclusive_match=0.0,
+                                                               conclusive_alike=0.0))):
+        calls.clear()
+        det = acquire(image, sim.camera, sim.runway, prior=prior)
+        results[key] = (len(calls), np.max(_corner_errors(det.lines, truth)))
+    return results
+
+
+def test_acquisition_stops_at_a_runway_with_a_centreline_and_edges_alike(approach, monkeypatch):
+    """800 m out (640 px, the threshold stripes too narrow to match) the first hypothesis
+    tracked has two edges alike and a centreline: the search ends there, with the lines the
+    full search (every ranked hypothesis tracked) picks, within a pixel of the true corners."""
+    f = next(f for f in approach.frames if f.position_w[1] - approach.runway.half_length < 800)
+    results = _early_and_full(approach, f, monkeypatch)
+    assert results["early"][0] == 1 and results["full"][0] >= 3, results
+    assert results["early"][1] < 1.0 and abs(results["early"][1] - results["full"][1]) < 0.05, results
+
+
+def test_acquisition_stops_at_a_runway_with_its_threshold_stripes(monkeypatch):
+    """430 m out (1280 px) the first hypothesis tracked shows the Annex 14 threshold stripes
+    (pattern match 0.91) and two edges alike: the search ends there. Its lines are within
+    0.25 px of the true corners, like those the full search picks (another hypothesis's
+    track: 0.11 against 0.03 px)."""
+    sim = simulate(Scenario(seed=0))
+    results = _early_and_full(sim, sim.frames[1020], monkeypatch)
+    assert results["early"][0] == 1 and results["full"][0] >= 3, results
+    assert results["early"][1] < 0.25 and results["full"][1] < 0.25, results
+
+
 def test_half_a_runway_has_unlike_edges(approach):
     """The left edge and the centreline, solved as a runway, give a pose whose two edges look
     unlike (pavement beyond the centreline, ground beyond the edge); the true pose's look alike."""
@@ -381,7 +435,9 @@ def test_field_boundaries_converging_like_a_runway_are_not_acquired():
     a runway's edges with a third across them: a triangle 250-350 px wide, consistent from frame
     to frame, that solves to a pose 2.8 km nearer than the truth (the false lock of
     docs/BENCHMARKS.md § "Detected lines"). A runway that wide in the image would show its
-    threshold bars or its centreline; these lines show neither, so they are not a runway."""
+    threshold bars or its centreline; these lines show neither, so they are not a runway. (Ten
+    hypotheses are tracked, not the default five: ranked first by their centrelines, the
+    triangles are now seldom among the first five at all.)"""
     from vision.detect import ApproachPrior
 
     sim = simulate(Scenario(seed=3).replace(approach={"start_distance_m": 3040.0,
@@ -393,7 +449,7 @@ def test_field_boundaries_converging_like_a_runway_are_not_acquired():
         truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
         image = sim.image(f)
         for key, prior in (("checked", None), ("unchecked", unchecked)):
-            det = acquire(image, sim.camera, sim.runway, prior=prior)
+            det = acquire(image, sim.camera, sim.runway, prior=prior, max_hypotheses=10)
             wrong[key] += det.found and np.max(_corner_errors(det.lines, truth)) >= 2.0
     assert wrong["checked"] == 0 and wrong["unchecked"] >= 2, wrong
 

@@ -174,6 +174,15 @@ def test_the_line_error_model_is_one_number_or_six(tmp_path, text, expected):
         assert load_config(path).filter.line_bias_sigma == expected
 
 
+def test_the_acquisition_range_is_validated_and_sets_the_envelope(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("acquisition_range_m = 10.0\n")
+    with pytest.raises(ConfigError, match="acquisition_range_m: must exceed 30 m, got 10"):
+        load_config(path)
+    path.write_text("acquisition_range_m = 1800.0\n")
+    assert load_config(path).approach_prior.range_m == (30.0, 1800.0)
+
+
 @pytest.mark.parametrize(("argv", "message"), [
     (["process", "missing.mcap", "--out", "o", *_RUNWAY], "no such file"),
     (["process", "LOG", "--out", "o"], "runway"),
@@ -425,20 +434,39 @@ def test_a_lock_starts_with_the_rates_of_the_acquisitions_that_confirmed_it(defa
     assert np.max(np.abs(predicted[:, 0] - true[:, 0])) < 0.5, predicted - true
 
 
+def test_the_first_pass_acquires_only_inside_the_configured_range(default_approach):
+    """2.7 to 2.35 km out the detector acquires the default approach's runway (from 2.45 km),
+    but not with the process's envelope (2.3 km), whose lock is what the filter's model of the
+    lines' errors holds (docs/BENCHMARKS.md)."""
+    import tools.process as process
+
+    sim = default_approach
+    frames = sim.frames[372:470]
+    images = [_jpeg(sim, f) for f in frames]
+    stamps = np.array([f.stamp for f in frames])
+    found = {}
+    for key, prior in (("detector's", None), ("process's", process.ProcessConfig().approach_prior)):
+        out = process.detect_chunk(images, stamps, sim.camera, sim.runway, process.DetectorConfig(),
+                                   prior=prior)
+        found[key] = sum(lines is not None for lines, _, _ in out)
+    assert frames[-1].position_w[1] - sim.runway.half_length > 2330
+    assert found["detector's"] >= 20 and found["process's"] == 0, found
+
+
 def test_the_first_pass_tracks_each_lock_backward_beyond_the_range_acquisition_reaches(
         default_approach):
-    """Acquisition does not find the default approach's runway beyond about 2.2 km; tracked
-    backward in time from its lock (``track_back = true``), the frames out to 2.5 km have lines
+    """Acquisition does not find the default approach's runway beyond about 2.5 km; tracked
+    backward in time from its lock (``track_back = true``), the frames out to 2.7 km have lines
     too, and they are the runway's (JPEG frames, as the camera's log has them)."""
     import tools.process as process
 
     sim = default_approach
-    frames = sim.frames[420:560]
+    frames = sim.frames[372:560]
     images = [_jpeg(sim, f) for f in frames]
     stamps = np.array([f.stamp for f in frames])
     out = process.detect_chunk(images, stamps, sim.camera, sim.runway, process.DetectorConfig(),
                                track_back=True)
     back = [k for k, (_, reason, _) in enumerate(out) if reason.startswith("found (tracked back")]
-    assert frames[back[0]].position_w[1] - sim.runway.half_length > 2450 and len(back) >= 60, back
+    assert frames[back[0]].position_w[1] - sim.runway.half_length > 2650 and len(back) >= 60, back
     for k in back:
         assert out[k][0].threshold is not None and _line_error(out[k][0], sim, frames[k]) < 2.0, k

@@ -6,8 +6,11 @@
     python -m tools.bench_detect edge-thirds [--seed 0] [--near 2100] [--far 2700]
     python -m tools.bench_detect correlation [--seed 0]
     python -m tools.bench_detect acquisition [--seeds 2] [--every 8] [--method ridge]
-                                             [--max-segments 40] [--max-hypotheses 10]
-    python -m tools.bench_detect first-pass [--seed 0] [--track-back]
+                                             [--max-segments 40] [--max-hypotheses 5]
+                                             [--no-early-stop]
+    python -m tools.bench_detect ranking [--seeds 2] [--every 8]
+    python -m tools.bench_detect first-pass [--seed 0] [--track-back] [--acquisition-range M]
+    python -m tools.bench_detect fix-bias [--seed 0] [--acquisition-range 0]
     python -m tools.bench_detect lock [--seed 0] [--frames 12] [--contrast-offset 0.4 0]
                                       [--contrast-end 0.55 0]
 
@@ -36,8 +39,14 @@ autocorrelation over 1, 4 and 8 s: how far from white the detector's errors are,
 filter's model of them (``vision.detect.CORRELATED_ERRORS``, ``fusion.line_bias``) must cover.
 
 ``acquisition``: acquisition alone on the accuracy command's frames, with the segment method
-and the number of segments and tracked hypotheses of :func:`vision.detect.acquire` chosen:
-right, wrong and none by condition and range, and ms per frame.
+and the number of segments and tracked hypotheses of :func:`vision.detect.acquire` chosen
+(``--no-early-stop``: every one tracked, none ending the search as conclusive): right, wrong
+and none by condition and range, and ms per frame.
+
+``ranking``: on the same frames, the rank of the first right hypothesis of the twenty that
+:func:`vision.detect.rank_hypotheses` ranks first, with its weights and with the previous ones;
+and at 1-3 km the frames whose two runway edges are among the 40 longest ridge segments, with
+gaps of 3 and of 6 px bridged.
 
 ``first-pass``: ``runway-nav process``'s first detection pass
 (:class:`tools.process.FrameDetector`, one process, gyro-aided from the simulated IMU as
@@ -45,7 +54,13 @@ right, wrong and none by condition and range, and ms per frame.
 simulated log holds them: frames with lines (and of them tracked back from a later lock),
 acquisition tries, lines more than 2 px from the truth (the largest distance of a true threshold
 corner from its line), the 95th percentile of that distance, the farthest frame with lines, and
-the time.
+the time; acquiring out to ``process``'s ``acquisition_range_m`` unless ``--acquisition-range``
+says otherwise.
+
+``fix-bias``: the same pass's lines (acquiring as far as the detector does, by default)
+solved for the camera's position with the true attitude (what the paper's design measures):
+mean error (height up) and spread by range band, and the along-track error as a share of the
+range: a bias the frames share, which the filter's model of the lines' errors must hold.
 
 ``lock``: the first pass's first lock on the same frames, with and without the gyro's rotation
 between frames, with and without the fading-line term of the lines' covariance: over the frames
@@ -67,7 +82,16 @@ import numpy as np
 from tools.sim.render import frame_truth
 from tools.sim.scenario import RENDER_PRESETS, Scenario
 from tools.sim.simulator import Simulation, simulate
-from vision.detect import CameraRotations, LineTracker, acquire, find_segments
+from vision.detect import (
+    ApproachPrior,
+    CameraRotations,
+    DetectorConfig,
+    LineTracker,
+    acquire,
+    find_segments,
+    rank_hypotheses,
+)
+from vision.lines import ImageLine
 from vision.uncertainty import apply_pose_error
 
 CONDITIONS = {
@@ -140,31 +164,99 @@ def run_condition(name: str, seeds: int, every: int) -> dict:
     return {"tracked": tracked, "acquisition": acq, "acquisition_bands": acq_bands}
 
 
-def acquisition(seeds: int, every: int, method: str, max_segments: int, max_hypotheses: int
-                ) -> str:
-    """Acquisition alone (the ``accuracy`` command's frames and verdicts) with these settings."""
-    rows = [f"segments {method}, {max_segments} longest, {max_hypotheses} hypotheses tracked", "",
-            "| condition | range m | frames | right | wrong | none |", "|---|---|---|---|---|---|"]
-    elapsed, count = 0.0, 0
+def _acquisition_frames(seeds: int, every: int):
+    """The frames acquisition is judged on (:func:`_acquisition_frame`), condition by condition
+    and seed by seed: ``(condition, simulation, frame, truth, metres out)``."""
     for name in CONDITIONS:
-        bands = {b: {"right": 0, "wrong": 0, "none": 0} for b in BANDS[:3]}
         for seed in range(seeds):
             sim = simulate(Scenario(seed=seed).replace(**CONDITIONS[name]))
             for f in sim.frames[::every]:
                 truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
                 d = _distance(sim, f)
-                if not truth.in_view or not _acquisition_frame(f, every, d):
-                    continue
-                img = sim.image(f)
-                t0 = time.perf_counter()
-                a = acquire(img, sim.camera, sim.runway, method=method, max_segments=max_segments,
-                            max_hypotheses=max_hypotheses)
-                elapsed, count = elapsed + time.perf_counter() - t0, count + 1
-                bands[next(b for b in BANDS if b[0] <= d < b[1])][_acquired(a, truth)] += 1
-        for band, a in bands.items():
-            rows.append(f"| {name} | {band[0]}–{band[1]} | {sum(a.values())} | {a['right']} | "
-                        f"{a['wrong']} | {a['none']} |")
+                if truth.in_view and _acquisition_frame(f, every, d):
+                    yield name, sim, f, truth, d
+
+
+def acquisition(seeds: int, every: int, method: str, max_segments: int, max_hypotheses: int,
+                early_stop: bool = True) -> str:
+    """Acquisition alone (the ``accuracy`` command's frames and verdicts) with these settings;
+    without ``early_stop`` every ranked hypothesis is tracked (no conclusive runway ends the
+    search)."""
+    prior = None if early_stop else ApproachPrior(conclusive_match=0.0, conclusive_alike=0.0)
+    rows = [f"segments {method}, {max_segments} longest, {max_hypotheses} hypotheses tracked"
+            f"{'' if early_stop else ', all of them'}", "",
+            "| condition | range m | frames | right | wrong | none |", "|---|---|---|---|---|---|"]
+    elapsed, count = 0.0, 0
+    verdicts = {(name, b): {"right": 0, "wrong": 0, "none": 0} for name in CONDITIONS
+                for b in BANDS[:3]}
+    for name, sim, f, truth, d in _acquisition_frames(seeds, every):
+        img = sim.image(f)
+        t0 = time.perf_counter()
+        a = acquire(img, sim.camera, sim.runway, prior=prior, method=method,
+                    max_segments=max_segments, max_hypotheses=max_hypotheses)
+        elapsed, count = elapsed + time.perf_counter() - t0, count + 1
+        verdicts[name, next(b for b in BANDS if b[0] <= d < b[1])][_acquired(a, truth)] += 1
+    for (name, band), a in verdicts.items():
+        rows.append(f"| {name} | {band[0]}–{band[1]} | {sum(a.values())} | {a['right']} | "
+                    f"{a['wrong']} | {a['none']} |")
     rows += ["", f"{1e3 * elapsed / max(count, 1):.1f} ms a frame (mean of {count})"]
+    return "\n".join(rows)
+
+
+def _edges_among(segments, corners: np.ndarray) -> bool:
+    """Whether both true edges (undistorted corners (4, 2)) have a segment within 1.5 px."""
+    def found(a, b) -> bool:
+        edge = ImageLine.through(corners[a], corners[b])
+        return any(max(abs(edge.distance(s.a[None])[0]), abs(edge.distance(s.b[None])[0])) < 1.5
+                   for s in segments)
+    return found(0, 3) and found(1, 2)
+
+
+def ranking(seeds: int, every: int, depth: int = 20) -> str:
+    """Where acquisition's ranking puts the runway (the ``accuracy`` command's acquisition
+    frames): of the first ``depth`` hypotheses, each tracked as acquisition tracks them and
+    judged like it, the first right one's rank, with :func:`rank_hypotheses`'s weights and
+    with the previous ones (the threshold's overhang at full weight, the centreline's at 5
+    DN); and at 1-3 km, the frames whose two edges are among the 40 longest ridge segments
+    with gaps of 3 and of 6 px bridged."""
+    weights = {"now (centreline 2 DN, overhang floor 0.75)": {},
+               "before (centreline 5 DN, overhang floor 0.05)": {"centreline_dn": 5.0,
+                                                                 "overhang_floor": 0.05}}
+    first = {k: [] for k in weights}
+    edges, far = {3: 0, 6: 0}, 0
+    tracker = None
+    for _, sim, f, truth, d in _acquisition_frames(seeds, every):
+        if tracker is None or tracker.camera is not sim.camera:
+            tracker = LineTracker(sim.camera, sim.runway, DetectorConfig(
+                threshold_angle_sigmas=0.0, inner_flank_stripes=False))
+        img = sim.image(f)
+        for label, w in weights.items():
+            ranked = rank_hypotheses(img, sim.camera, sim.runway, **w)
+            rank = None
+            for k in range(min(depth, len(ranked))):
+                distance = float(np.linalg.norm(ranked.position_w[k]
+                                                - sim.runway.corners_w[:2].mean(axis=0)))
+                cov = np.diag([1e-3**2] * 3 + [(0.01 * distance + 0.5) ** 2] * 3)
+                if _acquired(tracker.track(img, ranked.R_cw[k], ranked.position_w[k], cov),
+                             truth) == "right":
+                    rank = k
+                    break
+            first[label].append(rank)
+        if 1000 <= d < 3000:
+            far += 1
+            for gap in edges:
+                segments = sorted(find_segments(img, sim.camera, max_gap_px=gap),
+                                  key=lambda s: -s.length)[:40]
+                edges[gap] += _edges_among(segments, truth.corners_ideal)
+    n = len(next(iter(first.values())))
+    rows = [f"| ranking ({n} frames) | first | among 3 | among 5 | among {depth} |",
+            "|---|---|---|---|---|"]
+    for label, ranks in first.items():
+        r = np.array([depth if k is None else k for k in ranks])
+        rows.append(f"| {label} | {np.sum(r == 0)} | {np.sum(r < 3)} | {np.sum(r < 5)} | "
+                    f"{np.sum(r < depth)} |")
+    rows += ["", f"1-3 km, {far} frames: both edges among the 40 longest segments with gaps of "
+             f"3 px {edges[3]}, of 6 px {edges[6]}"]
     return "\n".join(rows)
 
 
@@ -180,8 +272,18 @@ class _Jpeg:
         return cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_GRAYSCALE)
 
 
-def first_pass(seed: int, track_back: bool) -> str:
-    """The first detection pass over a default approach's JPEG frames, against the truth."""
+def _approach_prior(acquisition_range_m: float):
+    """The acquisition envelope out to ``acquisition_range_m`` (0: the detector's own)."""
+    from tools import process
+
+    if acquisition_range_m <= 0:
+        return None
+    return process.ProcessConfig(acquisition_range_m=acquisition_range_m).approach_prior
+
+
+def _first_pass_lines(seed: int, track_back: bool, acquisition_range_m: float):
+    """The first pass over a default approach's JPEG frames: the simulation, each frame's
+    ``(lines, reason, quality)``, the detector and the seconds it took."""
     import cv2
 
     from tools import process
@@ -192,12 +294,19 @@ def first_pass(seed: int, track_back: bool) -> str:
     stamps = np.array([f.stamp for f in sim.frames])
     detector = process.FrameDetector(sim.camera, sim.runway, process.DetectorConfig(),
                                      keep_locks=track_back,
-                                     rotations=CameraRotations(sim.imu.t, sim.imu.gyro, sim.R_cb))
+                                     rotations=CameraRotations(sim.imu.t, sim.imu.gyro, sim.R_cb),
+                                     prior=_approach_prior(acquisition_range_m))
     t0 = time.perf_counter()
     out = [detector(image, float(t)) for image, t in zip(images, stamps, strict=True)]
     if track_back:
         out = detector.track_back(images, stamps, out)
-    elapsed = time.perf_counter() - t0
+    return sim, out, detector, time.perf_counter() - t0
+
+
+def first_pass(seed: int, track_back: bool, acquisition_range_m: float) -> str:
+    """The first detection pass over a default approach's JPEG frames, against the truth,
+    acquiring out to ``acquisition_range_m`` (0: as far as the detector does)."""
+    sim, out, detector, elapsed = _first_pass_lines(seed, track_back, acquisition_range_m)
     errors, farthest, back = [], 0.0, 0
     for f, (lines, reason, _) in zip(sim.frames, out, strict=True):
         if lines is None:
@@ -208,7 +317,8 @@ def first_pass(seed: int, track_back: bool) -> str:
         back += reason.startswith("found (tracked back")
     e = np.array(errors)
     return "\n".join([
-        f"| seed {seed}{', track_back' if track_back else ''} | value |", "|---|---|",
+        f"| seed {seed}{', track_back' if track_back else ''}, acquisition to "
+        f"{acquisition_range_m:.0f} m (0: the detector's reach) | value |", "|---|---|",
         f"| frames | {len(out)} |", f"| frames with lines | {len(e)} |",
         f"| of them tracked back from a later lock | {back} |",
         f"| acquisition tries | {detector.acquisitions} |",
@@ -216,6 +326,31 @@ def first_pass(seed: int, track_back: bool) -> str:
         f"| 95th percentile of the corner distance px | {np.percentile(e, 95):.2f} |",
         f"| farthest frame with lines m | {farthest:.0f} |",
         f"| time s | {elapsed:.1f} |"])
+
+
+def fix_bias(seed: int, acquisition_range_m: float) -> str:
+    """The first pass's lines (as :func:`first_pass`) solved for the camera's position with the
+    true attitude (eqs. 19-21, what the paper's design measures): the mean error and its
+    spread by range band, and the mean along-track error as a share of the range."""
+    from vision.pose import solve_position
+
+    sim, out, _, _ = _first_pass_lines(seed, False, acquisition_range_m)
+    rows = []
+    for f, (lines, _, _) in zip(sim.frames, out, strict=True):
+        if lines is not None and lines.has_triangle:
+            p = solve_position(lines, sim.camera.ideal, sim.runway, f.R_cw)
+            rows.append((_distance(sim, f), *(np.asarray(p) - f.position_w)))
+    r = np.array(rows).reshape(-1, 4)
+    table = [f"| range m (seed {seed}) | frames | mean error cross / along / height m | "
+             "sd m | along / range |", "|---|---|---|---|---|"]
+    for lo, hi in ((0, 500), (500, 1000), (1000, 1500), (1500, 2000), (2000, 2300), (2300, 3000)):
+        m = (r[:, 0] >= lo) & (r[:, 0] < hi)
+        if m.any():
+            mean, sd = r[m, 1:].mean(axis=0), r[m, 1:].std(axis=0)
+            table.append(f"| {lo}–{hi} | {int(m.sum())} | {mean[0]:+.2f} / {mean[1]:+.2f} / "
+                         f"{-mean[2]:+.2f} | {sd[0]:.2f} / {sd[1]:.2f} / {sd[2]:.2f} | "
+                         f"{100 * mean[1] / r[m, 0].mean():+.2f} % |")
+    return "\n".join(table)
 
 
 def _edge_offsets(sim: Simulation, frame, corners: np.ndarray) -> np.ndarray:
@@ -450,6 +585,8 @@ def speed(n_frames: int) -> str:
                                     np.diag([0.3e-3**2] * 3 + [1.0] * 3)), frames),
         "acquisition's segments alone (ridge top-hat + HoughLinesP)": _best(
             lambda f: find_segments(images[f.index], sim.camera, "ridge"), frames),
+        "the same with gaps of 3 px bridged (the previous setting)": _best(
+            lambda f: find_segments(images[f.index], sim.camera, "ridge", max_gap_px=3), frames),
         "OpenCV LSD (createLineSegmentDetector().detect)": _best(
             lambda f: lsd.detect(images[f.index]), frames),
         "OpenCV Canny + HoughLinesP": _best(
@@ -477,10 +614,22 @@ def main() -> int:
     q.add_argument("--every", type=int, default=8, help="every N-th frame")
     q.add_argument("--method", default="ridge", choices=("ridge", "hough", "lsd", "ridge+lsd"))
     q.add_argument("--max-segments", type=int, default=40)
-    q.add_argument("--max-hypotheses", type=int, default=10)
+    q.add_argument("--max-hypotheses", type=int, default=5)
+    q.add_argument("--no-early-stop", action="store_true",
+                   help="track every ranked hypothesis (no conclusive runway ends the search)")
+    r = sub.add_parser("ranking")
+    r.add_argument("--seeds", type=int, default=2)
+    r.add_argument("--every", type=int, default=8, help="every N-th frame")
     p = sub.add_parser("first-pass")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--track-back", action="store_true")
+    p.add_argument("--acquisition-range", type=float, default=None, metavar="M",
+                   help="acquire out to M metres (default: runway-nav process's; 0: as far as "
+                        "the detector does)")
+    x = sub.add_parser("fix-bias")
+    x.add_argument("--seed", type=int, default=0)
+    x.add_argument("--acquisition-range", type=float, default=0.0, metavar="M",
+                   help="acquire out to M metres (default 0: as far as the detector does)")
     k = sub.add_parser("lock")
     k.add_argument("--seed", type=int, default=0)
     k.add_argument("--frames", type=int, default=12, help="frames after the lock")
@@ -499,9 +648,17 @@ def main() -> int:
         print(accuracy(args.seeds, args.every))
     elif args.what == "acquisition":
         print(acquisition(args.seeds, args.every, args.method, args.max_segments,
-                          args.max_hypotheses))
+                          args.max_hypotheses, not args.no_early_stop))
+    elif args.what == "ranking":
+        print(ranking(args.seeds, args.every))
     elif args.what == "first-pass":
-        print(first_pass(args.seed, args.track_back))
+        from tools.process import ProcessConfig
+
+        reach = (ProcessConfig().acquisition_range_m if args.acquisition_range is None
+                 else args.acquisition_range)
+        print(first_pass(args.seed, args.track_back, reach))
+    elif args.what == "fix-bias":
+        print(fix_bias(args.seed, args.acquisition_range))
     elif args.what == "lock":
         print(lock(args.seed, args.frames, args.contrast_offset, args.contrast_end))
     elif args.what == "bias":

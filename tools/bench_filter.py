@@ -19,7 +19,8 @@
   ``lines`` mode, each taking the lines' errors as white and estimating their correlated part
   (:data:`vision.detect.CORRELATED_ERRORS`), filtered and smoothed: the RMSE over the final 30 s,
   the mean NEES and the restarts (``FilterConfig.restart_after_s``); ``--sigmas 0.05 0.2`` adds
-  the paper's design with those ``line_bias_sigma`` on every component.
+  the paper's design with those ``line_bias_sigma`` on every component; ``--acquisition-range
+  M`` lets the first pass acquire out to M metres (``ProcessConfig.acquisition_range_m``).
 * ``python -m tools.bench_filter correlated [--seeds N]``: the simulated detector's lines with
   errors correlated exactly as :mod:`fusion.line_bias` models them (σ 0.7, τ 5 s) added; each
   mode taking them as white and estimating them: RMSE over the final 30 s (filter, smoother)
@@ -342,8 +343,8 @@ def speed() -> None:
         print("\n(smsfusion not installed: `make bench-filter` runs this in .venv-bench with it)")
 
 
-def _detected_one(args: tuple[int, tuple[float, ...]]) -> list[tuple]:
-    seed, sigmas = args
+def _detected_one(args: tuple[int, tuple[float, ...], float | None]) -> list[tuple]:
+    seed, sigmas, acquisition_range_m = args
     import tempfile
     from pathlib import Path
 
@@ -356,8 +357,10 @@ def _detected_one(args: tuple[int, tuple[float, ...]]) -> list[tuple]:
         path = Path(folder) / "approach.mcap"
         write_simulation(sim, path, simulated_lines=False)
         r = sim.runway
-        res = process_log(path, ProcessConfig(runway=RunwaySpec(2 * r.half_length,
-                                                                2 * r.half_width)))
+        config = ProcessConfig(runway=RunwaySpec(2 * r.half_length, 2 * r.half_width))
+        if acquisition_range_m is not None:
+            config = dataclasses.replace(config, acquisition_range_m=acquisition_range_m)
+        res = process_log(path, config)
     lines, stamps = res.frames.lines, res.log.frame_stamps
     truth = res.log.truth  # on the log's clock
     final = (truth.t[-1] - 30.0, truth.t[-1])
@@ -420,12 +423,14 @@ def correlated(seeds: int) -> None:
               f"{sm[2]:.3f} | {nees[0]:.1f} / {nees[1]:.1f} / {nees[2]:.1f} |")
 
 
-def detected(seeds: int, sigmas: tuple[float, ...] = ()) -> None:
+def detected(seeds: int, sigmas: tuple[float, ...] = (), acquisition_range_m: float | None = None
+             ) -> None:
     print("| seed | method | cross m | along m | height m | NEES pos | vel | att | restarts | "
           "frames with lines |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     with ProcessPoolExecutor(max_workers=2) as pool:
-        for rows in pool.map(_detected_one, [(seed, sigmas) for seed in range(seeds)]):
+        for rows in pool.map(_detected_one, [(seed, sigmas, acquisition_range_m)
+                                             for seed in range(seeds)]):
             for seed, label, rmse, nees, restarts, found in rows:
                 print(f"| {seed} | {label} | {rmse[0]:.3f} | {rmse[1]:.3f} | {rmse[2]:.3f} | "
                       f"{nees[0]:.2f} | {nees[1]:.2f} | {nees[2]:.2f} | {restarts} | {found} |")
@@ -439,6 +444,9 @@ def main() -> None:
     parser.add_argument("--grade", default="tactical")
     parser.add_argument("--sigmas", type=float, nargs="*", default=(),
                         help="detected: also the paper's design with these line_bias_sigma")
+    parser.add_argument("--acquisition-range", type=float, default=None, metavar="M",
+                        help="detected: the process's first pass acquires out to M metres "
+                             "(default: its acquisition_range_m)")
     parser.add_argument("--plain-draws", action="store_true",
                         help="draw the turn-on biases from each seed instead of stratifying them "
                              "over the runs")
@@ -448,7 +456,7 @@ def main() -> None:
     elif args.what == "speed":
         speed()
     elif args.what == "detected":
-        detected(args.seeds, tuple(args.sigmas))
+        detected(args.seeds, tuple(args.sigmas), args.acquisition_range)
     elif args.what == "correlated":
         correlated(args.seeds)
     elif args.what == "initialisation":

@@ -56,6 +56,7 @@ from tools.logdata import LogData, load_log
 from tools.sim.scenario import EarthConfig
 from vision.detect import (
     CORRELATED_ERRORS,
+    ApproachPrior,
     CameraRotations,
     Detection,
     DetectorConfig,
@@ -142,12 +143,29 @@ class ProcessConfig:
     #: but the filter's model of their errors does not hold that far out: the smoothed height
     #: of the last 30 s was 2.6 m off instead of 0.17 m (docs/BENCHMARKS.md)
     track_back: bool = False
+    #: the first pass acquires the runway only this close to its threshold (m; the detector
+    #: itself reaches 3 km). The lines' fixes share a range bias of −0.2 to −0.3 % beyond 1.5 km
+    #: (``python -m tools.bench_detect fix-bias``) that the filter's model of their errors does
+    #: not hold: locking at 2.5 km instead of 2.2 took the paper's design's smoothed along-track
+    #: / height RMSE of the last 30 s from 2.5 / 0.6 to 4.0 / 1.6 m over four seeds (``python -m
+    #: tools.bench_filter detected --seeds 4 [--acquisition-range 15000]``)
+    acquisition_range_m: float = 2300.0
     topics: TopicsConfig = field(default_factory=TopicsConfig)
     runway: RunwaySpec = field(default_factory=RunwaySpec)
     earth: EarthConfig = field(default_factory=EarthConfig)
     mounting: MountingSpec = field(default_factory=MountingSpec)
     filter: FilterConfig = field(default_factory=FilterConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
+
+    def __post_init__(self) -> None:
+        check(self.acquisition_range_m > ApproachPrior().range_m[0], "acquisition_range_m",
+              f"must exceed {ApproachPrior().range_m[0]:g} m, got {self.acquisition_range_m:g}")
+
+    @property
+    def approach_prior(self) -> ApproachPrior:
+        """The acquisition's approach envelope, out to :attr:`acquisition_range_m`."""
+        near = ApproachPrior().range_m[0]
+        return ApproachPrior(range_m=(near, self.acquisition_range_m))
 
 
 def load_config(path: str | Path | None) -> ProcessConfig:
@@ -212,11 +230,14 @@ class FrameDetector:
 
     def __init__(self, camera, runway: Runway, config: DetectorConfig,
                  motion: MotionModel | None = None, keep_locks: bool = False,
-                 rotations: CameraRotations | None = None) -> None:
+                 rotations: CameraRotations | None = None,
+                 prior: ApproachPrior | None = None) -> None:
         """``keep_locks``: keep each lock's track for :meth:`track_back`; ``rotations``: the
         camera's rotation between frames from the log's gyro, which then turns the track's
-        attitude from frame to frame (see :meth:`predict`)."""
+        attitude from frame to frame (see :meth:`predict`); ``prior``: the approach envelope
+        acquisition accepts (:class:`vision.detect.ApproachPrior`)."""
         self.camera, self.runway, self.config = camera, runway, config
+        self.prior = prior
         self.keep_locks = keep_locks
         self.rotations = rotations
         self.motion = motion if motion is not None else MotionModel()
@@ -255,7 +276,7 @@ class FrameDetector:
                 self.skip -= 1
                 return None, "not searched (acquisition failed on a recent frame)", 0.0
             self.acquisitions += 1
-            det = acquire(image.gray(), self.camera, self.runway, self.config)
+            det = acquire(image.gray(), self.camera, self.runway, self.config, self.prior)
         except (LogError, VisionError) as exc:
             self._lose()
             return None, str(exc), 0.0
@@ -465,12 +486,13 @@ class FilterGuidedDetector:
 
 def detect_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: DetectorConfig,
                  track_back: bool = False, progress: Progress | None = None,
-                 rotations: CameraRotations | None = None
+                 rotations: CameraRotations | None = None, prior: ApproachPrior | None = None
                  ) -> list[tuple[RunwayLines | None, str, float]]:
     """:class:`FrameDetector` over consecutive frames (a worker's share, or all of them in
     one process, ``progress`` updated after each), each lock also tracked backward if
-    ``track_back``, gyro-aided with ``rotations``."""
-    detector = FrameDetector(camera, runway, config, keep_locks=track_back, rotations=rotations)
+    ``track_back``, gyro-aided with ``rotations``, acquiring inside ``prior``."""
+    detector = FrameDetector(camera, runway, config, keep_locks=track_back, rotations=rotations,
+                             prior=prior)
     results = []
     for image, t in zip(images, stamps, strict=True):
         results.append(detector(image, float(t)))
@@ -481,10 +503,11 @@ def detect_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: 
 
 def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: int = 1,
                   progress: Progress | None = None, track_back: bool = False,
-                  rotations: CameraRotations | None = None) -> FrameLines:
+                  rotations: CameraRotations | None = None,
+                  prior: ApproachPrior | None = None) -> FrameLines:
     """Detection over every frame; with ``jobs`` > 1, contiguous chunks in worker processes
     (each chunk acquires afresh), results in frame order; gyro-aided with ``rotations``
-    (:func:`camera_rotations`)."""
+    (:func:`camera_rotations`), acquiring inside ``prior`` (None: the detector's envelope)."""
     started = time.perf_counter()
     n = len(log.images)
     results: list[tuple[RunwayLines | None, str, float]] = []
@@ -493,7 +516,8 @@ def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: in
         bounds = np.linspace(0, n, chunks + 1).astype(int)
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             futures = [pool.submit(detect_chunk, log.images[a:b], log.frame_stamps[a:b],
-                                   log.camera, runway, config, track_back, None, rotations)
+                                   log.camera, runway, config, track_back, None, rotations,
+                                   prior)
                        for a, b in itertools.pairwise(bounds)]
             for fut in futures:
                 results += fut.result()
@@ -501,7 +525,7 @@ def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: in
                     progress.update(len(results))
     else:
         results = detect_chunk(log.images, log.frame_stamps, log.camera, runway, config,
-                               track_back, progress, rotations)
+                               track_back, progress, rotations, prior)
     return FrameLines([r[0] for r in results], [r[1] for r in results],
                       np.array([r[2] for r in results]), "detect", time.perf_counter() - started)
 
@@ -657,7 +681,7 @@ def _lines(log: LogData, runway: Runway, config: ProcessConfig, jobs: int,
     if log.camera is None:
         raise LogError(f"{log.path}: images but no CameraInfo: the detector needs the camera model")
     return detect_frames(log, runway, config.detector, jobs, progress, config.track_back,
-                         camera_rotations(log, R_cb))
+                         camera_rotations(log, R_cb), config.approach_prior)
 
 
 def earth_model(cfg: EarthConfig) -> EarthModel:

@@ -16,12 +16,15 @@ of the inliers gives the line with its covariance.
   neighbouring profiles (the image blur spans several samples) and floored for the sub-pixel
   bias of edge location; ``docs/BENCHMARKS.md`` checks it against rendered truth.
 
-Acquisition (:func:`acquire`) finds line segments (Canny + probabilistic Hough; OpenCV's LSD is
-measured beside it in ``tools/bench_detect.py``), forms edge-pair hypotheses that converge to a
-vanishing point above them, puts the threshold across their lower ends, solves the pose in closed
-form (:func:`vision.pose.solve_pose`), rejects poses outside the approach envelope and scores the
-survivors by tracking them: the hypothesis whose lines the image supports best wins, which is what
-separates the runway from a taxiway, a road or a field boundary.
+Acquisition (:func:`acquire`) finds line segments (bright thin lines through a top-hat and the
+probabilistic Hough transform by default; Canny + Hough and OpenCV's LSD are options, measured
+beside it in ``tools/bench_detect.py``), forms edge-pair hypotheses that converge to a vanishing
+point above them, puts the threshold across their lower ends, solves the pose in closed form
+(:func:`vision.pose.solve_pose_batch`) and rejects poses outside the approach envelope. It ranks
+the survivors by how much they look like a runway before tracking any (a centreline between the
+edges, two edges alike, no threshold bars beyond them), tracks the first few, and scores those
+by their lines' support, contrast and the runway's markings: what separates the runway from a
+taxiway, a road or a field boundary.
 
 Without an inertial filter (a log's first detection pass), tracking starts from the prediction
 of :class:`PoseTrack` (:mod:`vision.detect.motion`), a constant-velocity filter on the frames'
@@ -31,7 +34,14 @@ Pose convention: ``R_cw = C_w^c``, ``position_w`` the camera centre in ``w``; a 
 is 6x6 over ``[δθ_w, δp_w]`` (:mod:`vision.uncertainty`).
 """
 
-from vision.detect.acquisition import ApproachPrior, Segment, acquire, find_segments
+from vision.detect.acquisition import (
+    ApproachPrior,
+    Hypotheses,
+    Segment,
+    acquire,
+    find_segments,
+    rank_hypotheses,
+)
 from vision.detect.detection import (
     CORRELATED_ERRORS,
     INCONSISTENT,
@@ -47,6 +57,6 @@ from vision.detect.motion import CameraRotations, MotionModel, PoseTrack
 from vision.detect.tracker import LineTracker, distort_ideal, predicted_corners
 
 __all__ = ["CORRELATED_ERRORS", "INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "OUT_OF_VIEW", "TOO_SMALL",
-           "ApproachPrior", "CameraRotations", "Detection", "DetectorConfig", "LineFit", "LineTracker",
-           "MotionModel", "PoseTrack", "Segment",
-           "acquire", "distort_ideal", "find_segments", "predicted_corners"]
+           "ApproachPrior", "CameraRotations", "Detection", "DetectorConfig", "Hypotheses", "LineFit",
+           "LineTracker", "MotionModel", "PoseTrack", "Segment",
+           "acquire", "distort_ideal", "find_segments", "predicted_corners", "rank_hypotheses"]

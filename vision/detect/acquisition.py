@@ -39,6 +39,17 @@ class ApproachPrior:
     markings_from_px: float = 40.0
     min_bar_share: float = 0.5
     min_centreline_dn: float = 3.0
+    #: a tracked hypothesis this much like a runway ends the search (:func:`_conclusive`; 0
+    #: disables the test, and with both 0 every ranked hypothesis is tracked). Chosen between
+    #: the right and the wrong hypotheses' values on the accuracy command's frames; with them
+    #: as many frames are right and wrong as without, in 28 ms a frame instead of 49 (``python
+    #: -m tools.bench_detect acquisition [--no-early-stop]``)
+    conclusive_match: float = 0.85
+    conclusive_alike: float = 0.9
+
+
+#: the longest gap (px) the ``ridge`` segments bridge (:func:`find_segments`)
+RIDGE_GAP_PX = 6
 
 
 @dataclass(frozen=True)
@@ -58,19 +69,22 @@ class Segment:
 
 
 def find_segments(image: NDArray, camera: Camera, method: str = "ridge",
-                  min_length_px: float = 12.0) -> list[Segment]:
+                  min_length_px: float = 12.0, max_gap_px: int = RIDGE_GAP_PX) -> list[Segment]:
     """Line segments in a raw grey image, end points undistorted.
 
     * ``ridge`` (default): thin bright lines (a white top-hat of 5 px, thresholded at 5σ above
-      its mean, then :func:`cv2.HoughLinesP`): runway edge stripes and centrelines, which field
-      boundaries and terrain texture do not have;
+      its mean, then :func:`cv2.HoughLinesP` bridging gaps of up to ``max_gap_px``): runway
+      edge stripes and centrelines, which field boundaries and terrain texture do not have. A
+      far runway's sub-pixel edge stripe passes the threshold in pieces, hence 6 px, not 3
+      (``python -m tools.bench_detect ranking`` counts the frames whose runway edges are among
+      the segments);
     * ``hough``: Canny edges with thresholds from the gradient's 97th percentile, then
       :func:`cv2.HoughLinesP`;
     * ``lsd``: OpenCV's line segment detector;
     * ``ridge+lsd``: both (a far runway's step edges are LSD's, not the ridge stage's).
     """
     if method == "ridge+lsd":
-        return (find_segments(image, camera, "ridge", min_length_px)
+        return (find_segments(image, camera, "ridge", min_length_px, max_gap_px)
                 + find_segments(image, camera, "lsd", min_length_px))
     img = np.asarray(image)
     if img.dtype != np.uint8:
@@ -81,7 +95,7 @@ def find_segments(image: NDArray, camera: Camera, method: str = "ridge",
         level = max(10.0, float(mean[0, 0] + 5.0 * std[0, 0]))
         binary = cv2.threshold(tophat, level, 255, cv2.THRESH_BINARY)[1]
         found = cv2.HoughLinesP(binary, 1, np.pi / 360, 12, minLineLength=int(min_length_px),
-                                maxLineGap=3)
+                                maxLineGap=int(max_gap_px))
     elif method == "hough":
         smooth = cv2.GaussianBlur(img, (5, 5), 1.0)
         mag = cv2.magnitude(cv2.Sobel(smooth, cv2.CV_32F, 1, 0), cv2.Sobel(smooth, cv2.CV_32F, 0, 1))
@@ -123,16 +137,63 @@ def _plausible(R_cw: NDArray, p: NDArray, runway: Runway, prior: ApproachPrior) 
                 & (np.abs(heading) <= prior.max_heading_deg) & (np.abs(roll) <= prior.max_roll_deg))
 
 
+@dataclass(frozen=True)
+class Hypotheses:
+    """A frame's runway hypotheses, most like a runway first (:func:`_likeness`): poses
+    ``R_cw`` (n, 3, 3) and ``position_w`` (n, 3), their ``likeness`` (n,), and why there are
+    none (``reason``: too few segments, or no pair of them a plausible runway)."""
+
+    R_cw: NDArray[np.float64]
+    position_w: NDArray[np.float64]
+    likeness: NDArray[np.float64]
+    reason: str | None = None
+
+    def __len__(self) -> int:
+        return len(self.likeness)
+
+
+def rank_hypotheses(image: ArrayLike, camera: Camera, runway: Runway,
+                    prior: ApproachPrior | None = None, method: str = "ridge",
+                    max_segments: int = 40, max_gap_px: int = RIDGE_GAP_PX, centreline_dn: float = 2.0,
+                    overhang_floor: float = 0.75) -> Hypotheses:
+    """The runway hypotheses of a raw grey image as :func:`acquire` ranks them before tracking
+    any: pairs of the ``max_segments`` longest segments (:func:`find_segments`) and the
+    threshold across their lower ends, solved, inside ``prior``'s envelope, by
+    :func:`_likeness` with these weights."""
+    img = LineTracker(camera, runway).prepare(image)
+    raw = np.asarray(image)
+    return _ranked(raw if raw.ndim == 2 else img, cv2.GaussianBlur(img, (3, 3), 0.7), camera,
+                   runway, prior if prior is not None else ApproachPrior(), method, max_segments,
+                   max_gap_px, centreline_dn, overhang_floor)
+
+
+def _ranked(grey: NDArray, blurred: NDArray, camera: Camera, runway: Runway, prior: ApproachPrior,
+            method: str, max_segments: int, max_gap_px: int, centreline_dn: float = 2.0,
+            overhang_floor: float = 0.75) -> Hypotheses:
+    segments = find_segments(grey, camera, method, max_gap_px=max_gap_px)
+    none = Hypotheses(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0))
+    if len(segments) < 2:
+        return replace(none, reason=LOW_CONTRAST)
+    segments = sorted(segments, key=lambda s: -s.length)[:max_segments]
+    evidence, R_cw, p = _hypotheses(segments, camera, runway, prior)
+    if not len(evidence):
+        return replace(none, reason=INCONSISTENT)
+    likeness = _likeness(blurred, camera, runway, evidence, R_cw, p, centreline_dn, overhang_floor)
+    order = np.argsort(-likeness, kind="stable")
+    return Hypotheses(R_cw[order], p[order], likeness[order])
+
+
 def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorConfig | None = None,
             prior: ApproachPrior | None = None, method: str = "ridge", max_segments: int = 40,
-            max_hypotheses: int = 10) -> Detection:
+            max_hypotheses: int = 5) -> Detection:
     """The runway in a full frame, with no predicted pose (see the module docstring).
 
-    Each hypothesis's pose is tracked with a loose prior; the winner has the best support,
-    contrast and share of painted stripes along its lines, two edges that look alike
-    (:func:`_edge_symmetries`), shows the runway's markings where it is large enough to
-    (:attr:`ApproachPrior.markings_from_px`) and has no threshold bars before its threshold
-    (:func:`_stripes_before_threshold`)."""
+    The ``max_hypotheses`` most like a runway (:func:`rank_hypotheses`) are tracked with a
+    loose prior, in that order; the winner has the best support, contrast and share of painted
+    stripes along its lines, two edges that look alike (:func:`_edge_symmetries`), shows the
+    runway's markings where it is large enough to (:attr:`ApproachPrior.markings_from_px`) and
+    has no threshold bars before its threshold (:func:`_stripes_before_threshold`). A
+    hypothesis that shows the runway conclusively (:func:`_conclusive`) wins at once."""
     # a hypothesis's pose comes from the segments themselves: its predicted threshold angle
     # carries no evidence to check the fitted one against; nor can it hold an edge fitted from
     # a stripe's inner flank (on the accuracy command's frames that took one false runway more)
@@ -142,24 +203,15 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     prior = prior if prior is not None else ApproachPrior()
     img = tracker.prepare(image)
     raw = np.asarray(image)
-    segments = find_segments(raw if raw.ndim == 2 else img, camera, method)
-    if len(segments) < 2:
-        return not_found(LOW_CONTRAST)
-    segments = sorted(segments, key=lambda s: -s.length)[:max_segments]
-    hypotheses = _hypotheses(segments, camera, runway, prior)
-    if not len(hypotheses[0]):
-        return not_found(INCONSISTENT)
-    # rank by what a runway looks like before tracking any: a centreline in the middle, no
-    # threshold bars beyond the edges (cheap: a few dozen samples each)
     blurred = cv2.GaussianBlur(img, (3, 3), 0.7)
-    evidence, R_all, p_all = hypotheses
-    likeness = (np.sqrt(evidence) * (1.0 + np.maximum(_centreline_contrasts(blurred, camera, runway,
-                                                                             R_all, p_all), 0.0) / 5.0)
-                * np.maximum(1.0 - _threshold_overhangs(blurred, camera, runway, R_all, p_all), 0.05))
-    order = np.argsort(-likeness, kind="stable")[:max_hypotheses]
+    ranked = _ranked(raw if raw.ndim == 2 else img, blurred, camera, runway, prior, method,
+                     max_segments, RIDGE_GAP_PX)
+    if ranked.reason is not None:
+        return not_found(ranked.reason)
+    R_all, p_all = ranked.R_cw[:max_hypotheses], ranked.position_w[:max_hypotheses]
     best: Detection | None = None
     best_score = 0.0
-    for R_cw, p in zip(R_all[order], p_all[order], strict=True):
+    for R_cw, p in zip(R_all, p_all, strict=True):
         distance = float(np.linalg.norm(p - runway.corners_w[:2].mean(axis=0)))
         cov = np.diag([1e-3**2] * 3 + [(0.01 * distance + 0.5) ** 2] * 3)
         try:
@@ -180,18 +232,52 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
         centre = _centreline_contrast(blurred, camera, runway, pose)
         if not _marked(det, centre, prior) or _stripes_before_threshold(blurred, camera, runway, pose):
             continue
-        score *= 1.0 + max(centre, 0.0) / 5.0
-        score *= max(1.0 - _threshold_overhang(blurred, camera, runway, pose), 0.0)
-        score *= float(_edge_symmetries(blurred, camera, runway, pose.R_cw[None],
-                                        pose.position_w[None])[0])
+        overhang = _threshold_overhang(blurred, camera, runway, pose)
+        alike = float(_edge_symmetries(blurred, camera, runway, pose.R_cw[None],
+                                       pose.position_w[None])[0])
         match = _threshold_pattern_match(blurred, camera, runway, pose)
+        score *= (1.0 + max(centre, 0.0) / 5.0) * max(1.0 - overhang, 0.0) * alike
         if math.isfinite(match):
             score *= 0.5 + max(match, 0.0)
+        if score > 0 and _conclusive(centre, overhang, alike, match, prior):
+            return det
         if score > best_score:
             best, best_score = det, score
     if best is None:
         return not_found(INCONSISTENT)
     return best
+
+
+def _likeness(blurred: NDArray, camera: Camera, runway: Runway, evidence: NDArray, R_cw: NDArray,
+              p: NDArray, centreline_dn: float = 2.0, overhang_floor: float = 0.75
+              ) -> NDArray[np.float64]:
+    """How much each hypothesis ``(evidence (n,), R_cw (n, 3, 3), position_w (n, 3))`` looks
+    like a runway before any is tracked (a few dozen samples each, on the lightly blurred
+    frame): its segments' evidence, a centreline in the middle (``centreline_dn`` of contrast
+    doubles it), two edges alike (:func:`_edge_symmetries`) and, weakly, no threshold bars beyond
+    its edges (``overhang_floor``): a hypothesis's threshold is where its edges' segments end,
+    which may be short of the bars, so that a runway's own overhang was often high (``python -m
+    tools.bench_detect ranking`` compares these weights with the overhang's full weight and the
+    centreline's at 5 DN)."""
+    centre = np.maximum(_centreline_contrasts(blurred, camera, runway, R_cw, p), 0.0)
+    overhang = _threshold_overhangs(blurred, camera, runway, R_cw, p)
+    return (np.sqrt(evidence) * (1.0 + centre / centreline_dn)
+            * np.maximum(1.0 - overhang, overhang_floor)
+            * _edge_symmetries(blurred, camera, runway, R_cw, p))
+
+
+def _conclusive(centre_dn: float, overhang: float, alike: float, match: float,
+                prior: ApproachPrior) -> bool:
+    """Whether a tracked hypothesis shows enough of a runway to stop looking: the Annex 14
+    threshold stripes (:func:`_threshold_pattern_match` at least
+    :attr:`ApproachPrior.conclusive_match`) and two edges alike where its stripes are wide
+    enough to match; where they are not, edges alike (:attr:`ApproachPrior.conclusive_alike`),
+    a centreline (:attr:`ApproachPrior.min_centreline_dn`) and at most half its threshold's
+    step beyond its edges."""
+    if math.isfinite(match):
+        return 0 < prior.conclusive_match <= match and alike >= 0.8
+    return (0 < prior.conclusive_alike <= alike and centre_dn >= prior.min_centreline_dn
+            and overhang < 0.5)
 
 
 def _marked(det: Detection, centre_dn: float, prior: ApproachPrior) -> bool:
