@@ -328,10 +328,24 @@ def first_pass(seed: int, track_back: bool, acquisition_range_m: float) -> str:
         f"| time s | {elapsed:.1f} |"])
 
 
+def _outward_offsets(lines, truth) -> list[float]:
+    """Each line's offset from the true one at its decoupling point (px), positive away from
+    the runway (left, right, threshold)."""
+    inside = {"left": 1, "right": 0, "threshold": 3}
+    out = []
+    for name, k in inside.items():
+        line, true = getattr(lines, name), getattr(truth.lines, name)
+        point, _, _ = line.local_uncertainty()
+        outward = -np.sign(true.distance(truth.corners_ideal[[k]])[0])
+        out.append(float(outward * true.distance(point[None])[0]))
+    return out
+
+
 def fix_bias(seed: int, acquisition_range_m: float) -> str:
     """The first pass's lines (as :func:`first_pass`) solved for the camera's position with the
-    true attitude (eqs. 19-21, what the paper's design measures): the mean error and its
-    spread by range band, and the mean along-track error as a share of the range."""
+    true attitude (eqs. 19-21, what the paper's design measures): by range band, the mean error
+    and its spread, the mean along-track error as a share of the range, and the lines' mean
+    outward offsets (the threshold's sets the along-track position, the edges' the rest)."""
     from vision.pose import solve_position
 
     sim, out, _, _ = _first_pass_lines(seed, False, acquisition_range_m)
@@ -339,17 +353,22 @@ def fix_bias(seed: int, acquisition_range_m: float) -> str:
     for f, (lines, _, _) in zip(sim.frames, out, strict=True):
         if lines is not None and lines.has_triangle:
             p = solve_position(lines, sim.camera.ideal, sim.runway, f.R_cw)
-            rows.append((_distance(sim, f), *(np.asarray(p) - f.position_w)))
-    r = np.array(rows).reshape(-1, 4)
+            truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+            rows.append((_distance(sim, f), *(np.asarray(p) - f.position_w),
+                         *_outward_offsets(lines, truth)))
+    r = np.array(rows).reshape(-1, 7)
     table = [f"| range m (seed {seed}) | frames | mean error cross / along / height m | "
-             "sd m | along / range |", "|---|---|---|---|---|"]
+             "sd m | along / range | outward offset left / right / threshold px |",
+             "|---|---|---|---|---|---|"]
     for lo, hi in ((0, 500), (500, 1000), (1000, 1500), (1500, 2000), (2000, 2300), (2300, 3000)):
         m = (r[:, 0] >= lo) & (r[:, 0] < hi)
         if m.any():
-            mean, sd = r[m, 1:].mean(axis=0), r[m, 1:].std(axis=0)
+            mean, sd = r[m, 1:4].mean(axis=0), r[m, 1:4].std(axis=0)
+            off = r[m, 4:].mean(axis=0)
             table.append(f"| {lo}–{hi} | {int(m.sum())} | {mean[0]:+.2f} / {mean[1]:+.2f} / "
                          f"{-mean[2]:+.2f} | {sd[0]:.2f} / {sd[1]:.2f} / {sd[2]:.2f} | "
-                         f"{100 * mean[1] / r[m, 0].mean():+.2f} % |")
+                         f"{100 * mean[1] / r[m, 0].mean():+.2f} % | {off[0]:+.3f} / "
+                         f"{off[1]:+.3f} / {off[2]:+.3f} |")
     return "\n".join(table)
 
 
