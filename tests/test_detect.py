@@ -286,6 +286,22 @@ def test_predicted_corner_covariance_against_sampling(approach):
     np.testing.assert_allclose(np.sqrt(np.diag(C)), samples.std(axis=0), rtol=0.08)
 
 
+def test_search_sigma_along_a_line_against_sampled_corners(approach):
+    """σ of a predicted line's displacement along its normal at fractions of its length (the
+    search window's half-width) against the spread of that displacement over corners sampled
+    from a correlated 8x8 covariance: the two end corners' cross-covariance included."""
+    rng = np.random.default_rng(6)
+    A = rng.normal(size=(8, 8))
+    cov = A @ A.T
+    normal = np.array([0.6, 0.8])
+    s = np.linspace(0.0, 1.0, 5)
+    tracker = LineTracker(approach.camera, approach.runway)
+    got = tracker._normal_sigma("left", s, normal, cov)  # corners 0 (threshold) and 3 (far)
+    d = rng.multivariate_normal(np.zeros(8), cov, size=20000).reshape(-1, 4, 2)
+    shift = ((1 - s)[None, :, None] * d[:, None, 0] + s[None, :, None] * d[:, None, 3]) @ normal
+    np.testing.assert_allclose(got, shift.std(axis=0), rtol=0.02)
+
+
 def test_predicted_corner_covariance_against_central_differences(approach):
     """The analytic corner Jacobian against central differences of the projection itself, the
     whole 8x8 covariance (cross terms and signs included)."""

@@ -219,7 +219,10 @@ def ranking(seeds: int, every: int, depth: int = 20) -> str:
     with the previous ones (the threshold's overhang at full weight, the centreline's at 5
     DN); and at 1-3 km, the frames whose two edges are among the 40 longest ridge segments
     with gaps of 3 and of 6 px bridged."""
-    weights = {"now (centreline 2 DN, overhang floor 0.75)": {},
+    from vision.detect.acquisition import RANK_CENTRELINE_DN, RANK_OVERHANG_FLOOR
+
+    weights = {f"now (centreline {RANK_CENTRELINE_DN:g} DN, overhang floor "
+               f"{RANK_OVERHANG_FLOOR:g})": {},
                "before (centreline 5 DN, overhang floor 0.05)": {"centreline_dn": 5.0,
                                                                  "overhang_floor": 0.05}}
     first = {k: [] for k in weights}

@@ -137,8 +137,8 @@ class ProcessConfig:
     lines: LineSource = "auto"  # auto: the log's RunwayLines when it has them, else detect
     #: detect a second time with the first pass's smoothed poses as the tracking prior
     guided_pass: bool = True
-    #: also track each first-pass lock backward in time, into the frames before it (beyond the
-    #: range acquisition reaches, about 2.2 km, and at the start of each --jobs chunk). Off:
+    #: also track each first-pass lock backward in time, into the frames before it (beyond
+    #: ``acquisition_range_m``, and at the start of each --jobs chunk). Off:
     #: on the default approach the lines then reach 2.57 km and are right (95 % within 0.5 px),
     #: but the filter's model of their errors does not hold that far out: the smoothed height
     #: of the last 30 s was 2.6 m off instead of 0.17 m (docs/BENCHMARKS.md)

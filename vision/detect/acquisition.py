@@ -50,6 +50,10 @@ class ApproachPrior:
 
 #: the longest gap (px) the ``ridge`` segments bridge (:func:`find_segments`)
 RIDGE_GAP_PX = 6
+#: the ranking's weights (:func:`_likeness`): the centreline contrast (DN) that doubles a
+#: hypothesis's rank, and the least factor its threshold's overhang leaves of it
+RANK_CENTRELINE_DN = 2.0
+RANK_OVERHANG_FLOOR = 0.75
 
 
 @dataclass(frozen=True)
@@ -154,12 +158,13 @@ class Hypotheses:
 
 def rank_hypotheses(image: ArrayLike, camera: Camera, runway: Runway,
                     prior: ApproachPrior | None = None, method: str = "ridge",
-                    max_segments: int = 40, max_gap_px: int = RIDGE_GAP_PX, centreline_dn: float = 2.0,
-                    overhang_floor: float = 0.75) -> Hypotheses:
-    """The runway hypotheses of a raw grey image as :func:`acquire` ranks them before tracking
-    any: pairs of the ``max_segments`` longest segments (:func:`find_segments`) and the
-    threshold across their lower ends, solved, inside ``prior``'s envelope, by
-    :func:`_likeness` with these weights."""
+                    max_segments: int = 40, max_gap_px: int = RIDGE_GAP_PX,
+                    centreline_dn: float = RANK_CENTRELINE_DN,
+                    overhang_floor: float = RANK_OVERHANG_FLOOR) -> Hypotheses:
+    """The runway hypotheses of a raw grey image, ranked as :func:`acquire` ranks them before
+    tracking any: each pair of the ``max_segments`` longest segments (:func:`find_segments`)
+    with the threshold across their lower ends, solved for a pose and kept inside ``prior``'s
+    envelope, ordered by :func:`_likeness` with these weights."""
     img = LineTracker(camera, runway).prepare(image)
     raw = np.asarray(image)
     return _ranked(raw if raw.ndim == 2 else img, cv2.GaussianBlur(img, (3, 3), 0.7), camera,
@@ -168,8 +173,10 @@ def rank_hypotheses(image: ArrayLike, camera: Camera, runway: Runway,
 
 
 def _ranked(grey: NDArray, blurred: NDArray, camera: Camera, runway: Runway, prior: ApproachPrior,
-            method: str, max_segments: int, max_gap_px: int, centreline_dn: float = 2.0,
-            overhang_floor: float = 0.75) -> Hypotheses:
+            method: str, max_segments: int, max_gap_px: int,
+            centreline_dn: float = RANK_CENTRELINE_DN,
+            overhang_floor: float = RANK_OVERHANG_FLOOR) -> Hypotheses:
+    """:func:`rank_hypotheses` on a frame already grey (``grey``) and lightly blurred."""
     segments = find_segments(grey, camera, method, max_gap_px=max_gap_px)
     none = Hypotheses(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0))
     if len(segments) < 2:
@@ -249,8 +256,8 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
 
 
 def _likeness(blurred: NDArray, camera: Camera, runway: Runway, evidence: NDArray, R_cw: NDArray,
-              p: NDArray, centreline_dn: float = 2.0, overhang_floor: float = 0.75
-              ) -> NDArray[np.float64]:
+              p: NDArray, centreline_dn: float = RANK_CENTRELINE_DN,
+              overhang_floor: float = RANK_OVERHANG_FLOOR) -> NDArray[np.float64]:
     """How much each hypothesis ``(evidence (n,), R_cw (n, 3, 3), position_w (n, 3))`` looks
     like a runway before any is tracked (a few dozen samples each, on the lightly blurred
     frame): its segments' evidence, a centreline in the middle (``centreline_dn`` of contrast
@@ -270,10 +277,11 @@ def _conclusive(centre_dn: float, overhang: float, alike: float, match: float,
                 prior: ApproachPrior) -> bool:
     """Whether a tracked hypothesis shows enough of a runway to stop looking: the Annex 14
     threshold stripes (:func:`_threshold_pattern_match` at least
-    :attr:`ApproachPrior.conclusive_match`) and two edges alike where its stripes are wide
-    enough to match; where they are not, edges alike (:attr:`ApproachPrior.conclusive_alike`),
-    a centreline (:attr:`ApproachPrior.min_centreline_dn`) and at most half its threshold's
-    step beyond its edges."""
+    :attr:`ApproachPrior.conclusive_match`) and two edges alike (0.8, :func:`_edge_symmetries`)
+    where its stripes are wide enough to match; where they are not, edges alike
+    (:attr:`ApproachPrior.conclusive_alike`), a centreline
+    (:attr:`ApproachPrior.min_centreline_dn`) and at most half its threshold's step beyond its
+    edges."""
     if math.isfinite(match):
         return 0 < prior.conclusive_match <= match and alike >= 0.8
     return (0 < prior.conclusive_alike <= alike and centre_dn >= prior.min_centreline_dn
