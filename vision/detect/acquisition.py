@@ -115,8 +115,8 @@ def find_segments(image: NDArray, camera: Camera, method: str = "ridge",
     if len(raw) == 0:
         return []
     ends = camera.undistort(raw.reshape(-1, 2)).reshape(-1, 4)
-    out = [Segment(e[:2], e[2:]) for e in ends]
-    return [s for s in out if s.length >= min_length_px]
+    ends = ends[np.hypot(ends[:, 2] - ends[:, 0], ends[:, 3] - ends[:, 1]) >= min_length_px]
+    return [Segment(e[:2], e[2:]) for e in ends]
 
 
 def _pose_plausible(R_cw: NDArray, p: NDArray, runway: Runway, prior: ApproachPrior) -> bool:
@@ -181,7 +181,8 @@ def _ranked(grey: NDArray, blurred: NDArray, camera: Camera, runway: Runway, pri
     none = Hypotheses(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0))
     if len(segments) < 2:
         return replace(none, reason=LOW_CONTRAST)
-    segments = sorted(segments, key=lambda s: -s.length)[:max_segments]
+    lengths = np.array([s.length for s in segments])
+    segments = [segments[k] for k in np.argsort(-lengths, kind="stable")[:max_segments]]
     evidence, R_cw, p = _hypotheses(segments, camera, runway, prior)
     if not len(evidence):
         return replace(none, reason=INCONSISTENT)
@@ -308,7 +309,8 @@ def _project_each(camera: Camera, points_w: NDArray, R_cw: NDArray, p: NDArray
                   ) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
     """Raw pixels (n, k, 2) of the same ``k`` world points seen from each of ``n`` poses, and
     which poses see all of them in front of the camera (the others' rows are zeros)."""
-    X = np.einsum("nij,nkj->nki", R_cw, points_w[None, :, :] - p[:, None, :])
+    # (n, k, 3) @ (n, 3, 3): a batched product (einsum took three times as long)
+    X = (points_w[None, :, :] - p[:, None, :]) @ np.swapaxes(R_cw, 1, 2)
     seen = np.all(X[..., 2] > 0, axis=1)
     raw = np.zeros((*X.shape[:2], 2), np.float32)
     if seen.any():
@@ -474,13 +476,15 @@ def _hypotheses(segments: list[Segment], camera: Camera, runway: Runway, prior: 
     """Edge pairs converging above them, the threshold across their lower ends: the plausible
     poses ``(evidence (n,), R_cw (n, 3, 3), position_w (n, 3))``, most evidence first (the
     pair's length, and a centreline between them). All pairs are solved in one batch."""
-    lines = np.array([s.line.coeffs for s in segments])
-    lows = np.array([s.a if s.a[1] > s.b[1] else s.b for s in segments])
-    highs = np.array([s.b if s.a[1] > s.b[1] else s.a for s in segments])
+    a_end, b_end = np.array([s.a for s in segments]), np.array([s.b for s in segments])
+    ones = np.ones((len(segments), 1))
+    lines = canonical_coefficients(np.cross(np.hstack([a_end, ones]), np.hstack([b_end, ones])))
+    a_low = (a_end[:, 1] > b_end[:, 1])[:, None]
+    lows, highs = np.where(a_low, a_end, b_end), np.where(a_low, b_end, a_end)
     d = highs - lows
     steep = np.abs(d[:, 1]) >= 0.15 * np.hypot(d[:, 0], d[:, 1])  # edges are not near-horizontal
     candidates = np.flatnonzero(steep)
-    lengths = np.array([s.length for s in segments])
+    lengths = np.hypot(*(b_end - a_end).T)
     a, b = _edge_pairs(lines[candidates], lows[candidates], highs[candidates], lengths[candidates])
     i, j = candidates[a], candidates[b]
     # the threshold across the lower end of the pair, where the higher of their low ends is
