@@ -85,10 +85,11 @@ from tools.sim.simulator import Simulation, simulate
 from vision.detect import (
     ApproachPrior,
     CameraRotations,
-    DetectorConfig,
     LineTracker,
     acquire,
     find_segments,
+    hypothesis_covariance,
+    hypothesis_tracker,
     rank_hypotheses,
 )
 from vision.lines import ImageLine
@@ -230,18 +231,15 @@ def ranking(seeds: int, every: int, depth: int = 20) -> str:
     tracker = None
     for _, sim, f, truth, d in _acquisition_frames(seeds, every):
         if tracker is None or tracker.camera is not sim.camera:
-            tracker = LineTracker(sim.camera, sim.runway, DetectorConfig(
-                threshold_angle_sigmas=0.0, inner_flank_stripes=False))
+            tracker = hypothesis_tracker(sim.camera, sim.runway)
         img = sim.image(f)
         for label, w in weights.items():
             ranked = rank_hypotheses(img, sim.camera, sim.runway, **w)
             rank = None
             for k in range(min(depth, len(ranked))):
-                distance = float(np.linalg.norm(ranked.position_w[k]
-                                                - sim.runway.corners_w[:2].mean(axis=0)))
-                cov = np.diag([1e-3**2] * 3 + [(0.01 * distance + 0.5) ** 2] * 3)
-                if _acquired(tracker.track(img, ranked.R_cw[k], ranked.position_w[k], cov),
-                             truth) == "right":
+                p = ranked.position_w[k]
+                det = tracker.track(img, ranked.R_cw[k], p, hypothesis_covariance(sim.runway, p))
+                if _acquired(det, truth) == "right":
                     rank = k
                     break
             first[label].append(rank)

@@ -40,6 +40,8 @@ from vision.detect.acquisition import (
     Segment,
     acquire,
     find_segments,
+    hypothesis_covariance,
+    hypothesis_tracker,
     rank_hypotheses,
 )
 from vision.detect.detection import (
@@ -59,4 +61,5 @@ from vision.detect.tracker import LineTracker, distort_ideal, predicted_corners
 __all__ = ["CORRELATED_ERRORS", "INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "OUT_OF_VIEW", "TOO_SMALL",
            "ApproachPrior", "CameraRotations", "Detection", "DetectorConfig", "Hypotheses", "LineFit",
            "LineTracker", "MotionModel", "PoseTrack", "Segment",
-           "acquire", "distort_ideal", "find_segments", "predicted_corners", "rank_hypotheses"]
+           "acquire", "distort_ideal", "find_segments", "hypothesis_covariance", "hypothesis_tracker",
+           "predicted_corners", "rank_hypotheses"]

@@ -191,6 +191,25 @@ def _ranked(grey: NDArray, blurred: NDArray, camera: Camera, runway: Runway, pri
     return Hypotheses(R_cw[order], p[order], likeness[order])
 
 
+def hypothesis_tracker(camera: Camera, runway: Runway, config: DetectorConfig | None = None
+                       ) -> LineTracker:
+    """The tracker :func:`acquire` fits a hypothesis's lines with: ``config`` without the
+    threshold's angle check or the inner-flank fit. A hypothesis's pose comes from its segments
+    themselves: its predicted threshold angle carries no evidence to check the fitted one
+    against; nor can it hold an edge fitted from a stripe's inner flank (on the accuracy
+    command's frames that took one false runway more)."""
+    return LineTracker(camera, runway, replace(config if config is not None else DetectorConfig(),
+                                               threshold_angle_sigmas=0.0,
+                                               inner_flank_stripes=False))
+
+
+def hypothesis_covariance(runway: Runway, position_w: NDArray) -> NDArray[np.float64]:
+    """The loose prior a hypothesis's pose ``position_w`` is tracked with (6x6 over
+    ``[δθ_w, δp_w]``): 1 mrad, and 1 % of its distance from the threshold + 0.5 m."""
+    distance = float(np.linalg.norm(position_w - runway.corners_w[:2].mean(axis=0)))
+    return np.diag([1e-3**2] * 3 + [(0.01 * distance + 0.5) ** 2] * 3)
+
+
 def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorConfig | None = None,
             prior: ApproachPrior | None = None, method: str = "ridge", max_segments: int = 40,
             max_hypotheses: int = 5) -> Detection:
@@ -202,12 +221,7 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     runway's markings where it is large enough to (:attr:`ApproachPrior.markings_from_px`) and
     has no threshold bars before its threshold (:func:`_stripes_before_threshold`). A
     hypothesis that shows the runway conclusively (:func:`_conclusive`) wins at once."""
-    # a hypothesis's pose comes from the segments themselves: its predicted threshold angle
-    # carries no evidence to check the fitted one against; nor can it hold an edge fitted from
-    # a stripe's inner flank (on the accuracy command's frames that took one false runway more)
-    config = replace(config if config is not None else DetectorConfig(), threshold_angle_sigmas=0.0,
-                     inner_flank_stripes=False)
-    tracker = LineTracker(camera, runway, config)
+    tracker = hypothesis_tracker(camera, runway, config)
     prior = prior if prior is not None else ApproachPrior()
     img = tracker.prepare(image)
     raw = np.asarray(image)
@@ -220,10 +234,8 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     best: Detection | None = None
     best_score = 0.0
     for R_cw, p in zip(R_all, p_all, strict=True):
-        distance = float(np.linalg.norm(p - runway.corners_w[:2].mean(axis=0)))
-        cov = np.diag([1e-3**2] * 3 + [(0.01 * distance + 0.5) ** 2] * 3)
         try:
-            det = tracker.track(img, R_cw, p, cov, prepared=img)
+            det = tracker.track(img, R_cw, p, hypothesis_covariance(runway, p), prepared=img)
         except VisionError:
             continue
         if not det.found:
