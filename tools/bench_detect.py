@@ -10,7 +10,7 @@
                                              [--no-early-stop]
     python -m tools.bench_detect ranking [--seeds 2] [--every 8]
     python -m tools.bench_detect first-pass [--seed 0] [--track-back] [--acquisition-range M]
-    python -m tools.bench_detect fix-bias [--seed 0] [--acquisition-range 0]
+    python -m tools.bench_detect fix-bias [--seed 0] [--acquisition-range 0] [--stopway M]
     python -m tools.bench_detect lock [--seed 0] [--frames 12] [--contrast-offset 0.4 0]
                                       [--contrast-end 0.55 0]
 
@@ -282,14 +282,16 @@ def _approach_prior(acquisition_range_m: float):
     return process.ProcessConfig(acquisition_range_m=acquisition_range_m).approach_prior
 
 
-def _first_pass_lines(seed: int, track_back: bool, acquisition_range_m: float):
-    """The first pass over a default approach's JPEG frames: the simulation, each frame's
-    ``(lines, reason, quality)``, the detector and the seconds it took."""
+def _first_pass_lines(seed: int, track_back: bool, acquisition_range_m: float,
+                      render: dict | None = None):
+    """The first pass over a default approach's JPEG frames (its ``[render]`` keys replaced by
+    ``render``): the simulation, each frame's ``(lines, reason, quality)``, the detector and
+    the seconds it took."""
     import cv2
 
     from tools import process
 
-    sim = simulate(Scenario(seed=seed))
+    sim = simulate(Scenario(seed=seed).replace(render=render or {}))
     quality = [cv2.IMWRITE_JPEG_QUALITY, sim.scenario.render.jpeg_quality]
     images = [_Jpeg(cv2.imencode(".jpg", sim.image(f), quality)[1].tobytes()) for f in sim.frames]
     stamps = np.array([f.stamp for f in sim.frames])
@@ -342,14 +344,17 @@ def _outward_offsets(lines, truth) -> list[float]:
     return out
 
 
-def fix_bias(seed: int, acquisition_range_m: float) -> str:
+def fix_bias(seed: int, acquisition_range_m: float, stopway_m: float | None = None) -> str:
     """The first pass's lines (as :func:`first_pass`) solved for the camera's position with the
     true attitude (eqs. 19-21, what the paper's design measures): by range band, the mean error
     and its spread, the mean along-track error as a share of the range, and the lines' mean
-    outward offsets (the threshold's sets the along-track position, the edges' the rest)."""
+    outward offsets (the threshold's sets the along-track position, the edges' the rest).
+    ``stopway_m`` replaces the scenario's paved stopway before the threshold (0: none, and none
+    of its chevrons)."""
     from vision.pose import solve_position
 
-    sim, out, _, _ = _first_pass_lines(seed, False, acquisition_range_m)
+    render = {} if stopway_m is None else {"stopway_m": stopway_m}
+    sim, out, _, _ = _first_pass_lines(seed, False, acquisition_range_m, render)
     rows = []
     for f, (lines, _, _) in zip(sim.frames, out, strict=True):
         if lines is not None and lines.has_triangle:
@@ -650,6 +655,9 @@ def main() -> int:
     x.add_argument("--seed", type=int, default=0)
     x.add_argument("--acquisition-range", type=float, default=0.0, metavar="M",
                    help="acquire out to M metres (default 0: as far as the detector does)")
+    x.add_argument("--stopway", type=float, default=None, metavar="M",
+                   help="the paved stopway before the threshold, M metres (0: none, nor its "
+                        "chevrons; default: the scenario's 60)")
     k = sub.add_parser("lock")
     k.add_argument("--seed", type=int, default=0)
     k.add_argument("--frames", type=int, default=12, help="frames after the lock")
@@ -678,7 +686,7 @@ def main() -> int:
                  else args.acquisition_range)
         print(first_pass(args.seed, args.track_back, reach))
     elif args.what == "fix-bias":
-        print(fix_bias(args.seed, args.acquisition_range))
+        print(fix_bias(args.seed, args.acquisition_range, args.stopway))
     elif args.what == "lock":
         print(lock(args.seed, args.frames, args.contrast_offset, args.contrast_end))
     elif args.what == "bias":
