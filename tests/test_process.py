@@ -10,10 +10,11 @@ from scipy.spatial.transform import Rotation
 
 from data.mcap_reader import LogReader
 from data.mcap_writer import LogWriter
+from tools import plots
 from tools.cli import main
 from tools.configfile import ConfigError
 from tools.fuzz_logs import top_level_records
-from tools.process import ProcessConfig, load_config, print_config
+from tools.process import ProcessConfig, RunwaySpec, load_config, print_config, process_log, write_outputs
 from tools.sim.log import DEFAULT_EPOCH, write_simulation
 from tools.sim.scenario import Scenario
 from tools.sim.simulator import simulate
@@ -225,10 +226,22 @@ def test_several_logs_in_parallel(log_with_lines, tmp_path):
     out = tmp_path / "many"
     assert main(["process", str(log_with_lines), str(log_with_lines), "--out", str(out), "-q",
                  "--jobs", "2", *_RUNWAY]) == 0
-    assert (out / "approach" / "summary.json").exists()
-    assert (out / "approach-2" / "summary.json").exists()
+    for folder in ("approach", "approach-2"):  # the plots drawn inside each pool worker
+        assert (out / folder / "summary.json").exists()
+        assert (out / folder / "errors.png").stat().st_size > 0
     with (out / "summary.csv").open() as fh:
         assert len(list(csv.DictReader(fh))) == 2
+
+
+def test_a_plot_failing_in_its_background_process_fails_the_outputs(log_with_lines, tmp_path,
+                                                                     monkeypatch):
+    def broken(plt, res):
+        raise ValueError("this plot is broken")
+
+    monkeypatch.setattr(plots, "_errors", broken)  # the forked child inherits it
+    res = process_log(log_with_lines, ProcessConfig(runway=RunwaySpec(3000.0, 45.0)))
+    with pytest.raises(ValueError, match="this plot is broken"):
+        write_outputs(res, tmp_path / "out")
 
 
 def test_a_damaged_log_is_processed_as_far_as_intact_and_the_summary_says_what_was_lost(

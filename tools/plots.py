@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import multiprocessing
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -26,6 +27,51 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+class BackgroundPlots:
+    """:func:`write_plots` in a forked process while the caller writes the other outputs
+    (the plots take two seconds of matplotlib, the MCAP another one and a half); in the caller
+    where ``fork`` is unavailable or the caller is a daemonic pool worker, which may not have
+    children. :meth:`result` waits for the plots and raises what plotting raised."""
+
+    def __init__(self, res: ProcessResult, out: Path) -> None:
+        self._names: list[str] | None = None
+        if (multiprocessing.current_process().daemon
+                or "fork" not in multiprocessing.get_all_start_methods()):
+            self._names = write_plots(res, out)
+            return
+        context = multiprocessing.get_context("fork")
+        self._receive, send = context.Pipe(duplex=False)
+        self._child = context.Process(target=_plot_child, args=(res, out, send), daemon=True)
+        self._child.start()
+        send.close()
+
+    def result(self) -> list[str]:
+        if self._names is not None:
+            return self._names
+        try:
+            names, error = self._receive.recv()
+        except EOFError:
+            names, error = None, None
+        self._child.join()
+        self._receive.close()
+        if error is not None:
+            raise error
+        if names is None:
+            raise OSError(f"the plotting process ended with exit code {self._child.exitcode} "
+                          "before writing its plots")
+        self._names = names
+        return names
+
+
+def _plot_child(res: ProcessResult, out: Path, send) -> None:
+    try:
+        send.send((write_plots(res, out), None))
+    except Exception as exc:  # handed to the parent, which raises it
+        send.send((None, exc))
+    finally:
+        send.close()
 
 
 def write_plots(res: ProcessResult, out: Path) -> list[str]:

@@ -704,7 +704,13 @@ def _free_ins(log: LogData, earth: EarthModel) -> StateHistory | None:
 # -- outputs -------------------------------------------------------------------------------------
 
 def write_outputs(res: ProcessResult, out: Path) -> dict:
+    """Every output of one log into ``out`` (see the module docstring); the summary's
+    ``timings_s.outputs_s`` is the time they took, the plots drawn meanwhile."""
+    from tools.plots import BackgroundPlots
+
+    started = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
+    plots = BackgroundPlots(res, out)
     summary = _summary(res)
     fr = res.result
     if fr is not None:
@@ -717,9 +723,8 @@ def write_outputs(res: ProcessResult, out: Path) -> dict:
         write_tum(out / "trajectory.tum", res.free_ins.t, res.free_ins.position_w,
                   res.free_ins.quaternion)
     _write_mcap(out / "result.mcap", res)
-    from tools.plots import write_plots
-
-    summary["plots"] = write_plots(res, out)
+    summary["plots"] = plots.result()
+    summary["timings_s"]["outputs_s"] = time.perf_counter() - started
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
     return summary
 
@@ -751,7 +756,7 @@ def _summary(res: ProcessResult) -> dict:
         "frames": len(log.frame_stamps), "lines_from": res.frames.source,
         "frames_with_lines": int(sum(x is not None for x in res.frames.lines)),
         "detection": dict(reasons), "streams": streams, "warnings": res.warnings,
-        "timings_s": res.timings,
+        "timings_s": dict(res.timings),
     }
     fr = res.result
     if fr is not None:
