@@ -33,25 +33,13 @@ class Profiles:
         """Rows and sample indices of the ``per_row`` strongest peaks of each profile inside the
         window that reach ``relative_peak`` of the largest there (``polarity`` -1: where the
         image darkens outward, +1 brightens, 0 either), strongest first."""
-        g = self.grad
-        signed = np.abs(g) if polarity == 0 else np.maximum(polarity * g, 0.0)
-        mag = np.where(self.window, signed, 0.0)
-        is_peak = np.zeros_like(mag, dtype=bool)
-        is_peak[:, 1:-1] = (mag[:, 1:-1] >= mag[:, :-2]) & (mag[:, 1:-1] > mag[:, 2:])
         share = self.cfg.relative_peak if relative is None else relative
-        floor = np.maximum(share * mag.max(axis=1), self._gradient_floor())
-        strong = is_peak & (mag >= floor[:, None])
-        strong[:, [0, -1]] = False
-        score = np.where(strong, mag, -1.0)
-        if per_row == 1:
-            order = np.argmax(score, axis=1)[:, None]
-        else:  # the per_row largest, strongest first (a partition, then a sort of those few)
-            order = np.argpartition(-score, min(per_row, score.shape[1]) - 1, axis=1)[:, :per_row]
-            order = np.take_along_axis(order, np.argsort(-np.take_along_axis(score, order, 1), 1), 1)
-        rows = np.repeat(np.arange(len(g)), order.shape[1])
-        ks = order.ravel()
-        keep = strong[rows, ks]
-        return rows[keep], ks[keep]
+        rows = np.empty(len(self.grad) * per_row, np.int64)
+        ks = np.empty_like(rows)
+        n = _strongest_peaks(self.grad, self.window, polarity, per_row, share,
+                             np.ascontiguousarray(self._gradient_floor(), dtype=np.float64),
+                             rows, ks)
+        return rows[:n], ks[:n]
 
     def _gradient_floor(self) -> NDArray[np.float64]:
         """Per profile, the least gradient a peak needs: ``floor_noise_factor`` times the
@@ -96,35 +84,22 @@ class Profiles:
         stripe) plus half the stripe's width ``stripe_px`` (from the markings' standard size and
         the predicted scale). A resolved stripe's outer flank is the boundary itself. A dark
         band outside (a stopway, a shoulder) is never taken for the stripe."""
-        g, dt = self.grad, self.dt
-        mag = np.abs(g)
-        offsets = self.steps[ks] + _vertex(mag[rows, ks - 1], mag[rows, ks], mag[rows, ks + 1]) * dt
-        flags = np.zeros(len(rows), bool)
-        if polarity == 0 or len(rows) == 0:
-            return offsets, flags
-        m = g.shape[1]
+        n = len(rows)
+        offsets, centre = np.empty(n), np.empty(n)
+        j, c = np.empty(n, np.int64), np.empty(n, np.int64)
+        ridge = np.zeros(n, bool)
         # the other flank: a peak of the other sign within the blur's reach, inward of an
-        # outer flank (polarity -1) or outward of an inner one (+1), nearest first
-        idx = ks[:, None] + polarity * np.arange(1, self.reach + 1)[None, :]
-        inside = (idx >= 1) & (idx <= m - 2)
-        idx_c = np.clip(idx, 1, m - 2)
-        floor = np.maximum(0.15 * mag[rows, ks], 1.0)
-        partner = (inside & self.any_peak[rows[:, None], idx_c]
-                   & (-polarity * g[rows[:, None], idx_c] >= floor[:, None]))
-        has = partner.any(axis=1)
-        j = np.where(has, ks + polarity * (1 + np.argmax(partner, axis=1)), ks)
-        # the stripe's crest between the peak k and its partner j
-        span = ks[:, None] + polarity * np.arange(0, self.reach + 1)[None, :]
-        in_span = (polarity * (j[:, None] - span) >= 0) & (span >= 0) & (span < m)
-        crest_vals = np.where(in_span, self.profile[rows[:, None], np.clip(span, 0, m - 1)], -np.inf)
-        c = ks + polarity * np.argmax(crest_vals, axis=1)
-        ridge = has & (polarity * (c - ks) > 0) & (polarity * (j - c) > 0)
+        # outer flank (polarity -1) or outward of an inner one (+1), nearest first; the
+        # stripe's crest between them
+        _flanks(self.grad, self.profile, self.any_peak, self.steps, self.dt,
+                np.ascontiguousarray(rows, np.int64), np.ascontiguousarray(ks, np.int64),
+                polarity, self.reach, offsets, j, c, ridge, centre)
         flags = ridge
-        if not ridge.any():
+        if polarity == 0 or not ridge.any():
             return offsets, flags
         r, cc = rows[ridge], c[ridge]
-        p = self.profile
-        centre = self.steps[cc] + _vertex(p[r, cc - 1], p[r, cc], p[r, cc + 1]) * dt
+        centre = centre[ridge]
+        mag, dt = np.abs(self.grad), self.dt
         width = (np.zeros(len(rows)) if stripe_px is None else np.asarray(stripe_px))[ridge]
         unresolved = width < 2.0 * self.sigma
         idx = np.flatnonzero(ridge)[unresolved]
@@ -192,6 +167,97 @@ class Profiles:
             diff = ((p * inside).sum(axis=1) / np.maximum(inside.sum(axis=1), 1)
                     - (p * outside).sum(axis=1) / np.maximum(outside.sum(axis=1), 1))
         return median(diff) if len(diff) else 0.0
+
+
+@njit(cache=True)
+def _strongest_peaks(grad, window, polarity, per_row, share, floor_row, out_rows, out_ks):
+    """:meth:`Profiles.peaks` into ``out_rows`` / ``out_ks`` (row by row, strongest first; the
+    first of equal peaks first); returns how many. A peak is a local maximum of the window's
+    polarized gradient magnitude (``>=`` its left, ``>`` its right neighbour), not at either end,
+    reaching ``share`` of the row's largest and the row's floor."""
+    n_rows, m = grad.shape
+    mag = np.zeros(m)
+    best_k = np.empty(per_row, np.int64)
+    best_v = np.empty(per_row)
+    n = 0
+    for r in range(n_rows):
+        top = 0.0
+        for t in range(m):
+            g = grad[r, t]
+            v = abs(g) if polarity == 0 else max(polarity * g, 0.0)
+            mag[t] = v if window[r, t] else 0.0
+            if mag[t] > top:
+                top = mag[t]
+        floor = max(share * top, floor_row[r])
+        found = 0
+        for t in range(1, m - 1):
+            v = mag[t]
+            if not (v >= mag[t - 1] and v > mag[t + 1] and v >= floor):
+                continue
+            # insert into the few best, strongest first, after equals
+            slot = found
+            while slot > 0 and best_v[slot - 1] < v:
+                slot -= 1
+            if slot >= per_row:
+                continue
+            last = min(found, per_row - 1)
+            for q in range(last, slot, -1):
+                best_v[q], best_k[q] = best_v[q - 1], best_k[q - 1]
+            best_v[slot], best_k[slot] = v, t
+            found = min(found + 1, per_row)
+        for q in range(found):
+            out_rows[n], out_ks[n] = r, best_k[q]
+            n += 1
+    return n
+
+
+@njit(cache=True)
+def _vertex1(y0, y1, y2):
+    """:func:`_vertex` of one triple, for the kernels."""
+    denom = y0 - 2.0 * y1 + y2
+    if not abs(denom) > 1e-12:
+        return 0.0
+    return min(max(0.5 * (y0 - y2) / denom, -0.5), 0.5)
+
+
+@njit(cache=True)
+def _flanks(grad, profile, any_peak, steps, dt, rows, ks, polarity, reach,
+            offsets, partner, crest, ridge, centre):
+    """The core of :meth:`Profiles.boundary` per peak ``(rows[i], ks[i])``: its sub-sample
+    offset; for ``polarity`` ±1 the nearest peak of the other sign within ``reach`` samples
+    (``partner``, the peak itself where none), the profile's crest between them (``crest``,
+    the first of equal values) at sub-sample ``centre``, and whether they make a stripe
+    (``ridge``)."""
+    m = grad.shape[1]
+    for i in range(rows.shape[0]):
+        r, k = rows[i], ks[i]
+        offsets[i] = steps[k] + _vertex1(abs(grad[r, k - 1]), abs(grad[r, k]),
+                                         abs(grad[r, k + 1])) * dt
+        partner[i], crest[i], ridge[i] = k, k, False
+        if polarity == 0:
+            continue
+        floor = max(0.15 * abs(grad[r, k]), 1.0)
+        j = k
+        for q in range(1, reach + 1):
+            idx = k + polarity * q
+            if idx < 1 or idx > m - 2:
+                continue
+            if any_peak[r, idx] and -polarity * grad[r, idx] >= floor:
+                j = idx
+                break
+        has = j != k
+        c, best = k, -np.inf
+        for q in range(0, reach + 1):
+            t = k + polarity * q
+            if polarity * (j - t) < 0 or t < 0 or t >= m:
+                continue
+            if profile[r, t] > best:
+                c, best = t, profile[r, t]
+        partner[i], crest[i] = j, c
+        if has and polarity * (c - k) > 0 and polarity * (j - c) > 0:
+            ridge[i] = True
+            centre[i] = steps[c] + _vertex1(profile[r, c - 1], profile[r, c],
+                                            profile[r, c + 1]) * dt
 
 
 @njit(cache=True)
