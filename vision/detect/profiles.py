@@ -60,13 +60,7 @@ class Profiles:
         """Per profile, the gradient's noise in its window (DN per pixel, inf where the window
         is empty): 1.4826 × the median |gradient|, the σ of Gaussian noise; the sensor's and
         the texture's, which the window's one or two edges barely move."""
-        # the median of each row's window: NaN sorts last, so it sits at the window's count / 2
-        a = np.where(self.window, np.abs(self.grad), np.nan)
-        a.sort(axis=1)
-        count = self.window.sum(axis=1)
-        rows = np.arange(len(a))
-        lo, hi = np.maximum(count - 1, 0) // 2, np.maximum(count, 1) // 2
-        return np.where(count > 0, 1.4826 * 0.5 * (a[rows, lo] + a[rows, hi]), np.inf)
+        return 1.4826 * _window_medians(self.grad, self.window)
 
     def boundary(self, rows: NDArray, ks: NDArray, polarity: int,
                  stripe_px: NDArray | None = None, width_free: bool = False
@@ -209,6 +203,26 @@ def _strongest_peaks(grad, window, polarity, per_row, share, floor_row, out_rows
             out_rows[n], out_ks[n] = r, best_k[q]
             n += 1
     return n
+
+
+@njit(cache=True)
+def _window_medians(grad, window):
+    """Per row, the median of ``|grad|`` inside ``window`` (inf where the window is empty)."""
+    n_rows, m = grad.shape
+    out = np.empty(n_rows)
+    values = np.empty(m)
+    for r in range(n_rows):
+        count = 0
+        for t in range(m):
+            if window[r, t]:
+                values[count] = abs(grad[r, t])
+                count += 1
+        if count == 0:
+            out[r] = np.inf
+            continue
+        a = np.sort(values[:count])
+        out[r] = 0.5 * (a[(count - 1) // 2] + a[count // 2])
+    return out
 
 
 @njit(cache=True)
