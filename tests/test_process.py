@@ -244,6 +244,22 @@ def test_a_plot_failing_in_its_background_process_fails_the_outputs(log_with_lin
         write_outputs(res, tmp_path / "out")
 
 
+def test_outputs_failing_stop_the_plots_background_process(log_with_lines, tmp_path,
+                                                           monkeypatch):
+    import multiprocessing
+
+    import tools.process
+
+    def full_disk(path, res):
+        raise OSError("no space left on device")
+
+    monkeypatch.setattr(tools.process, "_write_mcap", full_disk)
+    res = process_log(log_with_lines, ProcessConfig(runway=RunwaySpec(3000.0, 45.0)))
+    with pytest.raises(OSError, match="no space left"):
+        write_outputs(res, tmp_path / "out")
+    assert multiprocessing.active_children() == []
+
+
 def test_a_damaged_log_is_processed_as_far_as_intact_and_the_summary_says_what_was_lost(
         log_with_lines, tmp_path):
     data = bytearray(log_with_lines.read_bytes())

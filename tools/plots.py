@@ -64,6 +64,13 @@ class BackgroundPlots:
         self._names = names
         return names
 
+    def cancel(self) -> None:
+        """Stop the plotting process (the caller's own outputs failed)."""
+        if self._names is None:
+            self._child.terminate()
+            self._child.join()
+            self._receive.close()
+
 
 def _plot_child(res: ProcessResult, out: Path, send) -> None:
     try:

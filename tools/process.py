@@ -711,7 +711,22 @@ def write_outputs(res: ProcessResult, out: Path) -> dict:
     started = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     plots = BackgroundPlots(res, out)
-    summary = _summary(res)
+    try:
+        summary = _summary(res)
+        _write_trajectories(res, out)
+        _write_mcap(out / "result.mcap", res)
+    except BaseException:
+        plots.cancel()
+        raise
+    summary["plots"] = plots.result()
+    summary["timings_s"]["outputs_s"] = time.perf_counter() - started
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    return summary
+
+
+def _write_trajectories(res: ProcessResult, out: Path) -> None:
+    """``trajectory.tum`` (the smoother's, else the filter's, else the INS alone's),
+    ``trajectory_filter.tum`` and ``estimates.csv``."""
     fr = res.result
     if fr is not None:
         final = fr.smoothed if fr.smoothed is not None else fr.epochs
@@ -722,11 +737,6 @@ def write_outputs(res: ProcessResult, out: Path) -> dict:
     elif res.free_ins is not None:
         write_tum(out / "trajectory.tum", res.free_ins.t, res.free_ins.position_w,
                   res.free_ins.quaternion)
-    _write_mcap(out / "result.mcap", res)
-    summary["plots"] = plots.result()
-    summary["timings_s"]["outputs_s"] = time.perf_counter() - started
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
-    return summary
 
 
 def _json_default(value):
