@@ -149,6 +149,24 @@ def test_acquisition_tracks_the_runway_among_its_first_hypotheses(seed, crosswin
     assert det.found and np.max(_corner_errors(det.lines, truth)) < 1.0
 
 
+def test_acquisition_refuses_a_threshold_its_stripes_do_not_match():
+    """190 m out (1280x720) the first six hypotheses are one runway whose threshold, fitted
+    from its loose prior, runs along the stopway's last chevron at one end: 8.8 px off at that
+    corner. Its stripes match the Annex 14 pattern at 0.34 and refute it; they do not count
+    against the five tracked, and the eighth, the runway, wins. Without the check the chevron's
+    threshold wins."""
+    from vision.detect import ApproachPrior
+
+    sim = simulate(Scenario(seed=0))
+    f = sim.frames[1088]
+    truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+    image = sim.image(f)
+    det = acquire(image, sim.camera, sim.runway)
+    assert det.found and np.max(_corner_errors(det.lines, truth)) < 0.5
+    unchecked = acquire(image, sim.camera, sim.runway, prior=ApproachPrior(min_match=0.0))
+    assert np.max(_corner_errors(unchecked.lines, truth)) > 5.0
+
+
 def _early_and_full(sim, frame, monkeypatch) -> dict:
     """Acquisition of ``frame`` as it is and with every ranked hypothesis tracked: for each, the
     hypotheses tracked and the largest distance of a true corner from its lines (px)."""

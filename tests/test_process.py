@@ -184,6 +184,15 @@ def test_the_acquisition_range_is_validated_and_sets_the_envelope(tmp_path):
     assert load_config(path).approach_prior.range_m == (30.0, 1800.0)
 
 
+def test_the_acquisitions_stripe_match_is_validated_and_can_be_turned_off(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("acquisition_min_match = 1.5\n")
+    with pytest.raises(ConfigError, match="acquisition_min_match: must be in"):
+        load_config(path)
+    path.write_text("acquisition_min_match = 0.0\n")
+    assert load_config(path).approach_prior.min_match == 0.0
+
+
 @pytest.mark.parametrize(("argv", "message"), [
     (["process", "missing.mcap", "--out", "o", *_RUNWAY], "no such file"),
     (["process", "LOG", "--out", "o"], "runway"),

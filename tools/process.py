@@ -150,6 +150,10 @@ class ProcessConfig:
     #: / height RMSE of the last 30 s from 2.5 / 0.6 to 4.0 / 1.6 m over four seeds (``python -m
     #: tools.bench_filter detected --seeds 4 [--acquisition-range 15000]``)
     acquisition_range_m: float = 2300.0
+    #: acquisition refuses a runway whose threshold stripes, where wide enough to see, match
+    #: the Annex 14 pattern less than this (:attr:`vision.detect.ApproachPrior.min_match`);
+    #: 0 for a runway with other threshold markings
+    acquisition_min_match: float = ApproachPrior.min_match
     topics: TopicsConfig = field(default_factory=TopicsConfig)
     runway: RunwaySpec = field(default_factory=RunwaySpec)
     earth: EarthConfig = field(default_factory=EarthConfig)
@@ -160,12 +164,16 @@ class ProcessConfig:
     def __post_init__(self) -> None:
         check(self.acquisition_range_m > ApproachPrior().range_m[0], "acquisition_range_m",
               f"must exceed {ApproachPrior().range_m[0]:g} m, got {self.acquisition_range_m:g}")
+        check(0.0 <= self.acquisition_min_match < 1.0, "acquisition_min_match",
+              f"must be in [0, 1) (0 disables it), got {self.acquisition_min_match:g}")
 
     @property
     def approach_prior(self) -> ApproachPrior:
-        """The acquisition's approach envelope, out to :attr:`acquisition_range_m`."""
+        """The acquisition's approach envelope, out to :attr:`acquisition_range_m`, with
+        :attr:`acquisition_min_match`."""
         near = ApproachPrior().range_m[0]
-        return ApproachPrior(range_m=(near, self.acquisition_range_m))
+        return ApproachPrior(range_m=(near, self.acquisition_range_m),
+                             min_match=self.acquisition_min_match)
 
 
 def load_config(path: str | Path | None) -> ProcessConfig:

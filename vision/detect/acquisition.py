@@ -46,6 +46,13 @@ class ApproachPrior:
     #: -m tools.bench_detect acquisition [--no-early-stop]``)
     conclusive_match: float = 0.85
     conclusive_alike: float = 0.9
+    #: a tracked hypothesis whose threshold stripes are wide enough to match
+    #: (:func:`_threshold_pattern_match`) but match the Annex 14 pattern less than this is not
+    #: the runway. On the accuracy command's frames the runway's own matched at 0.79 or more
+    #: and every other tracked hypothesis at 0.73 or less (99 % below 0.58). 0 disables it: a
+    #: runway whose threshold has other markings (piano keys of another count, a displaced
+    #: threshold's arrows) needs it
+    min_match: float = 0.6
 
 
 #: the longest gap (px) the ``ridge`` segments bridge (:func:`find_segments`)
@@ -219,8 +226,11 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     loose prior, in that order; the winner has the best support, contrast and share of painted
     stripes along its lines, two edges that look alike (:func:`_edge_symmetries`), shows the
     runway's markings where it is large enough to (:attr:`ApproachPrior.markings_from_px`) and
-    has no threshold bars before its threshold (:func:`_stripes_before_threshold`). A
-    hypothesis that shows the runway conclusively (:func:`_conclusive`) wins at once."""
+    has no threshold bars before its threshold (:func:`_stripes_before_threshold`), and
+    where its threshold stripes are wide enough to see, they match the Annex 14 pattern
+    (:attr:`ApproachPrior.min_match`); one they refute does not count against
+    ``max_hypotheses``. A hypothesis that shows the runway conclusively (:func:`_conclusive`)
+    wins at once."""
     tracker = hypothesis_tracker(camera, runway, config)
     prior = prior if prior is not None else ApproachPrior()
     img = tracker.prepare(image)
@@ -230,10 +240,15 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
                      max_segments, RIDGE_GAP_PX)
     if ranked.reason is not None:
         return not_found(ranked.reason)
-    R_all, p_all = ranked.R_cw[:max_hypotheses], ranked.position_w[:max_hypotheses]
+    # a hypothesis its stripes refute does not count against max_hypotheses (up to twice as
+    # many are tracked): near the runway its few thresholds' variants fill the first places
+    R_all, p_all = ranked.R_cw[:2 * max_hypotheses], ranked.position_w[:2 * max_hypotheses]
     best: Detection | None = None
     best_score = 0.0
-    for R_cw, p in zip(R_all, p_all, strict=True):
+    refuted = 0
+    for tracked, (R_cw, p) in enumerate(zip(R_all, p_all, strict=True)):
+        if tracked - refuted >= max_hypotheses:
+            break
         try:
             det = tracker.track(img, R_cw, p, hypothesis_covariance(runway, p), prepared=img)
         except VisionError:
@@ -256,6 +271,9 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
         alike = float(_edge_symmetries(blurred, camera, runway, pose.R_cw[None],
                                        pose.position_w[None])[0])
         match = _threshold_pattern_match(blurred, camera, runway, pose)
+        if match < prior.min_match:  # NaN (stripes too narrow to match) passes
+            refuted += 1
+            continue
         score *= (1.0 + max(centre, 0.0) / 5.0) * max(1.0 - overhang, 0.0) * alike
         if math.isfinite(match):
             score *= 0.5 + max(match, 0.0)
