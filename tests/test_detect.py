@@ -167,6 +167,26 @@ def test_acquisition_refuses_a_threshold_its_stripes_do_not_match():
     assert np.max(_corner_errors(unchecked.lines, truth)) > 5.0
 
 
+def test_acquisition_does_not_track_hypotheses_whose_edges_are_too_short(monkeypatch):
+    """3.9 km out the five best-ranked hypotheses are runways about a hundred metres away made of
+    two short segments (their edges under 15 % of the threshold width they imply), each of
+    which fails when tracked: none is tracked now, and the frame's verdict is the same."""
+    import vision.detect.acquisition as acquisition
+
+    sim = simulate(Scenario(seed=0))
+    image = sim.image(sim.frames[38])
+    calls = []
+    track = LineTracker.track
+    monkeypatch.setattr(LineTracker, "track",
+                        lambda self, *a, **k: calls.append(1) or track(self, *a, **k))
+    results = {}
+    for key, share in (("checked", acquisition.MIN_EDGE_SHARE), ("unchecked", 0.0)):
+        monkeypatch.setattr(acquisition, "MIN_EDGE_SHARE", share)
+        calls.clear()
+        results[key] = (acquire(image, sim.camera, sim.runway).found, len(calls))
+    assert results == {"checked": (False, 0), "unchecked": (False, 5)}, results
+
+
 def _early_and_full(sim, frame, monkeypatch) -> dict:
     """Acquisition of ``frame`` as it is and with every ranked hypothesis tracked: for each, the
     hypotheses tracked and the largest distance of a true corner from its lines (px)."""

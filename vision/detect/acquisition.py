@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -61,6 +61,12 @@ RIDGE_GAP_PX = 6
 #: hypothesis's rank, and the least factor its threshold's overhang leaves of it
 RANK_CENTRELINE_DN = 2.0
 RANK_OVERHANG_FLOOR = 0.75
+#: a hypothesis whose shorter edge segment is less than this share of the threshold width it
+#: implies is not tracked: a runway's edges are several times longer than its threshold is
+#: wide on approach. Far out, the five best-ranked hypotheses were mostly runways 90-260 m
+#: away made of two short segments, each 3 ms to fail; skipped, acquisition's verdicts are the
+#: same to the frame, in 21.9 instead of 25.2 ms (``python -m tools.bench_detect acquisition``)
+MIN_EDGE_SHARE = 0.15
 
 
 @dataclass(frozen=True)
@@ -158,6 +164,9 @@ class Hypotheses:
     position_w: NDArray[np.float64]
     likeness: NDArray[np.float64]
     reason: str | None = None
+    #: the shorter of each hypothesis's two edge segments as a share of the threshold's width
+    #: it implies (n,)
+    edge_share: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
     def __len__(self) -> int:
         return len(self.likeness)
@@ -190,12 +199,12 @@ def _ranked(grey: NDArray, blurred: NDArray, camera: Camera, runway: Runway, pri
         return replace(none, reason=LOW_CONTRAST)
     lengths = np.array([s.length for s in segments])
     segments = [segments[k] for k in np.argsort(-lengths, kind="stable")[:max_segments]]
-    evidence, R_cw, p = _hypotheses(segments, camera, runway, prior)
+    evidence, R_cw, p, edge_share = _hypotheses(segments, camera, runway, prior)
     if not len(evidence):
         return replace(none, reason=INCONSISTENT)
     likeness = _likeness(blurred, camera, runway, evidence, R_cw, p, centreline_dn, overhang_floor)
     order = np.argsort(-likeness, kind="stable")
-    return Hypotheses(R_cw[order], p[order], likeness[order])
+    return Hypotheses(R_cw[order], p[order], likeness[order], None, edge_share[order])
 
 
 def hypothesis_tracker(camera: Camera, runway: Runway, config: DetectorConfig | None = None
@@ -229,7 +238,8 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     has no threshold bars before its threshold (:func:`_stripes_before_threshold`), and
     where its threshold stripes are wide enough to see, they match the Annex 14 pattern
     (:attr:`ApproachPrior.min_match`); one they refute does not count against
-    ``max_hypotheses``. A hypothesis that shows the runway conclusively (:func:`_conclusive`)
+    ``max_hypotheses``, and one whose edge segments are too short for the threshold it implies
+    (:data:`MIN_EDGE_SHARE`) is not tracked. A hypothesis that shows the runway conclusively (:func:`_conclusive`)
     wins at once."""
     tracker = hypothesis_tracker(camera, runway, config)
     prior = prior if prior is not None else ApproachPrior()
@@ -249,6 +259,8 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     for tracked, (R_cw, p) in enumerate(zip(R_all, p_all, strict=True)):
         if tracked - refuted >= max_hypotheses:
             break
+        if ranked.edge_share[tracked] < MIN_EDGE_SHARE:
+            continue  # considered, not worth a track
         try:
             det = tracker.track(img, R_cw, p, hypothesis_covariance(runway, p), prepared=img)
         except VisionError:
@@ -551,8 +563,9 @@ def _hypotheses(segments: list[Segment], camera: Camera, runway: Runway, prior: 
     has = between.any(axis=1)
     first = m[np.argmax(between, axis=1)]
     evidence = evidence + np.where(has, 1.5 * np.minimum(lengths[first], np.minimum(li, lj)), 0.0)
+    edge_share = np.minimum(li, lj) / (ur - ul)[ok]
     order = np.argsort(-evidence, kind="stable")
-    return evidence[order], R_cw[order], p[order]
+    return evidence[order], R_cw[order], p[order], edge_share[order]
 
 
 def _edge_pairs(coeffs: NDArray, lows: NDArray, highs: NDArray, lengths: NDArray
