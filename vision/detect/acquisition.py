@@ -11,7 +11,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from vision.camera import Camera
 from vision.detect.detection import INCONSISTENT, LOW_CONTRAST, Detection, DetectorConfig, not_found
-from vision.detect.profiles import median, percentile
 from vision.detect.tracker import LineTracker, distort_ideal
 from vision.errors import InvalidInputError, VisionError
 from vision.lines import ImageLine, canonical_coefficients
@@ -239,8 +238,8 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     where its threshold stripes are wide enough to see, they match the Annex 14 pattern
     (:attr:`ApproachPrior.min_match`); one they refute does not count against
     ``max_hypotheses``, and one whose edge segments are too short for the threshold it implies
-    (:data:`MIN_EDGE_SHARE`) is not tracked. A hypothesis that shows the runway conclusively (:func:`_conclusive`)
-    wins at once."""
+    (:data:`MIN_EDGE_SHARE`) is not tracked. A hypothesis that shows the runway conclusively
+    (:func:`_conclusive`) wins at once."""
     tracker = hypothesis_tracker(camera, runway, config)
     prior = prior if prior is not None else ApproachPrior()
     img = tracker.prepare(image)
@@ -391,13 +390,18 @@ def _threshold_overhangs(img: NDArray, camera: Camera, runway: Runway, R_cw: NDA
                               R_cw, p)
     step = _sample_each(img, raw, cv2.BORDER_REPLICATE)
     step = step[:, :len(u)] - step[:, len(u):]
-    out = np.zeros(len(p))
-    for k in np.flatnonzero(seen):
-        inside = median(step[k, :16])
-        if inside > 1.0:
-            left, right = median(step[k, 16:22]), median(step[k, 22:])
-            out[k] = np.clip(max(left, right) / inside, 0.0, 1.0)
-    return out
+    inside = _row_medians(step[:, :16])
+    beyond = np.maximum(_row_medians(step[:, 16:22]), _row_medians(step[:, 22:]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        share = np.clip(beyond / inside, 0.0, 1.0)
+    return np.where(seen & (inside > 1.0), share, 0.0)
+
+
+def _row_medians(a: NDArray) -> NDArray[np.float64]:
+    """Each row's median (as :func:`vision.detect.profiles.median`, rows at once)."""
+    a = np.sort(np.asarray(a, dtype=float), axis=1)
+    n = a.shape[1]
+    return 0.5 * (a[:, (n - 1) // 2] + a[:, n // 2])
 
 
 def _centreline_contrasts(img: NDArray, camera: Camera, runway: Runway, R_cw: NDArray, p: NDArray
@@ -418,10 +422,23 @@ def _centreline_contrasts(img: NDArray, camera: Camera, runway: Runway, R_cw: ND
     inside = camera.in_image(raw).reshape(len(p), len(s), -1).all(axis=2)
     vals = _sample_each(img, raw).reshape(len(p), len(s), -1)
     contrast = vals[..., 0] - vals[..., 1:].mean(axis=2)
-    out = np.zeros(len(p))
-    for k in np.flatnonzero(seen & (inside.sum(axis=1) >= 8)):
-        out[k] = percentile(contrast[k, inside[k]], 70)
-    return out
+    count = inside.sum(axis=1)
+    return np.where(seen & (count >= 8), _row_percentiles(contrast, inside, 70), 0.0)
+
+
+def _row_percentiles(a: NDArray, valid: NDArray, q: float) -> NDArray[np.float64]:
+    """Each row's ``q``-th percentile of its ``valid`` entries (:func:`numpy.percentile`'s
+    linear interpolation, rows at once, without its per-call cost; NaN where a row has none)."""
+    a = np.sort(np.where(valid, a, np.inf).astype(float), axis=1)
+    n = valid.sum(axis=1)
+    position = q / 100.0 * (n - 1)
+    lo = np.floor(position).astype(int)
+    hi = np.minimum(lo + 1, n - 1)
+    rows = np.arange(len(a))
+    lo_c, hi_c = np.clip(lo, 0, a.shape[1] - 1), np.clip(hi, 0, a.shape[1] - 1)
+    with np.errstate(invalid="ignore"):
+        out = a[rows, lo_c] + (a[rows, hi_c] - a[rows, lo_c]) * (position - lo)
+    return np.where(n > 0, out, np.nan)
 
 
 def _edge_symmetries(img: NDArray, camera: Camera, runway: Runway, R_cw: NDArray, p: NDArray,

@@ -343,18 +343,6 @@ def median(values: NDArray) -> float:
     return 0.5 * float(a[(n - 1) // 2] + a[n // 2]) if n else math.nan
 
 
-def percentile(values: NDArray, q: float) -> float:
-    """:func:`numpy.percentile` of a small array (its default linear interpolation; NaN when
-    empty) without its per-call cost (~150 µs: acquisition ranks some forty hypotheses a frame)."""
-    a = np.sort(np.asarray(values, dtype=float), axis=None)
-    if a.size == 0:
-        return math.nan
-    position = q / 100.0 * (a.size - 1)
-    lo = math.floor(position)
-    hi = min(lo + 1, a.size - 1)
-    return float(a[lo] + (a[hi] - a[lo]) * (position - lo))
-
-
 def _vertex(y0: NDArray, y1: NDArray, y2: NDArray) -> NDArray[np.float64]:
     """Sub-sample positions of the extrema of three samples (parabolas' vertices), in [-½, ½]."""
     denom = y0 - 2 * y1 + y2
