@@ -491,18 +491,20 @@ def test_field_boundaries_converging_like_a_runway_are_not_acquired():
     docs/BENCHMARKS.md § "Detected lines"). A runway that wide in the image would show its
     threshold bars or its centreline; these lines show neither, so they are not a runway. (Ten
     hypotheses are tracked, not the default five: ranked first by their centrelines, the
-    triangles are now seldom among the first five at all.)"""
+    triangles are now seldom among the first five at all. The threshold stripes' check, which
+    refutes them too, is off in both runs: this is the markings' check.)"""
     from vision.detect import ApproachPrior
 
     sim = simulate(Scenario(seed=3).replace(approach={"start_distance_m": 3040.0,
                                                       "end_distance_m": 2900.0}))
     frames = sim.frames[::8][:3]
-    unchecked = ApproachPrior(markings_from_px=0.0)
+    checked = ApproachPrior(min_match=0.0)
+    unchecked = ApproachPrior(markings_from_px=0.0, min_match=0.0)
     wrong = {"checked": 0, "unchecked": 0}
     for f in frames:
         truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
         image = sim.image(f)
-        for key, prior in (("checked", None), ("unchecked", unchecked)):
+        for key, prior in (("checked", checked), ("unchecked", unchecked)):
             det = acquire(image, sim.camera, sim.runway, prior=prior, max_hypotheses=10)
             wrong[key] += det.found and np.max(_corner_errors(det.lines, truth)) >= 2.0
     assert wrong["checked"] == 0 and wrong["unchecked"] >= 2, wrong

@@ -282,7 +282,7 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
         alike = float(_edge_symmetries(blurred, camera, runway, pose.R_cw[None],
                                        pose.position_w[None])[0])
         match = _threshold_pattern_match(blurred, camera, runway, pose)
-        if match < prior.min_match:  # NaN (stripes too narrow to match) passes
+        if prior.min_match > 0 and match < prior.min_match:  # NaN (too narrow to match) passes
             refuted += 1
             continue
         score *= (1.0 + max(centre, 0.0) / 5.0) * max(1.0 - overhang, 0.0) * alike
