@@ -175,22 +175,16 @@ def test_the_line_error_model_is_one_number_or_six(tmp_path, text, expected):
         assert load_config(path).filter.line_bias_sigma == expected
 
 
-def test_the_acquisition_range_is_validated_and_sets_the_envelope(tmp_path):
+def test_the_acquisition_keys_are_validated_and_set_the_envelope(tmp_path):
     path = tmp_path / "c.toml"
-    path.write_text("acquisition_range_m = 10.0\n")
-    with pytest.raises(ConfigError, match="acquisition_range_m: must exceed 30 m, got 10"):
-        load_config(path)
-    path.write_text("acquisition_range_m = 1800.0\n")
-    assert load_config(path).approach_prior.range_m == (30.0, 1800.0)
-
-
-def test_the_acquisitions_stripe_match_is_validated_and_can_be_turned_off(tmp_path):
-    path = tmp_path / "c.toml"
-    path.write_text("acquisition_min_match = 1.5\n")
-    with pytest.raises(ConfigError, match="acquisition_min_match: must be in"):
-        load_config(path)
-    path.write_text("acquisition_min_match = 0.0\n")
-    assert load_config(path).approach_prior.min_match == 0.0
+    for text, message in (("acquisition_range_m = 10.0", "acquisition_range_m: must exceed 30 m, got 10"),
+                          ("acquisition_min_match = 1.5", "acquisition_min_match: must be in")):
+        path.write_text(text + "\n")
+        with pytest.raises(ConfigError, match=message):
+            load_config(path)
+    path.write_text("acquisition_range_m = 1800.0\nacquisition_min_match = 0.0\n")
+    prior = load_config(path).approach_prior
+    assert prior.range_m == (30.0, 1800.0) and prior.min_match == 0.0  # 0: the check is off
 
 
 @pytest.mark.parametrize(("argv", "message"), [
