@@ -64,7 +64,7 @@ RANK_OVERHANG_FLOOR = 0.75
 #: implies is not tracked: a runway's edges are several times longer than its threshold is
 #: wide on approach. Far out, the five best-ranked hypotheses were mostly runways 90-260 m
 #: away made of two short segments, each 3 ms to fail; skipped, acquisition's verdicts are the
-#: same to the frame, in 21.9 instead of 25.2 ms (``python -m tools.bench_detect acquisition``)
+#: same to the frame, in 22.2 instead of 24.8 ms (``python -m tools.bench_detect acquisition``)
 MIN_EDGE_SHARE = 0.15
 
 
@@ -497,37 +497,27 @@ def _threshold_pattern(runway: Runway, u: NDArray) -> NDArray[np.float64]:
 
 def _threshold_pattern_match(img: NDArray, camera: Camera, runway: Runway, pose,
                              min_stripe_px: float = 2.5) -> float:
-    """:func:`_threshold_pattern_matches` of one pose."""
-    return float(_threshold_pattern_matches(img, camera, runway, pose.R_cw[None],
-                                            pose.position_w[None], min_stripe_px)[0])
-
-
-def _threshold_pattern_matches(img: NDArray, camera: Camera, runway: Runway, R_cw: NDArray,
-                               p: NDArray, min_stripe_px: float = 2.5) -> NDArray[np.float64]:
-    """How well the pavement 8 and 16 m inside each pose's threshold matches the Annex 14
-    stripes (normalized correlation across the runway, in [-1, 1]), for each pose
-    ``(R_cw (n, 3, 3), position_w (n, 3))``; NaN where the stripes are narrower than
-    ``min_stripe_px`` in the image or not all in it."""
+    """How well the pavement 8 and 16 m inside the pose's threshold matches the Annex 14
+    stripes (normalized correlation across the runway, in [-1, 1]); NaN where the stripes are
+    narrower than ``min_stripe_px`` in the image or not all in it."""
     c = runway.corners_w
     across, along = _runway_axes(runway)
     u = np.linspace(0.02, 0.98, 96)
     pts = np.concatenate([c[0] + u[:, None] * across + m * along for m in (8.0, 16.0)])
-    raw, seen = _project_each(camera, pts, R_cw, p)
+    raw, seen = _project_each(camera, pts, pose.R_cw[None], pose.position_w[None])
+    if not seen[0]:
+        return math.nan
+    r = raw[0]
     stripes = threshold_stripes(2.0 * runway.half_width)
-    stripe_px = np.hypot(*(raw[:, len(u) - 1] - raw[:, 0]).T) * float(
+    stripe_px = float(np.hypot(*(r[len(u) - 1] - r[0]))) * float(
         stripes[0, 1] - stripes[0, 0]) / (2.0 * runway.half_width)
-    usable = seen & (stripe_px >= min_stripe_px) & camera.in_image(raw).all(axis=1)
-    out = np.full(len(p), np.nan)
-    if not usable.any():
-        return out
-    vals = _sample_each(img, raw[usable]).reshape(-1, 2, len(u)).mean(axis=1)
-    a = vals - vals.mean(axis=1, keepdims=True)
     pattern = _threshold_pattern(runway, u)
-    b = pattern - pattern.mean()
-    norm = np.linalg.norm(a, axis=1) * float(np.linalg.norm(b))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out[usable] = np.where(norm > 0, (a @ b) / norm, np.nan)
-    return out
+    if stripe_px < min_stripe_px or not np.all(camera.in_image(r)):
+        return math.nan
+    vals = _sample_each(img, raw)[0].reshape(2, len(u)).mean(axis=0)
+    a, b = vals - vals.mean(), pattern - pattern.mean()
+    norm = float(np.linalg.norm(a) * np.linalg.norm(b))
+    return float(a @ b / norm) if norm > 0 else math.nan
 
 
 def _centreline_contrast(img: NDArray, camera: Camera, runway: Runway, pose) -> float:
