@@ -482,7 +482,9 @@ def _stripes_before_threshold(img: NDArray, camera: Camera, runway: Runway, pose
         return False
     inside = camera.in_image(raw[0]).reshape(2 * len(m), len(u)).all(axis=1)
     vals = _sample_each(img, raw)[0].reshape(2 * len(m), len(u))
-    spread = np.where(inside, np.percentile(vals, 70, axis=1) - np.percentile(vals, 10, axis=1), 0.0)
+    every = np.ones(vals.shape, bool)
+    spread = np.where(inside, _row_percentiles(vals, every, 70) - _row_percentiles(vals, every, 10),
+                      0.0)
     before, after = spread[:len(m)].max(), spread[len(m):].max()
     return bool(before >= min_dn and before >= 2.0 * after)
 
