@@ -12,6 +12,7 @@ from vision.detect import (
     LOW_CONTRAST,
     OUT_OF_VIEW,
     TOO_SMALL,
+    UNLIKE_ANNEX_14,
     DetectorConfig,
     LineTracker,
     acquire,
@@ -501,13 +502,18 @@ def test_field_boundaries_converging_like_a_runway_are_not_acquired():
     checked = ApproachPrior(min_match=0.0)
     unchecked = ApproachPrior(markings_from_px=0.0, min_match=0.0)
     wrong = {"checked": 0, "unchecked": 0}
+    refuted = 0  # by the stripes alone, which say so
     for f in frames:
         truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
         image = sim.image(f)
         for key, prior in (("checked", checked), ("unchecked", unchecked)):
             det = acquire(image, sim.camera, sim.runway, prior=prior, max_hypotheses=10)
             wrong[key] += det.found and np.max(_corner_errors(det.lines, truth)) >= 2.0
+        det = acquire(image, sim.camera, sim.runway, prior=ApproachPrior(markings_from_px=0.0),
+                      max_hypotheses=10)
+        refuted += not det.found and det.reason == UNLIKE_ANNEX_14
     assert wrong["checked"] == 0 and wrong["unchecked"] >= 2, wrong
+    assert refuted >= 2
 
 
 def test_segment_methods_and_their_union(approach):

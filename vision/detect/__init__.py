@@ -51,6 +51,7 @@ from vision.detect.detection import (
     LOW_CONTRAST,
     OUT_OF_VIEW,
     TOO_SMALL,
+    UNLIKE_ANNEX_14,
     Detection,
     DetectorConfig,
     LineFit,
@@ -59,7 +60,7 @@ from vision.detect.motion import CameraRotations, MotionModel, PoseTrack
 from vision.detect.tracker import LineTracker, distort_ideal, predicted_corners
 
 __all__ = ["CORRELATED_ERRORS", "INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "OUT_OF_VIEW", "TOO_SMALL",
-           "ApproachPrior", "CameraRotations", "Detection", "DetectorConfig", "Hypotheses", "LineFit",
-           "LineTracker", "MotionModel", "PoseTrack", "Segment",
+           "UNLIKE_ANNEX_14", "ApproachPrior", "CameraRotations", "Detection", "DetectorConfig",
+           "Hypotheses", "LineFit", "LineTracker", "MotionModel", "PoseTrack", "Segment",
            "acquire", "distort_ideal", "find_segments", "hypothesis_covariance", "hypothesis_tracker",
            "predicted_corners", "rank_hypotheses"]

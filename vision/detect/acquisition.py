@@ -10,7 +10,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vision.camera import Camera
-from vision.detect.detection import INCONSISTENT, LOW_CONTRAST, Detection, DetectorConfig, not_found
+from vision.detect.detection import (
+    INCONSISTENT,
+    LOW_CONTRAST,
+    UNLIKE_ANNEX_14,
+    Detection,
+    DetectorConfig,
+    not_found,
+)
 from vision.detect.tracker import LineTracker, distort_ideal
 from vision.errors import InvalidInputError, VisionError
 from vision.lines import ImageLine, canonical_coefficients
@@ -293,7 +300,7 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
         if score > best_score:
             best, best_score = det, score
     if best is None:
-        return not_found(INCONSISTENT)
+        return not_found(UNLIKE_ANNEX_14 if refuted else INCONSISTENT)
     return best
 
 

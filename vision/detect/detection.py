@@ -13,6 +13,9 @@ from vision.lines import ImageLine, RunwayLines
 
 OUT_OF_VIEW, TOO_SMALL, LOW_CONTRAST, INCONSISTENT = (
     "runway out of view", "runway too small", "low contrast", "inconsistent geometry")
+#: acquisition found runways whose threshold stripes all refute them (ApproachPrior.min_match)
+UNLIKE_ANNEX_14 = ("threshold stripes unlike the Annex 14 pattern (a runway with other "
+                   "threshold markings needs acquisition_min_match = 0)")
 LINE_NAMES = ("left", "right", "threshold")
 
 #: The detector's errors correlated from frame to frame, as a first-order Gauss-Markov process per
