@@ -47,6 +47,20 @@ def test_objectives_prefer_the_true_noise(log, tmp_path):
         assert scores[1.0] < scores[0.1] and scores[1.0] < scores[10.0], (objective, scores)
 
 
+def test_the_line_cache_is_keyed_by_every_key_that_changes_the_lines(log):
+    """Tuning reuses a log's cached lines only when nothing that detects them has changed."""
+    from dataclasses import replace
+
+    from tools.tune import _cache_key
+
+    base = _config()
+    keys = {_cache_key(log, c) for c in (
+        base, replace(base, acquisition_min_match=0.0), replace(base, acquisition_range_m=1800.0),
+        replace(base, guided_pass=False), replace(base, track_back=True),
+        replace(base, filter=base.filter.replace(noise_scale=2.0)))}
+    assert len(keys) == 6 and _cache_key(log, _config()) == _cache_key(log, base)
+
+
 def test_tune_on_sqlite_writes_a_config_process_accepts(log, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["tune", str(log), *_RUNWAY, "--trials", "4", "--out", str(out),

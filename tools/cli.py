@@ -18,7 +18,8 @@ from tools.configfile import ConfigError
 from vision.errors import VisionError
 
 
-def _version() -> str:
+def package_version() -> str:
+    """The installed runway-nav's version (``0+unknown`` from a source tree not installed)."""
     try:
         return version("runway-nav")
     except PackageNotFoundError:  # running from a source tree that is not installed
@@ -30,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="runway-nav",
         description="Inertial/vision navigation for aircraft landing from the runway's lines.",
     )
-    parser.add_argument("--version", action="version", version=f"runway-nav {_version()}")
+    parser.add_argument("--version", action="version", version=f"runway-nav {package_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     demo = sub.add_parser("demo", help="run the main job on the built-in default scenario")
     demo.add_argument("--scenario", metavar="TOML", help="scenario file (default: built-in)")

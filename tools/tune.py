@@ -98,9 +98,13 @@ class TuningLog:
 
 
 def _cache_key(path: Path, config: ProcessConfig) -> str:
+    """The log file as it is, the whole configuration (every key of it can change the lines:
+    the detector's, the acquisition's range and stripes' check, the first pass's filter that
+    guides the second) and the software's version."""
+    from tools.cli import package_version
+
     stat = path.stat()
-    text = repr((str(path.resolve()), stat.st_size, stat.st_mtime_ns, config.lines, config.topics,
-                 config.runway, config.mounting, config.detector))
+    text = repr((str(path.resolve()), stat.st_size, stat.st_mtime_ns, config, package_version()))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
