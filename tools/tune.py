@@ -112,7 +112,7 @@ def prepare_log(path: str | Path, config: ProcessConfig, cache_dir: Path | None 
                 ) -> TuningLog:
     """Read ``path`` and find its lines (as ``process`` does: the log's own, or detection with
     the guided second pass), once: the result is pickled in ``cache_dir`` under a key of the
-    file's identity and the configuration that affects it."""
+    file's identity, the whole configuration and the software's version (:func:`_cache_key`)."""
     from data.mcap_reader import resolve_log_path
 
     path = resolve_log_path(path)
