@@ -32,13 +32,15 @@ def _pyplot():
 class BackgroundPlots:
     """:func:`write_plots` in a forked process while the caller writes the other outputs
     (the plots take two seconds of matplotlib, the MCAP another one and a half); in the caller
-    where ``fork`` is unavailable or the caller is a daemonic pool worker, which may not have
-    children. :meth:`result` waits for the plots and raises what plotting raised."""
+    where ``fork`` is not the platform's default way to start a process (macOS, Windows: a
+    forked child of a process with system frameworks loaded may crash there) or the caller is
+    a daemonic pool worker, which may not have children. :meth:`result` waits for the plots
+    and raises what plotting raised."""
 
     def __init__(self, res: ProcessResult, out: Path) -> None:
         self._names: list[str] | None = None
         if (multiprocessing.current_process().daemon
-                or "fork" not in multiprocessing.get_all_start_methods()):
+                or multiprocessing.get_all_start_methods()[0] != "fork"):  # the default first
             self._names = write_plots(res, out)
             return
         context = multiprocessing.get_context("fork")
