@@ -9,6 +9,7 @@
                                              [--max-segments 40] [--max-hypotheses 5]
                                              [--no-early-stop]
     python -m tools.bench_detect ranking [--seeds 2] [--every 8]
+    python -m tools.bench_detect stripes [--seeds 2] [--every 8]
     python -m tools.bench_detect first-pass [--seed 0] [--track-back] [--acquisition-range M]
     python -m tools.bench_detect fix-bias [--seed 0] [--acquisition-range 0] [--stopway M]
     python -m tools.bench_detect lock [--seed 0] [--frames 12] [--contrast-offset 0.4 0]
@@ -47,6 +48,10 @@ and none by condition and range, and ms per frame.
 :func:`vision.detect.rank_hypotheses` ranks first, with its weights and with the previous ones;
 and at 1-3 km the frames whose two runway edges are among the 40 longest ridge segments, with
 gaps of 3 and of 6 px bridged.
+
+``stripes``: on the same frames, the first ten hypotheses tracked as acquisition tracks them:
+how their threshold stripes, where wide enough to see, match the Annex 14 pattern, the right
+ones against the others, and how many of each the acquisition's ``min_match`` refuses.
 
 ``first-pass``: ``runway-nav process``'s first detection pass
 (:class:`tools.process.FrameDetector`, one process, gyro-aided from the simulated IMU as
@@ -258,6 +263,53 @@ def ranking(seeds: int, every: int, depth: int = 20) -> str:
                     f"{np.sum(r < depth)} |")
     rows += ["", f"1-3 km, {far} frames: both edges among the 40 longest segments with gaps of "
              f"3 px {edges[3]}, of 6 px {edges[6]}"]
+    return "\n".join(rows)
+
+
+def stripes(seeds: int, every: int, depth: int = 10) -> str:
+    """How the threshold stripes of acquisition's tracked hypotheses match the Annex 14 pattern
+    (the ``accuracy`` command's acquisition frames; the first ``depth`` hypotheses of each
+    frame tracked as acquisition tracks them, those with edges too short skipped): the right
+    ones' against the others', where the stripes are wide enough to match, and how many of
+    each :attr:`ApproachPrior.min_match` refuses (``vision.detect.acquisition``)."""
+    import cv2
+
+    from vision.detect import ApproachPrior
+    from vision.detect.acquisition import MIN_EDGE_SHARE, _threshold_pattern_match
+    from vision.errors import VisionError
+    from vision.pose import solve_pose
+
+    matches = {"right": [], "other": []}
+    tracker = None
+    for _, sim, f, truth, _ in _acquisition_frames(seeds, every):
+        if tracker is None or tracker.camera is not sim.camera:
+            tracker = hypothesis_tracker(sim.camera, sim.runway)
+        img = tracker.prepare(sim.image(f))
+        blurred = cv2.GaussianBlur(img, (3, 3), 0.7)
+        ranked = rank_hypotheses(img, sim.camera, sim.runway)
+        for k in range(min(depth, len(ranked))):
+            if ranked.edge_share[k] < MIN_EDGE_SHARE:
+                continue
+            p = ranked.position_w[k]
+            det = tracker.track(img, ranked.R_cw[k], p, hypothesis_covariance(sim.runway, p),
+                                prepared=img)
+            if not det.found:
+                continue
+            try:
+                pose = solve_pose(det.lines, sim.camera.ideal, sim.runway)
+            except VisionError:
+                continue
+            match = _threshold_pattern_match(blurred, sim.camera, sim.runway, pose)
+            if np.isfinite(match):
+                matches["right" if _acquired(det, truth) == "right" else "other"].append(match)
+    limit = ApproachPrior().min_match
+    rows = ["| tracked hypotheses with stripes to match | count | min | 1 % | 50 % | 99 % | max | "
+            f"refused (< {limit:g}) |", "|---|---|---|---|---|---|---|---|"]
+    for label, values in matches.items():
+        v = np.array(values)
+        q = np.percentile(v, [1, 50, 99]) if len(v) else [np.nan] * 3
+        rows.append(f"| {label} | {len(v)} | {v.min():.2f} | {q[0]:.2f} | {q[1]:.2f} | "
+                    f"{q[2]:.2f} | {v.max():.2f} | {int(np.sum(v < limit))} |")
     return "\n".join(rows)
 
 
@@ -642,6 +694,9 @@ def main() -> int:
     q.add_argument("--max-hypotheses", type=int, default=5)
     q.add_argument("--no-early-stop", action="store_true",
                    help="track every ranked hypothesis (no conclusive runway ends the search)")
+    t = sub.add_parser("stripes")
+    t.add_argument("--seeds", type=int, default=2)
+    t.add_argument("--every", type=int, default=8, help="every N-th frame")
     r = sub.add_parser("ranking")
     r.add_argument("--seeds", type=int, default=2)
     r.add_argument("--every", type=int, default=8, help="every N-th frame")
@@ -679,6 +734,8 @@ def main() -> int:
                           args.max_hypotheses, not args.no_early_stop))
     elif args.what == "ranking":
         print(ranking(args.seeds, args.every))
+    elif args.what == "stripes":
+        print(stripes(args.seeds, args.every))
     elif args.what == "first-pass":
         from tools.process import ProcessConfig
 

@@ -55,7 +55,8 @@ class ApproachPrior:
     #: a tracked hypothesis whose threshold stripes are wide enough to match
     #: (:func:`_threshold_pattern_match`) but match the Annex 14 pattern less than this is not
     #: the runway. On the accuracy command's frames the runway's own matched at 0.79 or more
-    #: and every other tracked hypothesis at 0.73 or less (99 % below 0.58). 0 disables it: a
+    #: and every other tracked hypothesis at 0.73 or less, 99 % at 0.59 or less (``python -m
+    #: tools.bench_detect stripes``). 0 disables it: a
     #: runway whose threshold has other markings (piano keys of another count, a displaced
     #: threshold's arrows) needs it
     min_match: float = 0.6
