@@ -150,14 +150,24 @@ def test_acquisition_tracks_the_runway_among_its_first_hypotheses(seed, crosswin
     assert det.found and np.max(_corner_errors(det.lines, truth)) < 1.0
 
 
-def test_acquisition_refuses_a_threshold_its_stripes_do_not_match():
-    """190 m out (1280x720) the first six hypotheses are one runway whose threshold, fitted
-    from its loose prior, runs along the stopway's last chevron at one end: 8.8 px off at that
+def _one_percent_prior(camera, runway, R_cw, position_w):
+    """The hypotheses' prior before it was stated in the image: 1 mrad, and 1 % of the
+    distance + 0.5 m in every axis."""
+    distance = float(np.linalg.norm(position_w - runway.corners_w[:2].mean(axis=0)))
+    return np.diag([1e-3**2] * 3 + [(0.01 * distance + 0.5) ** 2] * 3)
+
+
+def test_acquisition_refuses_a_threshold_its_stripes_do_not_match(monkeypatch):
+    """190 m out (1280x720), with hypotheses tracked under the 1 % prior, the first six are one
+    runway whose threshold runs along the stopway's last chevron at one end: 8.8 px off at that
     corner. Its stripes match the Annex 14 pattern at 0.34 and refute it; they do not count
     against the five tracked, and the eighth, the runway, wins. Without the check the chevron's
-    threshold wins."""
+    threshold wins. (The prior stated in the image keeps that threshold off the chevron: the
+    1 % one stands for any prior loose enough to reach it.)"""
+    import vision.detect.acquisition as acquisition
     from vision.detect import ApproachPrior
 
+    monkeypatch.setattr(acquisition, "hypothesis_covariance", _one_percent_prior)
     sim = simulate(Scenario(seed=0))
     f = sim.frames[1088]
     truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
@@ -186,6 +196,65 @@ def test_acquisition_does_not_track_hypotheses_whose_edges_are_too_short(monkeyp
         calls.clear()
         results[key] = (acquire(image, sim.camera, sim.runway).found, len(calls))
     assert results == {"checked": (False, 0), "unchecked": (False, 5)}, results
+
+
+@pytest.mark.parametrize("condition, index, verdict", [("low-sun", 416, "right"),
+                                                       ("crosswind", 336, "none")])
+def test_far_hypotheses_are_tracked_with_a_prior_stated_in_the_image(condition, index, verdict,
+                                                                      monkeypatch):
+    """2.5-2.8 km out a hypothesis's threshold, tracked with a prior of 1 % of the distance
+    (11 px across and up), was searched up to 40 px either side, the runway's whole length
+    there, and settled on other markings: at 2.5 km (low sun) the runway was lost, at 2.8 km
+    (crosswind) a threshold 33 px off was taken. With the prior stated in the image the first
+    is found and the second refused."""
+    import vision.detect.acquisition as acquisition
+
+    changes = ({"render": RENDER_PRESETS["low-sun"]} if condition == "low-sun"
+               else {"approach": {"crosswind_mps": 10.0}})
+    sim = simulate(Scenario(seed=0).replace(**changes))
+    f = sim.frames[index]
+    truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+    image = sim.image(f)
+
+    def verdict_of(det) -> str:
+        if not det.found:
+            return "none"
+        return "right" if np.max(_corner_errors(det.lines, truth)) < 2.0 else "wrong"
+
+    assert verdict_of(acquire(image, sim.camera, sim.runway)) == verdict
+    monkeypatch.setattr(acquisition, "hypothesis_covariance", _one_percent_prior)
+    assert verdict_of(acquire(image, sim.camera, sim.runway)) == {"right": "none",
+                                                                 "none": "wrong"}[verdict]
+
+
+def test_a_hypothesis_prior_moves_its_lines_by_the_pixels_it_states(approach):
+    """A 1σ step of :func:`hypothesis_covariance` along each of its principal axes, applied to
+    the true pose and projected: across, up and along the runway the threshold's corners move
+    by ``sigma_px`` (to 5 %), and about the optical axis the threshold turns by
+    ``sigma_roll``."""
+    from vision.detect import hypothesis_covariance
+
+    sim = approach
+    for f in (sim.frames[0], sim.frames[len(sim.frames) // 2]):
+        cov = hypothesis_covariance(sim.camera, sim.runway, f.R_cw, f.position_w,
+                                    sigma_px=2.0, sigma_roll=0.05)
+        base = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w).corners_ideal[:2]
+        R_wr = sim.runway.R_wr
+        position = cov[3:, 3:] - 0.25 * np.eye(3)  # without the 0.5 m floor
+        for axis in range(3):
+            step = np.zeros(6)
+            step[3:] = R_wr[:, axis] * np.sqrt(R_wr[:, axis] @ position @ R_wr[:, axis])
+            R, p = apply_pose_error(f.R_cw, f.position_w, step)
+            moved = frame_truth(sim.camera, sim.runway, R, p).corners_ideal[:2]
+            shift = np.linalg.norm(moved - base, axis=1).mean()
+            assert shift == pytest.approx(2.0, rel=0.05), (axis, shift)
+        attitude = cov[:3, :3] - 1e-6 * np.eye(3)
+        axis_w = f.R_cw[2]
+        step = np.concatenate([axis_w * np.sqrt(axis_w @ attitude @ axis_w), np.zeros(3)])
+        R, p = apply_pose_error(f.R_cw, f.position_w, step)
+        moved = frame_truth(sim.camera, sim.runway, R, p).corners_ideal[:2]
+        turn = np.arctan2(*(moved[1] - moved[0])[::-1]) - np.arctan2(*(base[1] - base[0])[::-1])
+        assert abs(turn) == pytest.approx(0.05, rel=0.01)
 
 
 def _early_and_full(sim, frame, monkeypatch) -> dict:

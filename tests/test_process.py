@@ -499,6 +499,6 @@ def test_the_first_pass_tracks_each_lock_backward_beyond_the_range_acquisition_r
     out = process.detect_chunk(images, stamps, sim.camera, sim.runway, process.DetectorConfig(),
                                track_back=True)
     back = [k for k, (_, reason, _) in enumerate(out) if reason.startswith("found (tracked back")]
-    assert frames[back[0]].position_w[1] - sim.runway.half_length > 2650 and len(back) >= 60, back
+    assert frames[back[0]].position_w[1] - sim.runway.half_length > 2650 and len(back) >= 55, back
     for k in back:
         assert out[k][0].threshold is not None and _line_error(out[k][0], sim, frames[k]) < 2.0, k

@@ -242,8 +242,9 @@ def ranking(seeds: int, every: int, depth: int = 20) -> str:
             ranked = rank_hypotheses(img, sim.camera, sim.runway, **w)
             rank = None
             for k in range(min(depth, len(ranked))):
-                p = ranked.position_w[k]
-                det = tracker.track(img, ranked.R_cw[k], p, hypothesis_covariance(sim.runway, p))
+                R_cw, p = ranked.R_cw[k], ranked.position_w[k]
+                det = tracker.track(img, R_cw, p,
+                                    hypothesis_covariance(sim.camera, sim.runway, R_cw, p))
                 if _acquired(det, truth) == "right":
                     rank = k
                     break
@@ -290,8 +291,8 @@ def stripes(seeds: int, every: int, depth: int = 10) -> str:
         for k in range(min(depth, len(ranked))):
             if ranked.edge_share[k] < MIN_EDGE_SHARE:
                 continue
-            p = ranked.position_w[k]
-            det = tracker.track(img, ranked.R_cw[k], p, hypothesis_covariance(sim.runway, p),
+            R_cw, p = ranked.R_cw[k], ranked.position_w[k]
+            det = tracker.track(img, R_cw, p, hypothesis_covariance(sim.camera, sim.runway, R_cw, p),
                                 prepared=img)
             if not det.found:
                 continue

@@ -22,7 +22,9 @@ beside it in ``tools/bench_detect.py``), forms edge-pair hypotheses that converg
 point above them, puts the threshold across their lower ends, solves the pose in closed form
 (:func:`vision.pose.solve_pose_batch`) and rejects poses outside the approach envelope. It ranks
 the survivors by how much they look like a runway before tracking any (a centreline between the
-edges, two edges alike, no threshold bars beyond them), tracks the first few, and scores those
+edges, two edges alike, no threshold bars beyond them), tracks the first few with a prior stated
+in the image (:func:`hypothesis_covariance`: the lines where their segments are, the threshold's
+tilt free), and scores those
 by their lines' support, contrast and the runway's markings: what separates the runway from a
 taxiway, a road or a field boundary.
 

@@ -74,6 +74,12 @@ RANK_OVERHANG_FLOOR = 0.75
 #: away made of two short segments, each 3 ms to fail; skipped, acquisition's verdicts are the
 #: same to the frame, in 22.2 instead of 24.8 ms (``python -m tools.bench_detect acquisition``)
 MIN_EDGE_SHARE = 0.15
+#: how well a hypothesis's lines are known in the image before it is tracked
+#: (:func:`hypothesis_covariance`): px, and the threshold's tilt (rad, about 3°). Of 1 to 3
+#: px, 1.5 found the most runways with no false one; of 0.05 and 0.1 rad, 0.05 (``python -m
+#: tools.bench_detect acquisition``, BENCHMARKS)
+HYPOTHESIS_SIGMA_PX = 1.5
+HYPOTHESIS_SIGMA_ROLL = 0.05
 
 
 @dataclass(frozen=True)
@@ -226,11 +232,35 @@ def hypothesis_tracker(camera: Camera, runway: Runway, config: DetectorConfig | 
                                                inner_flank_stripes=False))
 
 
-def hypothesis_covariance(runway: Runway, position_w: NDArray) -> NDArray[np.float64]:
-    """The loose prior a hypothesis's pose ``position_w`` is tracked with (6x6 over
-    ``[δθ_w, δp_w]``): 1 mrad, and 1 % of its distance from the threshold + 0.5 m."""
-    distance = float(np.linalg.norm(position_w - runway.corners_w[:2].mean(axis=0)))
-    return np.diag([1e-3**2] * 3 + [(0.01 * distance + 0.5) ** 2] * 3)
+def hypothesis_covariance(camera: Camera, runway: Runway, R_cw: NDArray, position_w: NDArray,
+                          sigma_px: float = HYPOTHESIS_SIGMA_PX,
+                          sigma_roll: float = HYPOTHESIS_SIGMA_ROLL) -> NDArray[np.float64]:
+    """The prior a hypothesis's pose ``(R_cw = C_w^c, camera centre position_w in w)`` is
+    tracked with (6x6 over ``[δθ_w, δp_w]``), stated in the image, where the hypothesis was
+    formed: its lines are where its segments are to ``sigma_px``, except for the threshold's
+    tilt, which no segment gave (its threshold is the image row through its edges' lower
+    ends), hence ``sigma_roll`` (rad) about the optical axis.
+
+    ``sigma_px`` is turned into metres in the runway's rectangle frame: ``d σ / f`` across and
+    up (the image shifts by σ), ``d σ / (f sin γ)`` along the runway (the threshold's row moves
+    by σ), with ``d`` the distance to the threshold's centre and ``γ`` the glide angle (at
+    least 0.02 rad), plus 0.5 m in each axis and 1 mrad in attitude. A prior of 1 % of the
+    distance in every axis (the previous one) is a σ of 11 px across and up at any range: the
+    threshold was searched up to 40 px either side, a far runway's whole length, and settled
+    on the touchdown markings or the far end (``python -m tools.bench_detect acquisition``: 316 right and 1
+    wrong of 424 with it, 325 and 0 with this one; BENCHMARKS gives the variants tried)."""
+    R_cw, position_w = np.asarray(R_cw, float), np.asarray(position_w, float)
+    p_r = (position_w - runway.origin_w) @ runway.R_wr
+    ahead, height = p_r[1] - runway.half_length, -p_r[2]
+    distance = float(np.hypot(ahead, height))
+    sin_glide = max(height / max(distance, 1e-9), 0.02)
+    shift = sigma_px * distance / camera.fx
+    across_up = np.diag([shift**2, (shift / sin_glide) ** 2, shift**2])
+    axis_w = R_cw[2]  # the optical axis in w
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = np.eye(3) * 1e-3**2 + sigma_roll**2 * np.outer(axis_w, axis_w)
+    cov[3:, 3:] = runway.R_wr @ across_up @ runway.R_wr.T + np.eye(3) * 0.5**2
+    return cov
 
 
 def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorConfig | None = None,
@@ -238,16 +268,16 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
             max_hypotheses: int = 5) -> Detection:
     """The runway in a full frame, with no predicted pose (see the module docstring).
 
-    The ``max_hypotheses`` most like a runway (:func:`rank_hypotheses`) are tracked with a
-    loose prior, in that order; the winner has the best support, contrast and share of painted
-    stripes along its lines, two edges that look alike (:func:`_edge_symmetries`), shows the
-    runway's markings where it is large enough to (:attr:`ApproachPrior.markings_from_px`) and
-    has no threshold bars before its threshold (:func:`_stripes_before_threshold`), and
-    where its threshold stripes are wide enough to see, they match the Annex 14 pattern
-    (:attr:`ApproachPrior.min_match`); one they refute does not count against
-    ``max_hypotheses``, and one whose edge segments are too short for the threshold it implies
-    (:data:`MIN_EDGE_SHARE`) is not tracked. A hypothesis that shows the runway conclusively
-    (:func:`_conclusive`) wins at once."""
+    The ``max_hypotheses`` most like a runway (:func:`rank_hypotheses`) are tracked with a prior
+    stated in the image (:func:`hypothesis_covariance`), in that order; the winner has the best
+    support, contrast and share of painted stripes along its lines, two edges that look alike
+    (:func:`_edge_symmetries`), shows the runway's markings where it is large enough to
+    (:attr:`ApproachPrior.markings_from_px`) and has no threshold bars before its threshold
+    (:func:`_stripes_before_threshold`), and where its threshold stripes are wide enough to see,
+    they match the Annex 14 pattern (:attr:`ApproachPrior.min_match`); one they refute does not
+    count against ``max_hypotheses``, and one whose edge segments are too short for the
+    threshold it implies (:data:`MIN_EDGE_SHARE`) is not tracked. A hypothesis that shows the
+    runway conclusively (:func:`_conclusive`) wins at once."""
     tracker = hypothesis_tracker(camera, runway, config)
     prior = prior if prior is not None else ApproachPrior()
     img = tracker.prepare(image)
@@ -269,7 +299,8 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
         if ranked.edge_share[tracked] < MIN_EDGE_SHARE:
             continue  # considered, not worth a track
         try:
-            det = tracker.track(img, R_cw, p, hypothesis_covariance(runway, p), prepared=img)
+            det = tracker.track(img, R_cw, p, hypothesis_covariance(camera, runway, R_cw, p),
+                                prepared=img)
         except VisionError:
             continue
         if not det.found:
