@@ -46,8 +46,8 @@ and none by condition and range, and ms per frame.
 
 ``ranking``: on the same frames, the rank of the first right hypothesis of the twenty that
 :func:`vision.detect.rank_hypotheses` ranks first, with its weights and with the previous ones;
-and at 1-3 km the frames whose two runway edges are among the 40 longest ridge segments, with
-gaps of 3 and of 6 px bridged.
+and at 1-3 km the frames whose two runway edges are among the ``MAX_SEGMENTS`` longest ridge
+segments (acquisition's), with gaps of 3 and of 6 px bridged.
 
 ``stripes``: on the same frames, the first ten hypotheses tracked as acquisition tracks them:
 how their threshold stripes, where wide enough to see, match the Annex 14 pattern, the right
@@ -88,6 +88,7 @@ from tools.sim.render import frame_truth
 from tools.sim.scenario import RENDER_PRESETS, Scenario
 from tools.sim.simulator import Simulation, simulate
 from vision.detect import (
+    MAX_SEGMENTS,
     ApproachPrior,
     CameraRotations,
     LineTracker,
@@ -223,7 +224,7 @@ def ranking(seeds: int, every: int, depth: int = 20) -> str:
     frames): of the first ``depth`` hypotheses, each tracked as acquisition tracks them and
     judged like it, the first right one's rank, with :func:`rank_hypotheses`'s weights and
     with the previous ones (the threshold's overhang at full weight, the centreline's at 5
-    DN); and at 1-3 km, the frames whose two edges are among the 40 longest ridge segments
+    DN); and at 1-3 km, the frames whose two edges are among the ``MAX_SEGMENTS`` longest ridge segments
     with gaps of 3 and of 6 px bridged."""
     from vision.detect.acquisition import RANK_CENTRELINE_DN, RANK_OVERHANG_FLOOR
 
@@ -253,7 +254,7 @@ def ranking(seeds: int, every: int, depth: int = 20) -> str:
             far += 1
             for gap in edges:
                 segments = sorted(find_segments(img, sim.camera, max_gap_px=gap),
-                                  key=lambda s: -s.length)[:40]
+                                  key=lambda s: -s.length)[:MAX_SEGMENTS]
                 edges[gap] += _edges_among(segments, truth.corners_ideal)
     n = len(next(iter(first.values())))
     rows = [f"| ranking ({n} frames) | first | among 3 | among 5 | among {depth} |",
@@ -262,7 +263,7 @@ def ranking(seeds: int, every: int, depth: int = 20) -> str:
         r = np.array([depth if k is None else k for k in ranks])
         rows.append(f"| {label} | {np.sum(r == 0)} | {np.sum(r < 3)} | {np.sum(r < 5)} | "
                     f"{np.sum(r < depth)} |")
-    rows += ["", f"1-3 km, {far} frames: both edges among the 40 longest segments with gaps of "
+    rows += ["", f"1-3 km, {far} frames: both edges among the {MAX_SEGMENTS} longest segments with gaps of "
              f"3 px {edges[3]}, of 6 px {edges[6]}"]
     return "\n".join(rows)
 
@@ -691,7 +692,7 @@ def main() -> int:
     q.add_argument("--seeds", type=int, default=2)
     q.add_argument("--every", type=int, default=8, help="every N-th frame")
     q.add_argument("--method", default="ridge", choices=("ridge", "hough", "lsd", "ridge+lsd"))
-    q.add_argument("--max-segments", type=int, default=40)
+    q.add_argument("--max-segments", type=int, default=MAX_SEGMENTS)
     q.add_argument("--max-hypotheses", type=int, default=5)
     q.add_argument("--no-early-stop", action="store_true",
                    help="track every ranked hypothesis (no conclusive runway ends the search)")

@@ -37,6 +37,7 @@ is 6x6 over ``[δθ_w, δp_w]`` (:mod:`vision.uncertainty`).
 """
 
 from vision.detect.acquisition import (
+    MAX_SEGMENTS,
     ApproachPrior,
     Hypotheses,
     Segment,
@@ -61,8 +62,9 @@ from vision.detect.detection import (
 from vision.detect.motion import CameraRotations, MotionModel, PoseTrack
 from vision.detect.tracker import LineTracker, distort_ideal, predicted_corners
 
-__all__ = ["CORRELATED_ERRORS", "INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "OUT_OF_VIEW", "TOO_SMALL",
-           "UNLIKE_ANNEX_14", "ApproachPrior", "CameraRotations", "Detection", "DetectorConfig",
+__all__ = ["CORRELATED_ERRORS", "INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "MAX_SEGMENTS",
+           "OUT_OF_VIEW", "TOO_SMALL", "UNLIKE_ANNEX_14", "ApproachPrior", "CameraRotations",
+           "Detection", "DetectorConfig",
            "Hypotheses", "LineFit", "LineTracker", "MotionModel", "PoseTrack", "Segment",
            "acquire", "distort_ideal", "find_segments", "hypothesis_covariance", "hypothesis_tracker",
            "predicted_corners", "rank_hypotheses"]

@@ -74,6 +74,11 @@ RANK_OVERHANG_FLOOR = 0.75
 #: away made of two short segments, each 3 ms to fail; skipped, acquisition's verdicts are the
 #: same to the frame, in 22.2 instead of 24.8 ms (``python -m tools.bench_detect acquisition``)
 MIN_EDGE_SHARE = 0.15
+#: the longest segments paired into hypotheses (:func:`rank_hypotheses`). Far out a runway's
+#: edges are short; at 2-3 km they were among a frame's segments but not its 40 longest in a
+#: frame of six. 60 found 328 runways of 424 against 325, no false one, in the same time;
+#: 80 and 120 found no more (``python -m tools.bench_detect acquisition --max-segments N``)
+MAX_SEGMENTS = 60
 #: how well a hypothesis's lines are known in the image before it is tracked
 #: (:func:`hypothesis_covariance`): px, and the threshold's tilt (rad, about 3°). Of 1 to 3
 #: px, 1.5 found the most runways with no false one; of 0.05 and 0.1 rad, 0.05 (``python -m
@@ -187,7 +192,7 @@ class Hypotheses:
 
 def rank_hypotheses(image: ArrayLike, camera: Camera, runway: Runway,
                     prior: ApproachPrior | None = None, method: str = "ridge",
-                    max_segments: int = 40, max_gap_px: int = RIDGE_GAP_PX,
+                    max_segments: int = MAX_SEGMENTS, max_gap_px: int = RIDGE_GAP_PX,
                     centreline_dn: float = RANK_CENTRELINE_DN,
                     overhang_floor: float = RANK_OVERHANG_FLOOR) -> Hypotheses:
     """The runway hypotheses of a raw grey image, ranked as :func:`acquire` ranks them before
@@ -264,7 +269,7 @@ def hypothesis_covariance(camera: Camera, runway: Runway, R_cw: NDArray, positio
 
 
 def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorConfig | None = None,
-            prior: ApproachPrior | None = None, method: str = "ridge", max_segments: int = 40,
+            prior: ApproachPrior | None = None, method: str = "ridge", max_segments: int = MAX_SEGMENTS,
             max_hypotheses: int = 5) -> Detection:
     """The runway in a full frame, with no predicted pose (see the module docstring).
 
