@@ -252,6 +252,22 @@ def test_far_edges_beyond_the_forty_longest_segments_are_paired():
     assert not acquire(image, sim.camera, sim.runway, max_segments=40).found
 
 
+def test_a_hazy_frame_with_few_segments_is_searched_again_at_a_lower_level(monkeypatch):
+    """1.5 km out in haze (6 km visibility) the ridge stage gives 24 segments at 5σ, none on the
+    runway's edges: at 3.5σ the runway is found. At 5σ alone it is not."""
+    import vision.detect.acquisition as acquisition
+
+    sim = simulate(Scenario(seed=0).replace(render=RENDER_PRESETS["haze"]))
+    f = sim.frames[704]
+    truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+    image = sim.image(f)
+    det = acquire(image, sim.camera, sim.runway)
+    assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
+    monkeypatch.setattr(acquisition, "RIDGE_SIGMAS", acquisition.RIDGE_SIGMAS[:1])
+    assert len(acquisition.find_segments(image, sim.camera)) < acquisition.RIDGE_MIN_SEGMENTS
+    assert not acquire(image, sim.camera, sim.runway).found
+
+
 def test_a_hypothesis_prior_moves_its_lines_by_the_pixels_it_states(approach):
     """A 1σ step of :func:`hypothesis_covariance` along each of its principal axes, applied to
     the true pose and projected: across, up and along the runway the threshold's corners move

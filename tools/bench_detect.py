@@ -11,6 +11,7 @@
     python -m tools.bench_detect ranking [--seeds 2] [--every 8]
     python -m tools.bench_detect stripes [--seeds 2] [--every 8]
     python -m tools.bench_detect first-pass [--seed 0] [--track-back] [--acquisition-range M]
+                                            [--render PRESET]
     python -m tools.bench_detect fix-bias [--seed 0] [--acquisition-range 0] [--stopway M]
     python -m tools.bench_detect lock [--seed 0] [--frames 12] [--contrast-offset 0.4 0]
                                       [--contrast-end 0.55 0]
@@ -360,10 +361,13 @@ def _first_pass_lines(seed: int, track_back: bool, acquisition_range_m: float,
     return sim, out, detector, time.perf_counter() - t0
 
 
-def first_pass(seed: int, track_back: bool, acquisition_range_m: float) -> str:
+def first_pass(seed: int, track_back: bool, acquisition_range_m: float,
+               render: str | None = None) -> str:
     """The first detection pass over a default approach's JPEG frames, against the truth,
-    acquiring out to ``acquisition_range_m`` (0: as far as the detector does)."""
-    sim, out, detector, elapsed = _first_pass_lines(seed, track_back, acquisition_range_m)
+    acquiring out to ``acquisition_range_m`` (0: as far as the detector does), rendered with
+    the ``render`` preset (None: the default's keys)."""
+    sim, out, detector, elapsed = _first_pass_lines(
+        seed, track_back, acquisition_range_m, None if render is None else RENDER_PRESETS[render])
     errors, farthest, back = [], 0.0, 0
     for f, (lines, reason, _) in zip(sim.frames, out, strict=True):
         if lines is None:
@@ -374,7 +378,8 @@ def first_pass(seed: int, track_back: bool, acquisition_range_m: float) -> str:
         back += reason.startswith("found (tracked back")
     e = np.array(errors)
     return "\n".join([
-        f"| seed {seed}{', track_back' if track_back else ''}, acquisition to "
+        f"| seed {seed}{', track_back' if track_back else ''}"
+        f"{'' if render is None else ', render ' + render}, acquisition to "
         f"{acquisition_range_m:.0f} m (0: the detector's reach) | value |", "|---|---|",
         f"| frames | {len(out)} |", f"| frames with lines | {len(e)} |",
         f"| of them tracked back from a later lock | {back} |",
@@ -708,6 +713,8 @@ def main() -> int:
     p.add_argument("--acquisition-range", type=float, default=None, metavar="M",
                    help="acquire out to M metres (default: runway-nav process's; 0: as far as "
                         "the detector does)")
+    p.add_argument("--render", choices=sorted(RENDER_PRESETS), default=None,
+                   help="a [render] preset (default: the default scenario's keys)")
     x = sub.add_parser("fix-bias")
     x.add_argument("--seed", type=int, default=0)
     x.add_argument("--acquisition-range", type=float, default=0.0, metavar="M",
@@ -743,7 +750,7 @@ def main() -> int:
 
         reach = (ProcessConfig().acquisition_range_m if args.acquisition_range is None
                  else args.acquisition_range)
-        print(first_pass(args.seed, args.track_back, reach))
+        print(first_pass(args.seed, args.track_back, reach, args.render))
     elif args.what == "fix-bias":
         print(fix_bias(args.seed, args.acquisition_range, args.stopway))
     elif args.what == "lock":

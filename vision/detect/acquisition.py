@@ -64,6 +64,14 @@ class ApproachPrior:
 
 #: the longest gap (px) the ``ridge`` segments bridge (:func:`find_segments`)
 RIDGE_GAP_PX = 6
+#: the ``ridge`` stage's levels, in σ of the top-hat above its mean: the first, and the next
+#: where a frame gives fewer than ``RIDGE_MIN_SEGMENTS`` segments at it. A frame in haze gives
+#: 7-26 segments at 5σ (clear air 40-60) and its runway's edge stripes stand 2-4σ above the
+#: mean; at 3.5σ for those frames, 1-2 km in haze went 16 → 24 right of 36, with no false
+#: runway (3σ took one, and so did 4σ; 3.5σ for every frame cost clear air's far frames more
+#: than it gave: ``python -m tools.bench_detect acquisition``, BENCHMARKS)
+RIDGE_SIGMAS = (5.0, 3.5)
+RIDGE_MIN_SEGMENTS = 40
 #: the ranking's weights (:func:`_likeness`): the centreline contrast (DN) that doubles a
 #: hypothesis's rank, and the least factor its threshold's overhang leaves of it
 RANK_CENTRELINE_DN = 2.0
@@ -108,7 +116,8 @@ def find_segments(image: NDArray, camera: Camera, method: str = "ridge",
     """Line segments in a raw grey image, end points undistorted.
 
     * ``ridge`` (default): thin bright lines (a white top-hat of 5 px, thresholded at 5σ above
-      its mean, then :func:`cv2.HoughLinesP` bridging gaps of up to ``max_gap_px``): runway
+      its mean, or 3.5σ where that gives few segments (:data:`RIDGE_SIGMAS`), then
+      :func:`cv2.HoughLinesP` bridging gaps of up to ``max_gap_px``): runway
       edge stripes and centrelines, which field boundaries and terrain texture do not have. A
       far runway's sub-pixel edge stripe passes the threshold in pieces, hence 6 px, not 3
       (``python -m tools.bench_detect ranking`` counts the frames whose runway edges are among
@@ -127,10 +136,13 @@ def find_segments(image: NDArray, camera: Camera, method: str = "ridge",
     if method == "ridge":
         tophat = cv2.morphologyEx(img, cv2.MORPH_TOPHAT, cv2.getStructuringElement(cv2.MORPH_RECT, (5, 5)))
         mean, std = cv2.meanStdDev(tophat)
-        level = max(10.0, float(mean[0, 0] + 5.0 * std[0, 0]))
-        binary = cv2.threshold(tophat, level, 255, cv2.THRESH_BINARY)[1]
-        found = cv2.HoughLinesP(binary, 1, np.pi / 360, 12, minLineLength=int(min_length_px),
-                                maxLineGap=int(max_gap_px))
+        for sigmas in RIDGE_SIGMAS:
+            level = max(10.0, float(mean[0, 0] + sigmas * std[0, 0]))
+            binary = cv2.threshold(tophat, level, 255, cv2.THRESH_BINARY)[1]
+            found = cv2.HoughLinesP(binary, 1, np.pi / 360, 12, minLineLength=int(min_length_px),
+                                    maxLineGap=int(max_gap_px))
+            if found is not None and len(found) >= RIDGE_MIN_SEGMENTS:
+                break
     elif method == "hough":
         smooth = cv2.GaussianBlur(img, (5, 5), 1.0)
         mag = cv2.magnitude(cv2.Sobel(smooth, cv2.CV_32F, 1, 0), cv2.Sobel(smooth, cv2.CV_32F, 0, 1))
