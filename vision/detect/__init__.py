@@ -24,9 +24,8 @@ point above them, puts the threshold across their lower ends, solves the pose in
 the survivors by how much they look like a runway before tracking any (a centreline between the
 edges, two edges alike, no threshold bars beyond them), tracks the first few with a prior stated
 in the image (:func:`hypothesis_covariance`: the lines where their segments are, the threshold's
-tilt free), and scores those
-by their lines' support, contrast and the runway's markings: what separates the runway from a
-taxiway, a road or a field boundary.
+tilt free), and scores those by their lines' support, contrast and the runway's markings: what
+separates the runway from a taxiway, a road or a field boundary.
 
 Without an inertial filter (a log's first detection pass), tracking starts from the prediction
 of :class:`PoseTrack` (:mod:`vision.detect.motion`), a constant-velocity filter on the frames'

@@ -83,8 +83,8 @@ RANK_OVERHANG_FLOOR = 0.75
 #: same to the frame, in 22.2 instead of 24.8 ms (``python -m tools.bench_detect acquisition``)
 MIN_EDGE_SHARE = 0.15
 #: the longest segments paired into hypotheses (:func:`rank_hypotheses`). Far out a runway's
-#: edges are short; at 2-3 km they were among a frame's segments but not its 40 longest in a
-#: frame of six. 60 found 328 runways of 424 against 325, no false one, in the same time;
+#: edges are short; at 2-3 km, in about one frame of six, they were among a frame's segments
+#: but not its 40 longest. 60 found 328 runways of 424 against 325, no false one, in the same time;
 #: 80 and 120 found no more (``python -m tools.bench_detect acquisition --max-segments N``)
 MAX_SEGMENTS = 60
 #: how well a hypothesis's lines are known in the image before it is tracked
@@ -260,12 +260,13 @@ def hypothesis_covariance(camera: Camera, runway: Runway, R_cw: NDArray, positio
 
     ``sigma_px`` is turned into metres in the runway's rectangle frame: ``d σ / f`` across and
     up (the image shifts by σ), ``d σ / (f sin γ)`` along the runway (the threshold's row moves
-    by σ), with ``d`` the distance to the threshold's centre and ``γ`` the glide angle (at
+    by σ), with ``d`` the distance from the threshold (ahead and up) and ``γ`` the glide angle (at
     least 0.02 rad), plus 0.5 m in each axis and 1 mrad in attitude. A prior of 1 % of the
     distance in every axis (the previous one) is a σ of 11 px across and up at any range: the
     threshold was searched up to 40 px either side, a far runway's whole length, and settled
-    on the touchdown markings or the far end (``python -m tools.bench_detect acquisition``: 316 right and 1
-    wrong of 424 with it, 325 and 0 with this one; BENCHMARKS gives the variants tried)."""
+    on the touchdown markings or the far end (``python -m tools.bench_detect acquisition``:
+    316 right and 1 wrong of 424 with it, 325 and 0 with this one; BENCHMARKS gives the
+    variants tried)."""
     R_cw, position_w = np.asarray(R_cw, float), np.asarray(position_w, float)
     p_r = (position_w - runway.origin_w) @ runway.R_wr
     ahead, height = p_r[1] - runway.half_length, -p_r[2]
