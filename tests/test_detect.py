@@ -253,12 +253,13 @@ def test_far_edges_beyond_the_forty_longest_segments_are_paired():
 
 
 def test_a_hazy_frame_with_few_segments_is_searched_again_at_a_lower_level(monkeypatch):
-    """1.5 km out in haze (6 km visibility) the ridge stage gives 24 segments at 5σ, none on the
-    runway's edges: at 3.5σ the runway is found. At 5σ alone it is not."""
+    """1.25 km out in haze (6 km visibility) the ridge stage gives 27 segments at 5σ and no
+    runway among them: searched again at 3.5σ, a conclusive runway is found. At 5σ alone it
+    is not."""
     import vision.detect.acquisition as acquisition
 
     sim = simulate(Scenario(seed=0).replace(render=RENDER_PRESETS["haze"]))
-    f = sim.frames[704]
+    f = sim.frames[784]
     truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
     image = sim.image(f)
     det = acquire(image, sim.camera, sim.runway)
@@ -266,6 +267,25 @@ def test_a_hazy_frame_with_few_segments_is_searched_again_at_a_lower_level(monke
     monkeypatch.setattr(acquisition, "RIDGE_SIGMAS", acquisition.RIDGE_SIGMAS[:1])
     assert len(acquisition.find_segments(image, sim.camera)) < acquisition.RIDGE_MIN_SEGMENTS
     assert not acquire(image, sim.camera, sim.runway).found
+
+
+def test_the_lower_ridge_level_takes_only_a_conclusive_runway(monkeypatch):
+    """640x360, 300 m out in haze: the frame gives few segments and no runway at 5σ; at 3.5σ
+    its best hypothesis is a false runway (an edge 40 px off), which is not conclusive and is
+    refused. Taking the second level's best as the first level's is taken, it is accepted."""
+    import vision.detect.acquisition as acquisition
+
+    sim = simulate(Scenario(seed=0).replace(render=RENDER_PRESETS["haze"],
+                                            camera={"width": 640, "height": 360}))
+    f = sim.frames[1056]
+    truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+    image = sim.image(f)
+    assert not acquire(image, sim.camera, sim.runway).found
+    best = acquisition._best_hypothesis
+    monkeypatch.setattr(acquisition, "_best_hypothesis",
+                        lambda *a, **k: best(*a, **{**k, "conclusive_only": False}))
+    det = acquire(image, sim.camera, sim.runway)
+    assert det.found and np.max(_corner_errors(det.lines, truth)) > 10.0
 
 
 def test_a_hypothesis_prior_moves_its_lines_by_the_pixels_it_states(approach):

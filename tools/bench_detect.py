@@ -6,8 +6,8 @@
     python -m tools.bench_detect edge-thirds [--seed 0] [--near 2100] [--far 2700]
     python -m tools.bench_detect correlation [--seed 0]
     python -m tools.bench_detect acquisition [--seeds 2] [--every 8] [--method ridge]
-                                             [--max-segments 40] [--max-hypotheses 5]
-                                             [--no-early-stop]
+                                             [--max-segments 60] [--max-hypotheses 5]
+                                             [--no-early-stop] [--camera WxH]
     python -m tools.bench_detect ranking [--seeds 2] [--every 8]
     python -m tools.bench_detect stripes [--seeds 2] [--every 8]
     python -m tools.bench_detect first-pass [--seed 0] [--track-back] [--acquisition-range M]
@@ -172,12 +172,14 @@ def run_condition(name: str, seeds: int, every: int) -> dict:
     return {"tracked": tracked, "acquisition": acq, "acquisition_bands": acq_bands}
 
 
-def _acquisition_frames(seeds: int, every: int):
+def _acquisition_frames(seeds: int, every: int, camera: tuple[int, int] | None = None):
     """The frames acquisition is judged on (:func:`_acquisition_frame`), condition by condition
-    and seed by seed: ``(condition, simulation, frame, truth, metres out)``."""
+    and seed by seed, at the default camera's resolution or ``camera`` (width, height):
+    ``(condition, simulation, frame, truth, metres out)``."""
+    size = {} if camera is None else {"camera": {"width": camera[0], "height": camera[1]}}
     for name in CONDITIONS:
         for seed in range(seeds):
-            sim = simulate(Scenario(seed=seed).replace(**CONDITIONS[name]))
+            sim = simulate(Scenario(seed=seed).replace(**CONDITIONS[name], **size))
             for f in sim.frames[::every]:
                 truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
                 d = _distance(sim, f)
@@ -186,18 +188,19 @@ def _acquisition_frames(seeds: int, every: int):
 
 
 def acquisition(seeds: int, every: int, method: str, max_segments: int, max_hypotheses: int,
-                early_stop: bool = True) -> str:
+                early_stop: bool = True, camera: tuple[int, int] | None = None) -> str:
     """Acquisition alone (the ``accuracy`` command's frames and verdicts) with these settings;
     without ``early_stop`` every ranked hypothesis is tracked (no conclusive runway ends the
-    search)."""
+    search); ``camera`` (width, height) renders the frames at another resolution."""
     prior = None if early_stop else ApproachPrior(conclusive_match=0.0, conclusive_alike=0.0)
     rows = [f"segments {method}, {max_segments} longest, {max_hypotheses} hypotheses tracked"
-            f"{'' if early_stop else ', all of them'}", "",
+            f"{'' if early_stop else ', all of them'}"
+            f"{'' if camera is None else f', {camera[0]}x{camera[1]}'}", "",
             "| condition | range m | frames | right | wrong | none |", "|---|---|---|---|---|---|"]
     elapsed, count = 0.0, 0
     verdicts = {(name, b): {"right": 0, "wrong": 0, "none": 0} for name in CONDITIONS
                 for b in BANDS[:3]}
-    for name, sim, f, truth, d in _acquisition_frames(seeds, every):
+    for name, sim, f, truth, d in _acquisition_frames(seeds, every, camera):
         img = sim.image(f)
         t0 = time.perf_counter()
         a = acquire(img, sim.camera, sim.runway, prior=prior, method=method,
@@ -682,6 +685,15 @@ def speed(n_frames: int) -> str:
     return "\n".join(rows)
 
 
+def _size(text: str) -> tuple[int, int]:
+    """``WxH`` as (width, height)."""
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from None
+    return width, height
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(prog="python -m tools.bench_detect", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -701,6 +713,8 @@ def main() -> int:
     q.add_argument("--max-hypotheses", type=int, default=5)
     q.add_argument("--no-early-stop", action="store_true",
                    help="track every ranked hypothesis (no conclusive runway ends the search)")
+    q.add_argument("--camera", type=_size, default=None, metavar="WxH",
+                   help="render at this resolution (default: the default camera's)")
     t = sub.add_parser("stripes")
     t.add_argument("--seeds", type=int, default=2)
     t.add_argument("--every", type=int, default=8, help="every N-th frame")
@@ -740,7 +754,7 @@ def main() -> int:
         print(accuracy(args.seeds, args.every))
     elif args.what == "acquisition":
         print(acquisition(args.seeds, args.every, args.method, args.max_segments,
-                          args.max_hypotheses, not args.no_early_stop))
+                          args.max_hypotheses, not args.no_early_stop, args.camera))
     elif args.what == "ranking":
         print(ranking(args.seeds, args.every))
     elif args.what == "stripes":

@@ -64,12 +64,13 @@ class ApproachPrior:
 
 #: the longest gap (px) the ``ridge`` segments bridge (:func:`find_segments`)
 RIDGE_GAP_PX = 6
-#: the ``ridge`` stage's levels, in σ of the top-hat above its mean: the first, and the next
-#: where a frame gives fewer than ``RIDGE_MIN_SEGMENTS`` segments at it. A frame in haze gives
-#: 7-26 segments at 5σ (clear air 40-60) and its runway's edge stripes stand 2-4σ above the
-#: mean; at 3.5σ for those frames, 1-2 km in haze went 16 → 24 right of 36, with no false
-#: runway (3σ took one, and so did 4σ; 3.5σ for every frame cost clear air's far frames more
-#: than it gave: ``python -m tools.bench_detect acquisition``, BENCHMARKS)
+#: the ``ridge`` stage's levels, in σ of the top-hat above its mean (:func:`acquire`): a frame
+#: where the first finds no runway is searched again at the next, where only a conclusive
+#: runway (:func:`_conclusive`) is taken, if the first gave fewer than ``RIDGE_MIN_SEGMENTS``
+#: segments (a cost guard: clear air at 1280x720 gives 40-60, haze 7-26 beyond 1.5 km, where
+#: the edge stripes stand 2-4σ above the mean). Merging the second level's segments into the
+#: first's found more at 1280x720 but took false runways at 960x540 and 640x360 (``python -m
+#: tools.bench_detect acquisition [--camera WxH]``, BENCHMARKS)
 RIDGE_SIGMAS = (5.0, 3.5)
 RIDGE_MIN_SEGMENTS = 40
 #: the ranking's weights (:func:`_likeness`): the centreline contrast (DN) that doubles a
@@ -112,12 +113,13 @@ class Segment:
 
 
 def find_segments(image: NDArray, camera: Camera, method: str = "ridge",
-                  min_length_px: float = 12.0, max_gap_px: int = RIDGE_GAP_PX) -> list[Segment]:
+                  min_length_px: float = 12.0, max_gap_px: int = RIDGE_GAP_PX,
+                  sigmas: float = RIDGE_SIGMAS[0]) -> list[Segment]:
     """Line segments in a raw grey image, end points undistorted.
 
-    * ``ridge`` (default): thin bright lines (a white top-hat of 5 px, thresholded at 5σ above
-      its mean, or 3.5σ where that gives few segments (:data:`RIDGE_SIGMAS`), then
-      :func:`cv2.HoughLinesP` bridging gaps of up to ``max_gap_px``): runway
+    * ``ridge`` (default): thin bright lines (a white top-hat of 5 px, thresholded at
+      ``sigmas`` σ above its mean, then :func:`cv2.HoughLinesP` bridging gaps of up to
+      ``max_gap_px``): runway
       edge stripes and centrelines, which field boundaries and terrain texture do not have. A
       far runway's sub-pixel edge stripe passes the threshold in pieces, hence 6 px, not 3
       (``python -m tools.bench_detect ranking`` counts the frames whose runway edges are among
@@ -136,13 +138,10 @@ def find_segments(image: NDArray, camera: Camera, method: str = "ridge",
     if method == "ridge":
         tophat = cv2.morphologyEx(img, cv2.MORPH_TOPHAT, cv2.getStructuringElement(cv2.MORPH_RECT, (5, 5)))
         mean, std = cv2.meanStdDev(tophat)
-        for sigmas in RIDGE_SIGMAS:
-            level = max(10.0, float(mean[0, 0] + sigmas * std[0, 0]))
-            binary = cv2.threshold(tophat, level, 255, cv2.THRESH_BINARY)[1]
-            found = cv2.HoughLinesP(binary, 1, np.pi / 360, 12, minLineLength=int(min_length_px),
-                                    maxLineGap=int(max_gap_px))
-            if found is not None and len(found) >= RIDGE_MIN_SEGMENTS:
-                break
+        level = max(10.0, float(mean[0, 0] + sigmas * std[0, 0]))
+        binary = cv2.threshold(tophat, level, 255, cv2.THRESH_BINARY)[1]
+        found = cv2.HoughLinesP(binary, 1, np.pi / 360, 12, minLineLength=int(min_length_px),
+                                maxLineGap=int(max_gap_px))
     elif method == "hough":
         smooth = cv2.GaussianBlur(img, (5, 5), 1.0)
         mag = cv2.magnitude(cv2.Sobel(smooth, cv2.CV_32F, 1, 0), cv2.Sobel(smooth, cv2.CV_32F, 0, 1))
@@ -197,6 +196,8 @@ class Hypotheses:
     #: the shorter of each hypothesis's two edge segments as a share of the threshold's width
     #: it implies (n,)
     edge_share: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    #: how many segments the frame gave, before the longest were kept
+    segments: int = 0
 
     def __len__(self) -> int:
         return len(self.likeness)
@@ -221,10 +222,12 @@ def rank_hypotheses(image: ArrayLike, camera: Camera, runway: Runway,
 def _ranked(grey: NDArray, blurred: NDArray, camera: Camera, runway: Runway, prior: ApproachPrior,
             method: str, max_segments: int, max_gap_px: int,
             centreline_dn: float = RANK_CENTRELINE_DN,
-            overhang_floor: float = RANK_OVERHANG_FLOOR) -> Hypotheses:
-    """:func:`rank_hypotheses` on a frame already grey (``grey``) and lightly blurred."""
-    segments = find_segments(grey, camera, method, max_gap_px=max_gap_px)
-    none = Hypotheses(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0))
+            overhang_floor: float = RANK_OVERHANG_FLOOR,
+            sigmas: float = RIDGE_SIGMAS[0]) -> Hypotheses:
+    """:func:`rank_hypotheses` on a frame already grey (``grey``) and lightly blurred, its
+    ridge segments at ``sigmas``."""
+    segments = find_segments(grey, camera, method, max_gap_px=max_gap_px, sigmas=sigmas)
+    none = Hypotheses(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), segments=len(segments))
     if len(segments) < 2:
         return replace(none, reason=LOW_CONTRAST)
     lengths = np.array([s.length for s in segments])
@@ -234,7 +237,8 @@ def _ranked(grey: NDArray, blurred: NDArray, camera: Camera, runway: Runway, pri
         return replace(none, reason=INCONSISTENT)
     likeness = _likeness(blurred, camera, runway, evidence, R_cw, p, centreline_dn, overhang_floor)
     order = np.argsort(-likeness, kind="stable")
-    return Hypotheses(R_cw[order], p[order], likeness[order], None, edge_share[order])
+    return Hypotheses(R_cw[order], p[order], likeness[order], None, edge_share[order],
+                      len(lengths))
 
 
 def hypothesis_tracker(camera: Camera, runway: Runway, config: DetectorConfig | None = None
@@ -295,14 +299,33 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     they match the Annex 14 pattern (:attr:`ApproachPrior.min_match`); one they refute does not
     count against ``max_hypotheses``, and one whose edge segments are too short for the
     threshold it implies (:data:`MIN_EDGE_SHARE`) is not tracked. A hypothesis that shows the
-    runway conclusively (:func:`_conclusive`) wins at once."""
+    runway conclusively (:func:`_conclusive`) wins at once. A frame with few ridge segments
+    and no runway is searched again at a lower level, where only a conclusive runway counts
+    (:data:`RIDGE_SIGMAS`)."""
     tracker = hypothesis_tracker(camera, runway, config)
     prior = prior if prior is not None else ApproachPrior()
     img = tracker.prepare(image)
     raw = np.asarray(image)
     blurred = cv2.GaussianBlur(img, (3, 3), 0.7)
-    ranked = _ranked(raw if raw.ndim == 2 else img, blurred, camera, runway, prior, method,
-                     max_segments, RIDGE_GAP_PX)
+    first: Detection | None = None
+    for level, sigmas in enumerate(RIDGE_SIGMAS if method == "ridge" else RIDGE_SIGMAS[:1]):
+        ranked = _ranked(raw if raw.ndim == 2 else img, blurred, camera, runway, prior, method,
+                         max_segments, RIDGE_GAP_PX, sigmas=sigmas)
+        det = _best_hypothesis(ranked, img, blurred, tracker, camera, runway, prior,
+                               max_hypotheses, conclusive_only=level > 0)
+        if det.found:
+            return det
+        first = first if first is not None else det
+        if ranked.segments >= RIDGE_MIN_SEGMENTS:
+            break
+    return first
+
+
+def _best_hypothesis(ranked: Hypotheses, img: NDArray, blurred: NDArray, tracker: LineTracker,
+                     camera: Camera, runway: Runway, prior: ApproachPrior, max_hypotheses: int,
+                     conclusive_only: bool = False) -> Detection:
+    """:func:`acquire`'s choice among a frame's ranked hypotheses (``img`` prepared by
+    ``tracker``, ``blurred`` its light blur); with ``conclusive_only`` only a conclusive one."""
     if ranked.reason is not None:
         return not_found(ranked.reason)
     # a hypothesis its stripes refute does not count against max_hypotheses (up to twice as
@@ -347,6 +370,8 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
             score *= 0.5 + max(match, 0.0)
         if score > 0 and _conclusive(centre, overhang, alike, match, prior):
             return det
+        if conclusive_only:
+            continue
         if score > best_score:
             best, best_score = det, score
     if best is None:
