@@ -85,8 +85,9 @@ RANK_OVERHANG_FLOOR = 0.75
 MIN_EDGE_SHARE = 0.15
 #: the longest segments paired into hypotheses (:func:`rank_hypotheses`). Far out a runway's
 #: edges are short; at 2-3 km, in about one frame of six, they were among a frame's segments
-#: but not its 40 longest. 60 found 328 runways of 424 against 325, no false one, in the same time;
-#: 80 and 120 found no more (``python -m tools.bench_detect acquisition --max-segments N``)
+#: but not its 40 longest. 60 found 328 runways of 424 against 325, no false one, in the same
+#: time; 80 and 120 found no more (``python -m tools.bench_detect acquisition --max-segments
+#: N``)
 MAX_SEGMENTS = 60
 #: how well a hypothesis's lines are known in the image before it is tracked
 #: (:func:`hypothesis_covariance`): px, and the threshold's tilt (rad, about 3°). Of 1 to 3
@@ -307,18 +308,19 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     img = tracker.prepare(image)
     raw = np.asarray(image)
     blurred = cv2.GaussianBlur(img, (3, 3), 0.7)
-    first: Detection | None = None
-    for level, sigmas in enumerate(RIDGE_SIGMAS if method == "ridge" else RIDGE_SIGMAS[:1]):
-        ranked = _ranked(raw if raw.ndim == 2 else img, blurred, camera, runway, prior, method,
-                         max_segments, RIDGE_GAP_PX, sigmas=sigmas)
-        det = _best_hypothesis(ranked, img, blurred, tracker, camera, runway, prior,
-                               max_hypotheses, conclusive_only=level > 0)
-        if det.found:
-            return det
-        first = first if first is not None else det
-        if ranked.segments >= RIDGE_MIN_SEGMENTS:
-            break
-    return first
+    grey = raw if raw.ndim == 2 else img
+    ranked = _ranked(grey, blurred, camera, runway, prior, method, max_segments, RIDGE_GAP_PX)
+    det = _best_hypothesis(ranked, img, blurred, tracker, camera, runway, prior, max_hypotheses)
+    if det.found or method != "ridge" or ranked.segments >= RIDGE_MIN_SEGMENTS:
+        return det
+    for sigmas in RIDGE_SIGMAS[1:]:
+        again = _best_hypothesis(_ranked(grey, blurred, camera, runway, prior, method,
+                                         max_segments, RIDGE_GAP_PX, sigmas=sigmas),
+                                 img, blurred, tracker, camera, runway, prior, max_hypotheses,
+                                 conclusive_only=True)
+        if again.found:
+            return again
+    return det
 
 
 def _best_hypothesis(ranked: Hypotheses, img: NDArray, blurred: NDArray, tracker: LineTracker,
