@@ -198,7 +198,7 @@ class Hypotheses:
     #: it implies (n,)
     edge_share: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     #: how many segments the frame gave, before the longest were kept
-    segments: int = 0
+    segment_count: int = 0
 
     def __len__(self) -> int:
         return len(self.likeness)
@@ -228,7 +228,7 @@ def _ranked(grey: NDArray, blurred: NDArray, camera: Camera, runway: Runway, pri
     """:func:`rank_hypotheses` on a frame already grey (``grey``) and lightly blurred, its
     ridge segments at ``sigmas``."""
     segments = find_segments(grey, camera, method, max_gap_px=max_gap_px, sigmas=sigmas)
-    none = Hypotheses(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), segments=len(segments))
+    none = Hypotheses(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), segment_count=len(segments))
     if len(segments) < 2:
         return replace(none, reason=LOW_CONTRAST)
     lengths = np.array([s.length for s in segments])
@@ -311,7 +311,7 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     grey = raw if raw.ndim == 2 else img
     ranked = _ranked(grey, blurred, camera, runway, prior, method, max_segments, RIDGE_GAP_PX)
     det = _best_hypothesis(ranked, img, blurred, tracker, camera, runway, prior, max_hypotheses)
-    if det.found or method != "ridge" or ranked.segments >= RIDGE_MIN_SEGMENTS:
+    if det.found or method != "ridge" or ranked.segment_count >= RIDGE_MIN_SEGMENTS:
         return det
     for sigmas in RIDGE_SIGMAS[1:]:
         again = _best_hypothesis(_ranked(grey, blurred, camera, runway, prior, method,
