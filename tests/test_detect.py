@@ -231,20 +231,17 @@ def test_far_edges_beyond_the_forty_longest_segments_are_paired():
     """2.8 km out (clear air) the runway's edges are short: among the frame's 60 longest ridge
     segments, not its 40 longest. Acquisition pairs the 60 longest and finds the runway; with
     40 it finds none."""
+    from tools.bench_detect import _edges_among
     from vision.detect import MAX_SEGMENTS, find_segments
-    from vision.lines import ImageLine
 
     sim = simulate(Scenario(seed=0))
     f = sim.frames[352]
     truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
     image = sim.image(f)
-    corners = truth.corners_ideal
 
     def edges_among(n: int) -> bool:
         segments = sorted(find_segments(image, sim.camera), key=lambda s: -s.length)[:n]
-        edges = [ImageLine.through(corners[i], corners[j]) for i, j in ((0, 3), (1, 2))]
-        return all(any(np.max(np.abs(edge.distance(np.array([s.a, s.b])))) < 1.5
-                       for s in segments) for edge in edges)
+        return _edges_among(segments, truth.corners_ideal)
 
     assert MAX_SEGMENTS == 60 and edges_among(60) and not edges_among(40)
     det = acquire(image, sim.camera, sim.runway)

@@ -272,17 +272,17 @@ def hypothesis_covariance(camera: Camera, runway: Runway, R_cw: NDArray, positio
     on the touchdown markings or the far end (``python -m tools.bench_detect acquisition``:
     316 right and 1 wrong of 424 with it, 325 and 0 with this one; BENCHMARKS gives the
     variants tried)."""
-    R_cw, position_w = np.asarray(R_cw, float), np.asarray(position_w, float)
-    p_r = (position_w - runway.origin_w) @ runway.R_wr
+    R_cw = np.asarray(R_cw, float)
+    _, p_r = runway.to_rectangle_frame(R_cw, position_w)
     ahead, height = p_r[1] - runway.half_length, -p_r[2]
     distance = float(np.hypot(ahead, height))
     sin_glide = max(height / max(distance, 1e-9), 0.02)
     shift = sigma_px * distance / camera.fx
-    across_up = np.diag([shift**2, (shift / sin_glide) ** 2, shift**2])
+    position_cov_r = np.diag([shift**2, (shift / sin_glide) ** 2, shift**2])
     axis_w = R_cw[2]  # the optical axis in w
     cov = np.zeros((6, 6))
     cov[:3, :3] = np.eye(3) * 1e-3**2 + sigma_roll**2 * np.outer(axis_w, axis_w)
-    cov[3:, 3:] = runway.R_wr @ across_up @ runway.R_wr.T + np.eye(3) * 0.5**2
+    cov[3:, 3:] = runway.R_wr @ position_cov_r @ runway.R_wr.T + np.eye(3) * 0.5**2
     return cov
 
 
@@ -474,18 +474,11 @@ def _threshold_overhangs(img: NDArray, camera: Camera, runway: Runway, R_cw: NDA
                               R_cw, p)
     step = _sample_each(img, raw, cv2.BORDER_REPLICATE)
     step = step[:, :len(u)] - step[:, len(u):]
-    inside = _row_medians(step[:, :16])
-    beyond = np.maximum(_row_medians(step[:, 16:22]), _row_medians(step[:, 22:]))
+    inside = _row_percentiles(step[:, :16], 50)
+    beyond = np.maximum(_row_percentiles(step[:, 16:22], 50), _row_percentiles(step[:, 22:], 50))
     with np.errstate(divide="ignore", invalid="ignore"):
         share = np.clip(beyond / inside, 0.0, 1.0)
     return np.where(seen & (inside > 1.0), share, 0.0)
-
-
-def _row_medians(a: NDArray) -> NDArray[np.float64]:
-    """Each row's median (as :func:`vision.detect.profiles.median`, rows at once)."""
-    a = np.sort(np.asarray(a, dtype=float), axis=1)
-    n = a.shape[1]
-    return 0.5 * (a[:, (n - 1) // 2] + a[:, n // 2])
 
 
 def _centreline_contrasts(img: NDArray, camera: Camera, runway: Runway, R_cw: NDArray, p: NDArray
@@ -507,12 +500,14 @@ def _centreline_contrasts(img: NDArray, camera: Camera, runway: Runway, R_cw: ND
     vals = _sample_each(img, raw).reshape(len(p), len(s), -1)
     contrast = vals[..., 0] - vals[..., 1:].mean(axis=2)
     count = inside.sum(axis=1)
-    return np.where(seen & (count >= 8), _row_percentiles(contrast, inside, 70), 0.0)
+    return np.where(seen & (count >= 8), _row_percentiles(contrast, 70, inside), 0.0)
 
 
-def _row_percentiles(a: NDArray, valid: NDArray, q: float) -> NDArray[np.float64]:
-    """Each row's ``q``-th percentile of its ``valid`` entries (:func:`numpy.percentile`'s
-    linear interpolation, rows at once, without its per-call cost; NaN where a row has none)."""
+def _row_percentiles(a: NDArray, q: float, valid: NDArray | None = None) -> NDArray[np.float64]:
+    """Each row's ``q``-th percentile of its ``valid`` entries (all where None;
+    :func:`numpy.percentile`'s linear interpolation, the median at 50, rows at once, without
+    its per-call cost; NaN where a row has none)."""
+    valid = np.ones(np.shape(a), bool) if valid is None else valid
     a = np.sort(np.where(valid, a, np.inf).astype(float), axis=1)
     n = valid.sum(axis=1)
     position = q / 100.0 * (n - 1)
@@ -566,9 +561,7 @@ def _stripes_before_threshold(img: NDArray, camera: Camera, runway: Runway, pose
         return False
     inside = camera.in_image(raw[0]).reshape(2 * len(m), len(u)).all(axis=1)
     vals = _sample_each(img, raw)[0].reshape(2 * len(m), len(u))
-    every = np.ones(vals.shape, bool)
-    spread = np.where(inside, _row_percentiles(vals, every, 70) - _row_percentiles(vals, every, 10),
-                      0.0)
+    spread = np.where(inside, _row_percentiles(vals, 70) - _row_percentiles(vals, 10), 0.0)
     before, after = spread[:len(m)].max(), spread[len(m):].max()
     return bool(before >= min_dn and before >= 2.0 * after)
 
