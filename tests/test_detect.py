@@ -261,15 +261,100 @@ def test_a_hazy_frame_with_few_segments_is_searched_again_at_a_lower_level(monke
     image = sim.image(f)
     det = acquire(image, sim.camera, sim.runway)
     assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
-    monkeypatch.setattr(acquisition, "RIDGE_SIGMAS", acquisition.RIDGE_SIGMAS[:1])
-    assert len(acquisition.find_segments(image, sim.camera)) < acquisition.RIDGE_MIN_SEGMENTS
+    monkeypatch.setattr(acquisition, "RIDGE_LEVELS", acquisition.RIDGE_LEVELS[:1])
+    assert len(acquisition.find_segments(image, sim.camera)) < acquisition.RIDGE_MIN_SEGMENTS[0]
     assert not acquire(image, sim.camera, sim.runway).found
+
+
+@pytest.mark.parametrize("noise_dn", [6.0, 3.0])
+def test_ridge_segments_smoothed_along_the_columns_rise_out_of_the_noise(noise_dn):
+    """A far runway's edge stripe, 1 px wide, 60 px long and 12° from the columns, 2σ above a
+    frame of σ 6 or 3 DN noise: in each of five noise draws the raw frame's top-hat at 3.5σ
+    gives no segment along it; smoothed along the columns first (1.5 px), a segment lies on
+    it. At 3 DN the smoothed top-hat's level is under the raw frame's 10 DN floor: the floor
+    falls with the noise (:data:`RIDGE_FLOOR_DN`)."""
+    from vision.camera import Camera
+    from vision.detect import find_segments
+
+    camera = Camera(500.0, 500.0, 320.0, 180.0, 640, 360)
+    tilt = np.radians(12.0)
+    start, normal = np.array([320.0, 150.0]), np.array([np.cos(tilt), -np.sin(tilt)])
+
+    def along_stripe(segments) -> list[float]:
+        return [s.length for s in segments
+                if max(abs((s.a - start) @ normal), abs((s.b - start) @ normal)) < 1.5]
+
+    for seed in range(5, 10):
+        image = np.random.default_rng(seed).normal(100.0, noise_dn, (360, 640))
+        for t in np.linspace(0.0, 60.0, 600):  # ten sub-samples a row, 2σ in all
+            u, v = start + t * np.array([np.sin(tilt), np.cos(tilt)])
+            image[round(v), round(u)] += 0.2 * noise_dn
+        image = np.clip(image, 0, 255).astype(np.uint8)
+        assert along_stripe(find_segments(image, camera, sigmas=3.5)) == [], seed
+        assert max(along_stripe(find_segments(image, camera, sigmas=3.5, along_px=1.5)),
+                   default=0.0) >= 15.0, seed
+
+
+def test_a_frame_with_many_segments_at_a_lower_level_is_not_searched_further(monkeypatch):
+    """3.6 km out in clear air (no runway found): 36 segments at 5σ, so the frame is searched
+    again at 3.5σ, where it gives over 80: it is not short of contrast, and the smoothed level
+    is not tried. Without that guard it is."""
+    import vision.detect.acquisition as acquisition
+
+    sim = simulate(Scenario(seed=0))
+    image = sim.image(sim.frames[111])
+    levels = []
+    ranked = acquisition._ranked
+    monkeypatch.setattr(acquisition, "_ranked",
+                        lambda *a, **k: levels.append(k.get("level")) or ranked(*a, **k))
+    assert not acquire(image, sim.camera, sim.runway).found
+    assert levels == [None, acquisition.RIDGE_LEVELS[1]]
+    levels.clear()
+    monkeypatch.setattr(acquisition, "RIDGE_MIN_SEGMENTS", (40, 10**6))
+    acquire(image, sim.camera, sim.runway)
+    assert levels == [None, *acquisition.RIDGE_LEVELS[1:]]
+
+
+def _hazy_frame(seed: int, index: int):
+    sim = simulate(Scenario(seed=seed).replace(render=RENDER_PRESETS["haze"]))
+    f = sim.frames[index]
+    return sim, frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w), sim.image(f)
+
+
+def test_a_far_hazy_runway_is_found_among_segments_smoothed_along_the_columns(monkeypatch):
+    """1.7 km out in haze the runway is found at the ridge stage's last level, smoothed along
+    the columns (its edges' segments are not among the unsmoothed levels'); without that
+    level it is not found."""
+    import vision.detect.acquisition as acquisition
+
+    sim, truth, image = _hazy_frame(0, 656)
+    det = acquire(image, sim.camera, sim.runway)
+    assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
+    assert acquisition.RIDGE_LEVELS[-1][1] > 0
+    monkeypatch.setattr(acquisition, "RIDGE_LEVELS", acquisition.RIDGE_LEVELS[:-1])
+    assert not acquire(image, sim.camera, sim.runway).found
+
+
+@pytest.mark.parametrize("seed, index", [(0, 704), (1, 560)])
+def test_a_hazy_runways_centreline_is_judged_against_its_edges(seed, index):
+    """1.5 and 2.0 km out in haze the tracked runway's centreline stands 1-3 DN above the
+    pavement: less than the 3 DN a conclusive runway needed, but as much as its edges'
+    gradient says paint is there (:attr:`ApproachPrior.conclusive_centreline_px`). With the
+    absolute 3 DN it is not found."""
+    from vision.detect import ApproachPrior
+
+    sim, truth, image = _hazy_frame(seed, index)
+    det = acquire(image, sim.camera, sim.runway)
+    assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
+    absolute = ApproachPrior(conclusive_centreline_px=0.0, conclusive_centreline_dn=3.0)
+    assert not acquire(image, sim.camera, sim.runway, prior=absolute).found
 
 
 def test_the_lower_ridge_level_takes_only_a_conclusive_runway(monkeypatch):
     """640x360, 300 m out in haze: the frame gives few segments and no runway at 5σ; at 3.5σ
     its best hypothesis is a false runway (an edge 40 px off), which is not conclusive and is
-    refused. Taking the second level's best as the first level's is taken, it is accepted."""
+    refused; taking the second level's best as the first level's is taken, it is accepted.
+    The last level (smoothed along the columns) finds the runway itself."""
     import vision.detect.acquisition as acquisition
 
     sim = simulate(Scenario(seed=0).replace(render=RENDER_PRESETS["haze"],
@@ -277,6 +362,9 @@ def test_the_lower_ridge_level_takes_only_a_conclusive_runway(monkeypatch):
     f = sim.frames[1056]
     truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
     image = sim.image(f)
+    det = acquire(image, sim.camera, sim.runway)
+    assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
+    monkeypatch.setattr(acquisition, "RIDGE_LEVELS", acquisition.RIDGE_LEVELS[:2])
     assert not acquire(image, sim.camera, sim.runway).found
     best = acquisition._best_hypothesis
     monkeypatch.setattr(acquisition, "_best_hypothesis",

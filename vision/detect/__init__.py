@@ -18,7 +18,8 @@ of the inliers gives the line with its covariance.
 
 Acquisition (:func:`acquire`) finds line segments (bright thin lines through a top-hat and the
 probabilistic Hough transform by default, a frame with few of them and no runway searched again
-at a lower level for a conclusive runway; Canny + Hough and OpenCV's LSD are options, measured
+at lower levels for a conclusive runway, the last smoothed along the image columns, the way far
+edges run; Canny + Hough and OpenCV's LSD are options, measured
 beside it in ``tools/bench_detect.py``), forms edge-pair hypotheses that converge to a vanishing
 point above them, puts the threshold across their lower ends, solves the pose in closed form
 (:func:`vision.pose.solve_pose_batch`) and rejects poses outside the approach envelope. It ranks

@@ -52,6 +52,16 @@ class ApproachPrior:
     #: -m tools.bench_detect acquisition [--no-early-stop]``)
     conclusive_match: float = 0.85
     conclusive_alike: float = 0.9
+    #: where its threshold stripes are too narrow to match, a conclusive runway's centreline
+    #: stands at least this many pixels times its edges' median gradient (DN per px) above the
+    #: pavement beside it, and at least ``conclusive_centreline_dn``: paint fades with haze
+    #: alike on the centreline and the edges, so their ratio does not, where 3 DN of
+    #: centreline (the previous test) is not left beyond 1.5 km in 6 km visibility. Of the
+    #: hypotheses the lower ridge levels tracked on the acquisition command's frames (1280x720
+    #: and 640x360), the runway's own stood 0.2-2 px (most 0.5-1.3), the false ones 0.0-0.46
+    #: px but two; 0.4 and 0.5 found as many runways, 0.3 a false one (BENCHMARKS)
+    conclusive_centreline_px: float = 0.5
+    conclusive_centreline_dn: float = 1.0
     #: a tracked hypothesis whose threshold stripes are wide enough to match
     #: (:func:`_threshold_pattern_match`) but match the Annex 14 pattern less than this is not
     #: the runway. On the accuracy command's frames the runway's own matched at 0.79 or more
@@ -64,15 +74,23 @@ class ApproachPrior:
 
 #: the longest gap (px) the ``ridge`` segments bridge (:func:`find_segments`)
 RIDGE_GAP_PX = 6
-#: the ``ridge`` stage's levels, in σ of the top-hat above its mean (:func:`acquire`): a frame
-#: where the first finds no runway is searched again at the next, where only a conclusive
-#: runway (:func:`_conclusive`) is taken, if the first gave fewer than ``RIDGE_MIN_SEGMENTS``
-#: segments (a cost guard: clear air at 1280x720 gives 40-60, haze 7-26 beyond 1.5 km, where
-#: the edge stripes stand 2-4σ above the mean). Merging the second level's segments into the
-#: first's found more at 1280x720 but took false runways at 960x540 and 640x360 (``python -m
-#: tools.bench_detect acquisition [--camera WxH]``, BENCHMARKS)
-RIDGE_SIGMAS = (5.0, 3.5)
-RIDGE_MIN_SEGMENTS = 40
+#: the ``ridge`` stage's levels (:func:`acquire`), each ``(σ of the top-hat above its mean,
+#: σ px of a smoothing along the image columns first)``. A frame where a level finds no runway
+#: is searched again at the next, where only a conclusive runway (:func:`_conclusive`) is
+#: taken, if that level gave fewer segments than its ``RIDGE_MIN_SEGMENTS``: a frame with
+#: many is not short of contrast, and searching it again costs ~15 ms a level. At 5σ clear air
+#: at 1280x720 gives 40-60, haze 7-26 beyond 1.5 km, where the edge stripes stand 2-4σ above
+#: the mean; at 3.5σ haze gives 14-31 and clear air 100 or more. The last level smooths along
+#: the columns, the way a far runway's edges run (within ~15° of them on approach, plus the
+#: roll): the sensor noise falls by ``sqrt(2 sqrt(π) σ)`` (2.3 at 1.5 px) and a 1 px stripe
+#: hardly at all, so that in haze at 1.5-2 km its edges are among the segments. Merging a lower
+#: level's segments into the first's found more at 1280x720 but took false runways at 960x540
+#: and 640x360 (``python -m tools.bench_detect acquisition [--camera WxH]``, BENCHMARKS)
+RIDGE_LEVELS = ((5.0, 0.0), (3.5, 0.0), (3.5, 1.5))
+RIDGE_MIN_SEGMENTS = (40, 80)
+#: the top-hat's least level (DN) on a frame not smoothed: on a clean frame the mean + kσ is
+#: noise; smoothed, it falls with the noise
+RIDGE_FLOOR_DN = 10.0
 #: the ranking's weights (:func:`_likeness`): the centreline contrast (DN) that doubles a
 #: hypothesis's rank, and the least factor its threshold's overhang leaves of it
 RANK_CENTRELINE_DN = 2.0
@@ -115,12 +133,14 @@ class Segment:
 
 def find_segments(image: NDArray, camera: Camera, method: str = "ridge",
                   min_length_px: float = 12.0, max_gap_px: int = RIDGE_GAP_PX,
-                  sigmas: float = RIDGE_SIGMAS[0]) -> list[Segment]:
+                  sigmas: float = RIDGE_LEVELS[0][0], along_px: float = RIDGE_LEVELS[0][1]
+                  ) -> list[Segment]:
     """Line segments in a raw grey image, end points undistorted.
 
     * ``ridge`` (default): thin bright lines (a white top-hat of 5 px, thresholded at
       ``sigmas`` σ above its mean, then :func:`cv2.HoughLinesP` bridging gaps of up to
-      ``max_gap_px``): runway
+      ``max_gap_px``; with ``along_px``, the frame first smoothed along its columns by a
+      Gaussian of that σ, :data:`RIDGE_LEVELS`): runway
       edge stripes and centrelines, which field boundaries and terrain texture do not have. A
       far runway's sub-pixel edge stripe passes the threshold in pieces, hence 6 px, not 3
       (``python -m tools.bench_detect ranking`` counts the frames whose runway edges are among
@@ -137,9 +157,14 @@ def find_segments(image: NDArray, camera: Camera, method: str = "ridge",
     if img.dtype != np.uint8:
         img = cv2.convertScaleAbs(img)
     if method == "ridge":
+        floor = RIDGE_FLOOR_DN
+        if along_px > 0:
+            img = cv2.GaussianBlur(img, (1, 2 * math.ceil(3 * along_px) + 1), sigmaX=0,
+                                   sigmaY=along_px)
+            floor /= math.sqrt(2 * math.sqrt(math.pi) * along_px)  # the noise's σ falls so
         tophat = cv2.morphologyEx(img, cv2.MORPH_TOPHAT, cv2.getStructuringElement(cv2.MORPH_RECT, (5, 5)))
         mean, std = cv2.meanStdDev(tophat)
-        level = max(10.0, float(mean[0, 0] + sigmas * std[0, 0]))
+        level = max(floor, float(mean[0, 0] + sigmas * std[0, 0]))
         binary = cv2.threshold(tophat, level, 255, cv2.THRESH_BINARY)[1]
         found = cv2.HoughLinesP(binary, 1, np.pi / 360, 12, minLineLength=int(min_length_px),
                                 maxLineGap=int(max_gap_px))
@@ -224,10 +249,11 @@ def _ranked(grey: NDArray, blurred: NDArray, camera: Camera, runway: Runway, pri
             method: str, max_segments: int, max_gap_px: int,
             centreline_dn: float = RANK_CENTRELINE_DN,
             overhang_floor: float = RANK_OVERHANG_FLOOR,
-            sigmas: float = RIDGE_SIGMAS[0]) -> Hypotheses:
+            level: tuple[float, float] = RIDGE_LEVELS[0]) -> Hypotheses:
     """:func:`rank_hypotheses` on a frame already grey (``grey``) and lightly blurred, its
-    ridge segments at ``sigmas``."""
-    segments = find_segments(grey, camera, method, max_gap_px=max_gap_px, sigmas=sigmas)
+    ridge segments at ``level`` (:data:`RIDGE_LEVELS`)."""
+    segments = find_segments(grey, camera, method, max_gap_px=max_gap_px, sigmas=level[0],
+                             along_px=level[1])
     none = Hypotheses(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), segment_count=len(segments))
     if len(segments) < 2:
         return replace(none, reason=LOW_CONTRAST)
@@ -302,7 +328,7 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     threshold it implies (:data:`MIN_EDGE_SHARE`) is not tracked. A hypothesis that shows the
     runway conclusively (:func:`_conclusive`) wins at once. A frame with few ridge segments
     and no runway is searched again at a lower level, where only a conclusive runway counts
-    (:data:`RIDGE_SIGMAS`)."""
+    (:data:`RIDGE_LEVELS`)."""
     tracker = hypothesis_tracker(camera, runway, config)
     prior = prior if prior is not None else ApproachPrior()
     img = tracker.prepare(image)
@@ -311,13 +337,15 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     grey = raw if raw.ndim == 2 else img
     ranked = _ranked(grey, blurred, camera, runway, prior, method, max_segments, RIDGE_GAP_PX)
     det = _best_hypothesis(ranked, img, blurred, tracker, camera, runway, prior, max_hypotheses)
-    if det.found or method != "ridge" or ranked.segment_count >= RIDGE_MIN_SEGMENTS:
+    if det.found or method != "ridge":
         return det
-    for sigmas in RIDGE_SIGMAS[1:]:
-        again = _best_hypothesis(_ranked(grey, blurred, camera, runway, prior, method,
-                                         max_segments, RIDGE_GAP_PX, sigmas=sigmas),
-                                 img, blurred, tracker, camera, runway, prior, max_hypotheses,
-                                 conclusive_only=True)
+    for level, enough in zip(RIDGE_LEVELS[1:], RIDGE_MIN_SEGMENTS, strict=False):
+        if ranked.segment_count >= enough:
+            break
+        ranked = _ranked(grey, blurred, camera, runway, prior, method, max_segments,
+                         RIDGE_GAP_PX, level=level)
+        again = _best_hypothesis(ranked, img, blurred, tracker, camera, runway, prior,
+                                 max_hypotheses, conclusive_only=True)
         if again.found:
             return again
     return det
@@ -370,7 +398,8 @@ def _best_hypothesis(ranked: Hypotheses, img: NDArray, blurred: NDArray, tracker
         score *= (1.0 + max(centre, 0.0) / 5.0) * max(1.0 - overhang, 0.0) * alike
         if math.isfinite(match):
             score *= 0.5 + max(match, 0.0)
-        if score > 0 and _conclusive(centre, overhang, alike, match, prior):
+        edge_gradient = float(np.mean([det.fits[side].contrast for side in ("left", "right")]))
+        if score > 0 and _conclusive(centre, overhang, alike, match, edge_gradient, prior):
             return det
         if conclusive_only:
             continue
@@ -400,18 +429,19 @@ def _likeness(blurred: NDArray, camera: Camera, runway: Runway, evidence: NDArra
 
 
 def _conclusive(centre_dn: float, overhang: float, alike: float, match: float,
-                prior: ApproachPrior) -> bool:
+                edge_gradient: float, prior: ApproachPrior) -> bool:
     """Whether a tracked hypothesis shows enough of a runway to stop looking: the Annex 14
     threshold stripes (:func:`_threshold_pattern_match` at least
     :attr:`ApproachPrior.conclusive_match`) and two edges alike (0.8, :func:`_edge_symmetries`)
     where its stripes are wide enough to match; where they are not, edges alike
-    (:attr:`ApproachPrior.conclusive_alike`), a centreline
-    (:attr:`ApproachPrior.min_centreline_dn`) and at most half its threshold's step beyond its
-    edges."""
+    (:attr:`ApproachPrior.conclusive_alike`), a centreline as bright as its edges' gradient
+    ``edge_gradient`` (DN per px) says paint is there
+    (:attr:`ApproachPrior.conclusive_centreline_px`) and at most half its threshold's step
+    beyond its edges."""
     if math.isfinite(match):
         return 0 < prior.conclusive_match <= match and alike >= 0.8
-    return (0 < prior.conclusive_alike <= alike and centre_dn >= prior.min_centreline_dn
-            and overhang < 0.5)
+    centreline = max(prior.conclusive_centreline_dn, prior.conclusive_centreline_px * edge_gradient)
+    return 0 < prior.conclusive_alike <= alike and centre_dn >= centreline and overhang < 0.5
 
 
 def _marked(det: Detection, centre_dn: float, prior: ApproachPrior) -> bool:
