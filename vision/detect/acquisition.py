@@ -58,8 +58,9 @@ class ApproachPrior:
     #: alike on the centreline and the edges, so their ratio does not, where 3 DN of
     #: centreline (the previous test) is not left beyond 1.5 km in 6 km visibility. Of the
     #: hypotheses the lower ridge levels tracked on the acquisition command's frames (1280x720
-    #: and 640x360), the runway's own stood 0.2-2 px (most 0.5-1.3), the false ones 0.0-0.46
-    #: px but two; 0.4 and 0.5 found as many runways, 0.3 a false one (BENCHMARKS)
+    #: and 640x360) with edges alike and no overhang, the runway's own stood 0.2-2 px (most
+    #: 0.5-1.3), the false ones 0.0-0.46 px but one; replayed, 0.4 and 0.5 took as many
+    #: runways, 0.3 a false one (BENCHMARKS)
     conclusive_centreline_px: float = 0.5
     conclusive_centreline_dn: float = 1.0
     #: a tracked hypothesis whose threshold stripes are wide enough to match
@@ -327,7 +328,7 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     count against ``max_hypotheses``, and one whose edge segments are too short for the
     threshold it implies (:data:`MIN_EDGE_SHARE`) is not tracked. A hypothesis that shows the
     runway conclusively (:func:`_conclusive`) wins at once. A frame with few ridge segments
-    and no runway is searched again at a lower level, where only a conclusive runway counts
+    and no runway is searched again at lower levels, where only a conclusive runway counts
     (:data:`RIDGE_LEVELS`)."""
     tracker = hypothesis_tracker(camera, runway, config)
     prior = prior if prior is not None else ApproachPrior()
