@@ -30,6 +30,14 @@ def _corner_errors(lines, truth):
                            np.abs(lines.threshold.distance(c[:2]))])
 
 
+def _rendered_frame(seed: int, index: int, **changes):
+    """Frame ``index`` of the default approach of ``seed`` with the scenario's ``changes``: the
+    simulation, the frame's truth and its rendered image."""
+    sim = simulate(Scenario(seed=seed).replace(**changes))
+    f = sim.frames[index]
+    return sim, frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w), sim.image(f)
+
+
 @pytest.fixture(scope="module")
 def approach():
     """640x360 frames from 1.5 km to 300 m, clear air, taxiway and road distractors."""
@@ -168,10 +176,7 @@ def test_acquisition_refuses_a_threshold_its_stripes_do_not_match(monkeypatch):
     from vision.detect import ApproachPrior
 
     monkeypatch.setattr(acquisition, "hypothesis_covariance", _one_percent_prior)
-    sim = simulate(Scenario(seed=0))
-    f = sim.frames[1088]
-    truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
-    image = sim.image(f)
+    sim, truth, image = _rendered_frame(0, 1088)
     det = acquire(image, sim.camera, sim.runway)
     assert det.found and np.max(_corner_errors(det.lines, truth)) < 0.5
     unchecked = acquire(image, sim.camera, sim.runway, prior=ApproachPrior(min_match=0.0))
@@ -211,10 +216,7 @@ def test_far_hypotheses_are_tracked_with_a_prior_stated_in_the_image(condition, 
 
     changes = ({"render": RENDER_PRESETS["low-sun"]} if condition == "low-sun"
                else {"approach": {"crosswind_mps": 10.0}})
-    sim = simulate(Scenario(seed=0).replace(**changes))
-    f = sim.frames[index]
-    truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
-    image = sim.image(f)
+    sim, truth, image = _rendered_frame(0, index, **changes)
 
     def verdict_of(det) -> str:
         if not det.found:
@@ -234,10 +236,7 @@ def test_far_edges_beyond_the_forty_longest_segments_are_paired():
     from tools.bench_detect import _edges_among
     from vision.detect import MAX_SEGMENTS, find_segments
 
-    sim = simulate(Scenario(seed=0))
-    f = sim.frames[352]
-    truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
-    image = sim.image(f)
+    sim, truth, image = _rendered_frame(0, 352)
 
     def edges_among(n: int) -> bool:
         segments = sorted(find_segments(image, sim.camera), key=lambda s: -s.length)[:n]
@@ -255,10 +254,7 @@ def test_a_hazy_frame_with_few_segments_is_searched_again_at_a_lower_level(monke
     is not."""
     import vision.detect.acquisition as acquisition
 
-    sim = simulate(Scenario(seed=0).replace(render=RENDER_PRESETS["haze"]))
-    f = sim.frames[784]
-    truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
-    image = sim.image(f)
+    sim, truth, image = _rendered_frame(0, 784, render=RENDER_PRESETS["haze"])
     det = acquire(image, sim.camera, sim.runway)
     assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
     monkeypatch.setattr(acquisition, "RIDGE_LEVELS", acquisition.RIDGE_LEVELS[:1])
@@ -315,19 +311,13 @@ def test_a_frame_with_many_segments_at_a_lower_level_is_not_searched_further(mon
     assert levels == [None, *acquisition.RIDGE_LEVELS[1:]]
 
 
-def _hazy_frame(seed: int, index: int):
-    sim = simulate(Scenario(seed=seed).replace(render=RENDER_PRESETS["haze"]))
-    f = sim.frames[index]
-    return sim, frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w), sim.image(f)
-
-
 def test_a_far_hazy_runway_is_found_among_segments_smoothed_along_the_columns(monkeypatch):
     """1.7 km out in haze the runway is found at the ridge stage's last level, smoothed along
     the columns (its edges' segments are not among the unsmoothed levels'); without that
     level it is not found."""
     import vision.detect.acquisition as acquisition
 
-    sim, truth, image = _hazy_frame(0, 656)
+    sim, truth, image = _rendered_frame(0, 656, render=RENDER_PRESETS["haze"])
     det = acquire(image, sim.camera, sim.runway)
     assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
     assert acquisition.RIDGE_LEVELS[-1][1] > 0
@@ -343,7 +333,7 @@ def test_a_hazy_runways_centreline_is_judged_against_its_edges(seed, index):
     absolute 3 DN it is not found."""
     from vision.detect import ApproachPrior
 
-    sim, truth, image = _hazy_frame(seed, index)
+    sim, truth, image = _rendered_frame(seed, index, render=RENDER_PRESETS["haze"])
     det = acquire(image, sim.camera, sim.runway)
     assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
     absolute = ApproachPrior(conclusive_centreline_px=0.0, conclusive_centreline_dn=3.0)
@@ -357,11 +347,8 @@ def test_the_lower_ridge_level_takes_only_a_conclusive_runway(monkeypatch):
     The last level (smoothed along the columns) finds the runway itself."""
     import vision.detect.acquisition as acquisition
 
-    sim = simulate(Scenario(seed=0).replace(render=RENDER_PRESETS["haze"],
-                                            camera={"width": 640, "height": 360}))
-    f = sim.frames[1056]
-    truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
-    image = sim.image(f)
+    sim, truth, image = _rendered_frame(0, 1056, render=RENDER_PRESETS["haze"],
+                                        camera={"width": 640, "height": 360})
     det = acquire(image, sim.camera, sim.runway)
     assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
     monkeypatch.setattr(acquisition, "RIDGE_LEVELS", acquisition.RIDGE_LEVELS[:2])
