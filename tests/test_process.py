@@ -369,6 +369,39 @@ def test_the_first_pass_keeps_its_lock_while_the_approach_weaves(default_approac
     assert max(f for f in locked if f is not None) < 2.0
 
 
+class _Rendered:
+    """A frame rendered when the detector decodes it, which it records."""
+
+    def __init__(self, sim, frame, decoded: list) -> None:
+        self.sim, self.frame, self.decoded = sim, frame, decoded
+
+    def gray(self):
+        self.decoded.append(self.frame.index)
+        return self.sim.image(self.frame)
+
+
+def test_a_first_pass_on_every_second_frame_keeps_its_lock_through_the_weave(default_approach):
+    """The guided pass's prior needs the first pass on every second frame only
+    (``first_pass_every = 2``): through the weave at 4°/s the gyro-aided track still holds the
+    runway 0.1 s apart (every searched frame after the lock has the runway's lines), and the
+    frames it does not search are not even decoded."""
+    import tools.process as process
+
+    sim = default_approach
+    frames = sim.frames[560:680]
+    decoded: list[int] = []
+    images = [_Rendered(sim, f, decoded) for f in frames]
+    out = process.first_pass_lines(images, np.array([f.stamp for f in frames]), sim.camera,
+                                   sim.runway, process.DetectorConfig(), every=2)
+    assert all(out[k][1] == process.NOT_SEARCHED for k in range(1, len(frames), 2))
+    assert all((index - frames[0].index) % 2 == 0 for index in decoded), decoded
+    found = [None if lines is None else _line_error(lines, sim, frames[k])
+             for k, (lines, _, _) in enumerate(out) if k % 2 == 0]
+    locked = found[next(i for i, f in enumerate(found) if f is not None):]
+    assert sum(f is not None for f in locked) >= 0.98 * len(locked), found
+    assert len(locked) > 45 and max(f for f in locked if f is not None) < 2.0
+
+
 def test_process_estimates_a_camera_latency_the_config_asks_for(tmp_path):
     """A log whose camera stamps its frames 30 ms after exposure, processed with
     ``estimate_time_offset = true``: the summary gives the offset within 3σ of -30 ms."""
@@ -478,8 +511,8 @@ def test_the_first_pass_acquires_only_inside_the_configured_range(default_approa
     stamps = np.array([f.stamp for f in frames])
     found = {}
     for key, prior in (("detector's", None), ("process's", process.ProcessConfig().approach_prior)):
-        out = process.detect_chunk(images, stamps, sim.camera, sim.runway, process.DetectorConfig(),
-                                   prior=prior)
+        out = process.first_pass_lines(images, stamps, sim.camera, sim.runway,
+                                       process.DetectorConfig(), prior=prior)
         found[key] = sum(lines is not None for lines, _, _ in out)
     assert frames[-1].position_w[1] - sim.runway.half_length > 2330
     assert found["detector's"] >= 20 and found["process's"] == 0, found
@@ -496,8 +529,8 @@ def test_the_first_pass_tracks_each_lock_backward_beyond_the_range_acquisition_r
     frames = sim.frames[372:560]
     images = [_jpeg(sim, f) for f in frames]
     stamps = np.array([f.stamp for f in frames])
-    out = process.detect_chunk(images, stamps, sim.camera, sim.runway, process.DetectorConfig(),
-                               track_back=True)
+    out = process.first_pass_lines(images, stamps, sim.camera, sim.runway,
+                                   process.DetectorConfig(), track_back=True)
     back = [k for k, (_, reason, _) in enumerate(out) if reason.startswith("found (tracked back")]
     assert frames[back[0]].position_w[1] - sim.runway.half_length > 2650 and len(back) >= 55, back
     for k in back:

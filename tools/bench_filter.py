@@ -343,12 +343,12 @@ def speed() -> None:
         print("\n(smsfusion not installed: `make bench-filter` runs this in .venv-bench with it)")
 
 
-def _detected_one(args: tuple[int, tuple[float, ...], float | None]) -> list[tuple]:
-    seed, sigmas, acquisition_range_m = args
+def _detected_one(args: tuple[int, tuple[float, ...], float | None, str | None]) -> list[tuple]:
+    seed, sigmas, acquisition_range_m, process_config = args
     import tempfile
     from pathlib import Path
 
-    from tools.process import ProcessConfig, RunwaySpec, history_subset, process_log
+    from tools.process import RunwaySpec, history_subset, load_config, process_log
     from tools.sim.log import write_simulation
     from vision.detect import CORRELATED_ERRORS
 
@@ -357,7 +357,8 @@ def _detected_one(args: tuple[int, tuple[float, ...], float | None]) -> list[tup
         path = Path(folder) / "approach.mcap"
         write_simulation(sim, path, simulated_lines=False)
         r = sim.runway
-        config = ProcessConfig(runway=RunwaySpec(2 * r.half_length, 2 * r.half_width))
+        config = dataclasses.replace(load_config(process_config),
+                                     runway=RunwaySpec(2 * r.half_length, 2 * r.half_width))
         if acquisition_range_m is not None:
             config = dataclasses.replace(config, acquisition_range_m=acquisition_range_m)
         res = process_log(path, config)
@@ -423,13 +424,13 @@ def correlated(seeds: int) -> None:
               f"{sm[2]:.3f} | {nees[0]:.1f} / {nees[1]:.1f} / {nees[2]:.1f} |")
 
 
-def detected(seeds: int, sigmas: tuple[float, ...] = (), acquisition_range_m: float | None = None
-             ) -> None:
+def detected(seeds: int, sigmas: tuple[float, ...] = (), acquisition_range_m: float | None = None,
+             process_config: str | None = None) -> None:
     print("| seed | method | cross m | along m | height m | NEES pos | vel | att | restarts | "
           "frames with lines |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     with ProcessPoolExecutor(max_workers=2) as pool:
-        for rows in pool.map(_detected_one, [(seed, sigmas, acquisition_range_m)
+        for rows in pool.map(_detected_one, [(seed, sigmas, acquisition_range_m, process_config)
                                              for seed in range(seeds)]):
             for seed, label, rmse, nees, restarts, found in rows:
                 print(f"| {seed} | {label} | {rmse[0]:.3f} | {rmse[1]:.3f} | {rmse[2]:.3f} | "
@@ -447,6 +448,9 @@ def main() -> None:
     parser.add_argument("--acquisition-range", type=float, default=None, metavar="M",
                         help="detected: the process's first pass acquires out to M metres "
                              "(default: its acquisition_range_m)")
+    parser.add_argument("--process-config", default=None, metavar="FILE",
+                        help="detected: process the logs with this `runway-nav process` config "
+                             "file (its runway replaced by the scenario's)")
     parser.add_argument("--plain-draws", action="store_true",
                         help="draw the turn-on biases from each seed instead of stratifying them "
                              "over the runs")
@@ -456,7 +460,7 @@ def main() -> None:
     elif args.what == "speed":
         speed()
     elif args.what == "detected":
-        detected(args.seeds, tuple(args.sigmas), args.acquisition_range)
+        detected(args.seeds, tuple(args.sigmas), args.acquisition_range, args.process_config)
     elif args.what == "correlated":
         correlated(args.seeds)
     elif args.what == "initialisation":

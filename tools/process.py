@@ -25,7 +25,6 @@ from __future__ import annotations
 import contextlib
 import copy
 import csv
-import itertools
 import json
 import math
 import sys
@@ -43,6 +42,7 @@ from scipy.spatial.transform import Rotation
 from data.errors import LogError
 from data.export import write_tum
 from data.mcap_writer import RUNWAY_FRAME, LogWriter
+from data.prefetch import DecodeAhead
 from fusion.config import FilterConfig
 from fusion.earth import EarthModel
 from fusion.errors import FusionError
@@ -137,8 +137,13 @@ class ProcessConfig:
     lines: LineSource = "auto"  # auto: the log's RunwayLines when it has them, else detect
     #: detect a second time with the first pass's smoothed poses as the tracking prior
     guided_pass: bool = True
+    #: with the guided pass, the first pass searches every this-many-th frame: it only gives
+    #: the second pass its prior, and 2 cost it nothing over 4 seeds of the default approach
+    #: (the smoothed RMSE of the last 30 s 0.21 / 2.27 / 0.58 m against 0.25 / 2.43 / 0.59 m
+    #: with every frame, ``python -m tools.bench_filter detected --seeds 4``) in 30 % less time
+    first_pass_every: int = 2
     #: also track each first-pass lock backward in time, into the frames before it (beyond
-    #: ``acquisition_range_m``, and at the start of each --jobs chunk). Off:
+    #: ``acquisition_range_m``). Off:
     #: on the default approach the lines then reach 2.57 km and are right (95 % within 0.5 px),
     #: but the filter's model of their errors does not hold that far out: the smoothed height
     #: of the last 30 s was 2.6 m off instead of 0.17 m (docs/BENCHMARKS.md)
@@ -164,6 +169,8 @@ class ProcessConfig:
     def __post_init__(self) -> None:
         check(self.acquisition_range_m > ApproachPrior().range_m[0], "acquisition_range_m",
               f"must exceed {ApproachPrior().range_m[0]:g} m, got {self.acquisition_range_m:g}")
+        check(isinstance(self.first_pass_every, int) and self.first_pass_every >= 1,
+              "first_pass_every", f"must be an integer >= 1, got {self.first_pass_every!r}")
         check(0.0 <= self.acquisition_min_match < 1.0, "acquisition_min_match",
               f"must be in [0, 1) (0 disables it), got {self.acquisition_min_match:g}")
 
@@ -191,6 +198,10 @@ def print_config() -> str:
 
 
 # -- detection ---------------------------------------------------------------------------------
+
+NOT_SEARCHED = "not searched by the first pass (it takes every first_pass_every-th frame)"
+#: frames decoded ahead of the detector on a thread (:class:`data.prefetch.DecodeAhead`; 0: none)
+DECODE_AHEAD = 4
 
 @dataclass
 class FrameLines:
@@ -492,48 +503,42 @@ class FilterGuidedDetector:
         return R_cw, p_cam, cov
 
 
-def detect_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: DetectorConfig,
-                 track_back: bool = False, progress: Progress | None = None,
-                 rotations: CameraRotations | None = None, prior: ApproachPrior | None = None
-                 ) -> list[tuple[RunwayLines | None, str, float]]:
-    """:class:`FrameDetector` over consecutive frames (a worker's share, or all of them in
-    one process, ``progress`` updated after each), each lock also tracked backward if
-    ``track_back``, gyro-aided with ``rotations``, acquiring inside ``prior``."""
+def first_pass_lines(images: list, stamps: NDArray, camera, runway: Runway,
+                     config: DetectorConfig, track_back: bool = False,
+                     progress: Progress | None = None, rotations: CameraRotations | None = None,
+                     prior: ApproachPrior | None = None, every: int = 1
+                     ) -> list[tuple[RunwayLines | None, str, float]]:
+    """:class:`FrameDetector` over consecutive frames, every ``every``-th of them (the others
+    :data:`NOT_SEARCHED`), decoded ahead on a thread (:data:`DECODE_AHEAD`), ``progress``
+    updated after each; each lock also tracked backward if ``track_back``, gyro-aided with
+    ``rotations``, acquiring inside ``prior``."""
     detector = FrameDetector(camera, runway, config, keep_locks=track_back, rotations=rotations,
                              prior=prior)
     results = []
-    for image, t in zip(images, stamps, strict=True):
-        results.append(detector(image, float(t)))
-        if progress:
-            progress.update(len(results))
+    with DecodeAhead(images, DECODE_AHEAD, every) as frames:
+        for k, t in enumerate(stamps):
+            if k % every:
+                results.append((None, NOT_SEARCHED, 0.0))
+            else:
+                # frames an acquisition backing off passes over are not decoded
+                skip = (detector.skip if detector.track is None else 0) * every
+                results.append(detector(frames.take(k, skip), float(t)))
+            if progress:
+                progress.update(len(results))
     return detector.track_back(images, stamps, results) if track_back else results
 
 
-def detect_frames(log: LogData, runway: Runway, config: DetectorConfig, jobs: int = 1,
+def detect_frames(log: LogData, runway: Runway, config: DetectorConfig,
                   progress: Progress | None = None, track_back: bool = False,
                   rotations: CameraRotations | None = None,
-                  prior: ApproachPrior | None = None) -> FrameLines:
-    """Detection over every frame; with ``jobs`` > 1, contiguous chunks in worker processes
-    (each chunk acquires afresh), results in frame order; gyro-aided with ``rotations``
-    (:func:`camera_rotations`), acquiring inside ``prior`` (None: the detector's envelope)."""
+                  prior: ApproachPrior | None = None, every: int = 1) -> FrameLines:
+    """The first pass over the log's frames (:func:`first_pass_lines`), in this process: each
+    frame's search starts from the frames before it, so the pass runs in order (split over
+    processes, each share acquired afresh, and a share's first lock, 2.1-2.4 km out on the
+    default log, was once a false runway); its decoding runs on a second thread."""
     started = time.perf_counter()
-    n = len(log.images)
-    results: list[tuple[RunwayLines | None, str, float]] = []
-    chunks = min(jobs * 4, max(1, n // 40))
-    if jobs > 1 and chunks > 1:
-        bounds = np.linspace(0, n, chunks + 1).astype(int)
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(detect_chunk, log.images[a:b], log.frame_stamps[a:b],
-                                   log.camera, runway, config, track_back, None, rotations,
-                                   prior)
-                       for a, b in itertools.pairwise(bounds)]
-            for fut in futures:
-                results += fut.result()
-                if progress:
-                    progress.update(len(results))
-    else:
-        results = detect_chunk(log.images, log.frame_stamps, log.camera, runway, config,
-                               track_back, progress, rotations, prior)
+    results = first_pass_lines(log.images, log.frame_stamps, log.camera, runway, config,
+                               track_back, progress, rotations, prior, every)
     return FrameLines([r[0] for r in results], [r[1] for r in results],
                       np.array([r[2] for r in results]), "detect", time.perf_counter() - started)
 
@@ -554,7 +559,8 @@ class ProcessResult:
 
 def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
                 show_progress: bool = False) -> ProcessResult:
-    """One log end to end (see the module docstring); ``show_progress`` draws the detection's
+    """One log end to end (see the module docstring), the guided detection pass in ``jobs``
+    processes (the first runs in order in this one); ``show_progress`` draws the detection's
     progress bar on stderr."""
     t0 = time.perf_counter()
     runway = config.runway.build()
@@ -566,7 +572,7 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
     rig = None
     if log.camera is not None and mounting is not None:
         rig = CameraRig(log.camera, mounting[0], mounting[1])
-    frames = _lines(log, runway, config, jobs, progress,
+    frames = _lines(log, runway, config, progress,
                     None if mounting is None else mounting[0])
     if progress is not None:
         progress.update(progress.total)
@@ -630,34 +636,44 @@ def filter_config(config: FilterConfig, lines_from: str) -> FilterConfig:
 
 
 def guided_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: DetectorConfig,
-                 rig: CameraRig, smoothed: StateHistory
+                 rig: CameraRig, smoothed: StateHistory, decode_ahead: int | None = None
                  ) -> list[tuple[RunwayLines | None, str, float]]:
     """:class:`FilterGuidedDetector` over frames (a worker's share: each frame has its own
-    prior, so any split gives the same lines)."""
+    prior, so any split gives the same lines), ``decode_ahead`` frames decoded ahead on a
+    thread (None: :data:`DECODE_AHEAD`)."""
     detector = FilterGuidedDetector(camera, runway, config, rig, smoothed)
-    return [detector(image, float(t)) for image, t in zip(images, stamps, strict=True)]
+    depth = DECODE_AHEAD if decode_ahead is None else decode_ahead
+    with DecodeAhead(images, depth) as frames:
+        return [detector(frames.take(k), float(t)) for k, t in enumerate(stamps)]
 
 
 def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig,
             smoothed: StateHistory, first: FrameLines, jobs: int = 1) -> FrameLines:
-    """The second pass (:class:`FilterGuidedDetector`), in ``jobs`` processes; a frame the first
-    pass saw and this one does not keeps no lines (its first-pass lines had no better prior).
-    Only the frames inside the smoother's span go to the workers, in equal shares (split over
-    all frames, the worker with the approach's far half had nothing to do)."""
+    """The second pass (:class:`FilterGuidedDetector`), in ``jobs`` processes (which decode
+    each frame when they come to it: a decoding thread each would crowd the cores), else in
+    this one, decoding ahead; a frame the first pass saw and this one does not keeps no lines
+    (its first-pass lines had no better prior). Only the frames inside the smoother's span are
+    searched, in equal shares (split over all frames, the worker with the approach's far half
+    had nothing to do)."""
     n = len(log.images)
     detector = FilterGuidedDetector(log.camera, runway, config, rig, smoothed)
     work = np.flatnonzero([image is not None and detector.covers(float(t))
                            for image, t in zip(log.images, log.frame_stamps, strict=True)])
     out: list = [None] * n
-    if jobs > 1 and len(work) >= 2 * jobs:
-        shares = np.array_split(work, jobs)
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(guided_chunk, [log.images[k] for k in share],
+    shares = np.array_split(work, jobs) if jobs > 1 and len(work) >= 2 * jobs else [work]
+    with contextlib.ExitStack() as stack:
+        if len(shares) > 1:
+            pool = stack.enter_context(ProcessPoolExecutor(max_workers=jobs))
+            results = [pool.submit(guided_chunk, [log.images[k] for k in share],
                                    log.frame_stamps[share], log.camera, runway, config, rig,
-                                   smoothed) for share in shares]
-            for share, fut in zip(shares, futures, strict=True):
-                for k, result in zip(share, fut.result(), strict=True):
-                    out[k] = result
+                                   smoothed, 0) for share in shares]
+            results = [r.result() for r in results]
+        else:
+            results = [guided_chunk([log.images[k] for k in work], log.frame_stamps[work],
+                                    log.camera, runway, config, rig, smoothed)]
+    for share, lines in zip(shares, results, strict=True):
+        for k, result in zip(share, lines, strict=True):
+            out[k] = result
     for k in range(n):
         if out[k] is None:
             out[k] = detector(log.images[k], float(log.frame_stamps[k]))
@@ -674,8 +690,8 @@ def camera_rotations(log: LogData, R_cb: NDArray | None) -> CameraRotations | No
     return CameraRotations(log.imu.t, log.imu.gyro, R_cb)
 
 
-def _lines(log: LogData, runway: Runway, config: ProcessConfig, jobs: int,
-           progress: Progress | None, R_cb: NDArray | None = None) -> FrameLines:
+def _lines(log: LogData, runway: Runway, config: ProcessConfig, progress: Progress | None,
+           R_cb: NDArray | None = None) -> FrameLines:
     """The frames' lines: the log's, or detected (gyro-aided through the mounting ``R_cb``)."""
     use_log = config.lines == "log" or (config.lines == "auto" and log.log_lines is not None)
     if use_log:
@@ -688,8 +704,9 @@ def _lines(log: LogData, runway: Runway, config: ProcessConfig, jobs: int,
                           np.zeros(len(log.images)), "detect")
     if log.camera is None:
         raise LogError(f"{log.path}: images but no CameraInfo: the detector needs the camera model")
-    return detect_frames(log, runway, config.detector, jobs, progress, config.track_back,
-                         camera_rotations(log, R_cb), config.approach_prior)
+    every = config.first_pass_every if config.guided_pass else 1
+    return detect_frames(log, runway, config.detector, progress, config.track_back,
+                         camera_rotations(log, R_cb), config.approach_prior, every)
 
 
 def earth_model(cfg: EarthConfig) -> EarthModel:
@@ -957,7 +974,7 @@ def _worker(args) -> tuple[str, dict | None, str | None]:
 def process_many(paths: list[str], config: ProcessConfig, out: Path, jobs: int = 1,
                  quiet: bool = False) -> tuple[list[dict], list[str]]:
     """Each log into ``out/<log name>/``; several logs in parallel processes (one each), one
-    log with its detection spread over ``jobs`` processes. Returns the summaries and the
+    log with its guided detection pass spread over ``jobs`` processes. Returns the summaries and the
     failures (one line each); a combined ``summary.csv`` goes into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     folders = _folders(paths, out)

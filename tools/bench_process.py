@@ -1,0 +1,113 @@
+"""``runway-nav process`` end to end: speed and accuracy of variants, run alternately in one run.
+
+    python -m tools.bench_process [--repeats 3] [--log LOG.mcap --runway-length M --runway-width M]
+
+Without ``--log`` the default approach (seed 0) is simulated with rendered JPEG images and no
+lines, as ``runway-nav simulate --no-lines`` writes it. Each variant processes the same log
+(:func:`tools.process.process_log`, then :func:`tools.process.write_outputs` into a temporary
+folder), the variants taking turns ``--repeats`` times; the table gives each phase's fastest
+time (s), the whole run's (``total``: the command's own ``timings_s.total_s``, what it prints;
+``+ outputs``: with the outputs written), the log's duration over each, and the smoother's RMSE
+over the last 30 s against the log's truth. The machine is shared and noisy: compare variants within a run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from tools import process
+from tools.process import ProcessConfig, RunwaySpec, process_log, write_outputs
+
+PHASES = ("read_s", "detect_s", "detect_guided_s", "filter_s")
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    name: str
+    config: ProcessConfig
+    jobs: int = 1
+    decode_ahead: int = process.DECODE_AHEAD
+
+
+def variants(base: ProcessConfig) -> list[Variant]:
+    every_frame = dataclasses.replace(base, first_pass_every=1)
+    return [
+        Variant("the first pass on every frame, no decoding ahead, 1 process", every_frame, 1, 0),
+        Variant("the first pass on every frame, 1 process", every_frame, 1),
+        Variant("the defaults, 1 process", base, 1),
+        Variant("the defaults, --jobs 2", base, 2),
+    ]
+
+
+def _run(path: Path, variant: Variant, folder: Path) -> dict:
+    depth, process.DECODE_AHEAD = process.DECODE_AHEAD, variant.decode_ahead
+    try:
+        summary = write_outputs(process_log(path, variant.config, variant.jobs), folder)
+    finally:
+        process.DECODE_AHEAD = depth
+    return summary
+
+
+def bench(path: Path, config: ProcessConfig, repeats: int) -> str:
+    runs: dict[str, list[dict]] = {}
+    with tempfile.TemporaryDirectory() as scratch:
+        for _ in range(repeats):
+            for k, variant in enumerate(variants(config)):
+                runs.setdefault(variant.name, []).append(
+                    _run(path, variant, Path(scratch) / str(k)))
+    rows = ["| variant | frames with lines | read | first pass | guided pass | filters | total "
+            "| + outputs | × real time (total / + outputs) "
+            "| smoothed RMSE last 30 s (cross / along / height) m |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, summaries in runs.items():
+        timings = [s["timings_s"] for s in summaries]
+        best = {k: min(t.get(k, 0.0) for t in timings) for k in PHASES}
+        total = min(t["total_s"] for t in timings)
+        whole = min(t["total_s"] + t["outputs_s"] for t in timings)
+        s = summaries[0]
+        truth = s.get("truth", {}).get("smoother", {})
+        rmse = truth.get("rmse_position_last_30s_m (cross, along, height)", [np.nan] * 3)
+        rows.append(f"| {name} | {s['frames_with_lines']} | {best['read_s']:.2f} | "
+                    f"{best['detect_s']:.2f} | {best['detect_guided_s']:.2f} | "
+                    f"{best['filter_s']:.2f} | {total:.2f} | {whole:.2f} | "
+                    f"{s['duration_s'] / total:.1f} / {s['duration_s'] / whole:.1f} | "
+                    + " / ".join(f"{v:.2f}" for v in rmse) + " |")
+    return "\n".join(rows)
+
+
+def _default_log(folder: Path) -> tuple[Path, RunwaySpec]:
+    from tools.sim.log import write_simulation
+    from tools.sim.scenario import Scenario
+    from tools.sim.simulator import simulate
+
+    sim = simulate(Scenario(seed=0))
+    path = folder / "default.mcap"
+    write_simulation(sim, path, simulated_lines=False)
+    r = sim.runway
+    return path, RunwaySpec(2 * r.half_length, 2 * r.half_width)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(prog="python -m tools.bench_process", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--log", type=Path, default=None, help="a log instead of the default")
+    parser.add_argument("--runway-length", type=float, default=3000.0, metavar="M")
+    parser.add_argument("--runway-width", type=float, default=45.0, metavar="M")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as folder:
+        if args.log is None:
+            path, runway = _default_log(Path(folder))
+        else:
+            path, runway = args.log, RunwaySpec(args.runway_length, args.runway_width)
+        print(bench(path, dataclasses.replace(ProcessConfig(), runway=runway), args.repeats))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
