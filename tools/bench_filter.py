@@ -52,7 +52,7 @@ from fusion.measurements import CameraRig
 from fusion.metrics import errors, summarize, truth_at
 from fusion.pipeline import run_filter, vision_fixes
 from tools.sim.monte_carlo import stratified_scenarios
-from tools.sim.scenario import Scenario
+from tools.sim.scenario import RENDER_PRESETS, Scenario
 from tools.sim.simulator import attitude_fixes, simulate
 
 MODES = ("line-position", "lines", "ins-attitude")
@@ -343,8 +343,9 @@ def speed() -> None:
         print("\n(smsfusion not installed: `make bench-filter` runs this in .venv-bench with it)")
 
 
-def _detected_one(args: tuple[int, tuple[float, ...], float | None, str | None]) -> list[tuple]:
-    seed, sigmas, acquisition_range_m, process_config = args
+def _detected_one(args: tuple[int, tuple[float, ...], float | None, str | None, str | None]
+                  ) -> list[tuple]:
+    seed, sigmas, acquisition_range_m, process_config, render = args
     import tempfile
     from pathlib import Path
 
@@ -352,7 +353,9 @@ def _detected_one(args: tuple[int, tuple[float, ...], float | None, str | None])
     from tools.sim.log import write_simulation
     from vision.detect import CORRELATED_ERRORS
 
-    sim = simulate(Scenario(seed=seed))
+    scenario = Scenario(seed=seed)
+    sim = simulate(scenario if render is None else
+                   scenario.replace(render=RENDER_PRESETS[render]))
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "approach.mcap"
         write_simulation(sim, path, simulated_lines=False)
@@ -425,13 +428,13 @@ def correlated(seeds: int) -> None:
 
 
 def detected(seeds: int, sigmas: tuple[float, ...] = (), acquisition_range_m: float | None = None,
-             process_config: str | None = None) -> None:
+             process_config: str | None = None, render: str | None = None) -> None:
     print("| seed | method | cross m | along m | height m | NEES pos | vel | att | restarts | "
           "frames with lines |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     with ProcessPoolExecutor(max_workers=2) as pool:
-        for rows in pool.map(_detected_one, [(seed, sigmas, acquisition_range_m, process_config)
-                                             for seed in range(seeds)]):
+        for rows in pool.map(_detected_one, [(seed, sigmas, acquisition_range_m, process_config,
+                                              render) for seed in range(seeds)]):
             for seed, label, rmse, nees, restarts, found in rows:
                 print(f"| {seed} | {label} | {rmse[0]:.3f} | {rmse[1]:.3f} | {rmse[2]:.3f} | "
                       f"{nees[0]:.2f} | {nees[1]:.2f} | {nees[2]:.2f} | {restarts} | {found} |")
@@ -451,6 +454,8 @@ def main() -> None:
     parser.add_argument("--process-config", default=None, metavar="FILE",
                         help="detected: process the logs with this `runway-nav process` config "
                              "file (its runway replaced by the scenario's)")
+    parser.add_argument("--render", choices=sorted(RENDER_PRESETS), default=None,
+                        help="detected: the scenarios rendered with this [render] preset")
     parser.add_argument("--plain-draws", action="store_true",
                         help="draw the turn-on biases from each seed instead of stratifying them "
                              "over the runs")
@@ -460,7 +465,8 @@ def main() -> None:
     elif args.what == "speed":
         speed()
     elif args.what == "detected":
-        detected(args.seeds, tuple(args.sigmas), args.acquisition_range, args.process_config)
+        detected(args.seeds, tuple(args.sigmas), args.acquisition_range, args.process_config,
+                 args.render)
     elif args.what == "correlated":
         correlated(args.seeds)
     elif args.what == "initialisation":
