@@ -272,13 +272,16 @@ def _ranked(grey: NDArray, blurred: NDArray, camera: Camera, runway: Runway, pri
 def hypothesis_tracker(camera: Camera, runway: Runway, config: DetectorConfig | None = None
                        ) -> LineTracker:
     """The tracker :func:`acquire` fits a hypothesis's lines with: ``config`` without the
-    threshold's angle check or the inner-flank fit. A hypothesis's pose comes from its segments
-    themselves: its predicted threshold angle carries no evidence to check the fitted one
-    against; nor can it hold an edge fitted from a stripe's inner flank (on the accuracy
-    command's frames that took one false runway more)."""
+    threshold's angle check or the inner-flank fit, its bars' length chosen by the least
+    residual alone. A hypothesis's pose comes from its segments themselves: its predicted
+    threshold angle carries no evidence to check the fitted one against; nor can it hold an
+    edge fitted from a stripe's inner flank (on the accuracy command's frames that took one
+    false runway more), or a threshold held to the bars' nominal length (one false runway more,
+    its threshold on the aiming point markings 3 km out: crosswind, seed 0, frame 288)."""
     return LineTracker(camera, runway, replace(config if config is not None else DetectorConfig(),
                                                threshold_angle_sigmas=0.0,
-                                               inner_flank_stripes=False))
+                                               inner_flank_stripes=False,
+                                               threshold_width_margin=1.0))
 
 
 def hypothesis_covariance(camera: Camera, runway: Runway, R_cw: NDArray, position_w: NDArray,

@@ -92,6 +92,16 @@ class DetectorConfig:
     #: threshold on one side and a neighbouring feature on the other (a chevron, the bars' far
     #: end) has no scatter to show it. 0 disables
     threshold_angle_sigmas: float = 5.0
+    #: the threshold's stripe model (``Profiles._stripe_fit``) searches the bars' length from
+    #: 0.5 to 2 times the nominal 30 m (they run into the designation where unresolved), and
+    #: takes another than the nominal only where it leaves less than this share of the
+    #: nominal's residual; 1: the least residual wins. For an unresolved bar only its centre
+    #: and its length times its brightness are measured, so the least residual picked a length
+    #: by the noise and moved the boundary with it: on ideal blurred bars 0.8-1.8 px long the
+    #: boundary was -0.16 to +0.22 px off (0.5: within 0.05), and the default approach's
+    #: tracked thresholds swung from -0.16 to +0.20 px by range (0.5: -0.02 to +0.14,
+    #: their scatter halved beyond 1 km). Acquisition keeps 1 (:func:`hypothesis_tracker`)
+    threshold_width_margin: float = 0.5
 
     def validate(self) -> None:
         for name in ("search_sigmas", "min_search_px", "max_search_px", "sample_spacing_px",
@@ -106,6 +116,8 @@ class DetectorConfig:
             if len(getattr(self, name)) != 2 or not all(v >= 0 for v in getattr(self, name)):
                 raise InvalidInputError(f"detector {name} must be two numbers >= 0 "
                                         "(edges, threshold)")
+        if not 0 < self.threshold_width_margin <= 1:
+            raise InvalidInputError("detector threshold_width_margin must be in (0, 1]")
         if not self.threshold_angle_sigmas >= 0:
             raise InvalidInputError("detector threshold_angle_sigmas must be >= 0")
         if not 0 < self.relative_peak <= 1 or not 0 < self.min_inlier_fraction <= 1:

@@ -124,7 +124,9 @@ class Profiles:
         0.13 px on average and 0.23 px at a far runway's far end. The crest alone is
         pulled toward the brighter side of the step; the model is not. ``first`` (crest + W/2)
         is kept where the window leaves the profile. ``width_free`` searches the width too
-        (0.5 to 2 times ``widths``: the threshold bars run into the designation)."""
+        (0.5 to 2 times ``widths``: the threshold bars run into the designation), another
+        width taken only where it leaves less than ``threshold_width_margin`` of the nominal
+        one's residual (:class:`DetectorConfig`)."""
         half = 6  # samples either side of the crest (3 px)
         m = self.profile.shape[1]
         ok = (crests - half >= 0) & (crests + half < m)
@@ -134,21 +136,35 @@ class Profiles:
         rows, crests, widths = rows[ok], crests[ok], widths[ok]
         win = self.profile[rows[:, None], crests[:, None] + np.arange(-half, half + 1)[None, :]]
         crest_t = self.steps[crests]
-        best_res = np.full(len(rows), np.inf)
-        best_t0 = np.zeros(len(rows))
-        factors = np.array((0.5, 0.75, 1.0, 1.5, 2.0) if width_free else (1.0,))
-        offsets = np.tile(self._FIT_OFFSETS, len(self._FIT_SIGMAS))  # every σ's candidates
-        # one job per profile and width factor, in the factors' order (the first of equal
-        # residuals wins), each on the model of its width to 0.1 px
-        bins = np.maximum(np.rint(np.outer(factors, widths) * 10.0), 0).astype(np.int64).ravel()
-        rows_of = np.tile(np.arange(len(rows), dtype=np.int64), len(factors))
-        stripe_rows, basis = _basis_table(half, self.dt, 50 * (int(bins.max()) // 50 + 1))
-        _fit_candidates(np.ascontiguousarray(win, dtype=np.float64), rows_of, bins, basis,
-                        stripe_rows, offsets, best_res, best_t0)
+        win = np.ascontiguousarray(win, dtype=np.float64)
+        margin = self.cfg.threshold_width_margin
+        if not width_free:
+            best_res, best_t0 = self._fit_widths(win, widths, (1.0,), half)
+        elif margin >= 1.0:
+            best_res, best_t0 = self._fit_widths(win, widths, (0.5, 0.75, 1.0, 1.5, 2.0), half)
+        else:
+            best_res, best_t0 = self._fit_widths(win, widths, (1.0,), half)
+            res, t0 = self._fit_widths(win, widths, (0.5, 0.75, 1.5, 2.0), half)
+            other = res < margin * best_res
+            best_res[other], best_t0[other] = res[other], t0[other]
         fitted = np.isfinite(best_res)
         good = np.flatnonzero(ok)[fitted]
         out[good] = crest_t[fitted] + best_t0[fitted]
         return out
+
+    def _fit_widths(self, win: NDArray, widths: NDArray, factors: tuple[float, ...], half: int
+                    ) -> tuple[NDArray, NDArray]:
+        """Each profile's least residual over the stripe model of each width factor times
+        ``widths`` (the first of equal residuals wins, in the factors' order), each on the
+        model of its width to 0.1 px, and that candidate's ``t0``."""
+        n = len(win)
+        best_res, best_t0 = np.full(n, np.inf), np.zeros(n)
+        offsets = np.tile(self._FIT_OFFSETS, len(self._FIT_SIGMAS))  # every σ's candidates
+        bins = np.maximum(np.rint(np.outer(factors, widths) * 10.0), 0).astype(np.int64).ravel()
+        rows_of = np.tile(np.arange(n, dtype=np.int64), len(factors))
+        stripe_rows, basis = _basis_table(half, self.dt, 50 * (int(bins.max()) // 50 + 1))
+        _fit_candidates(win, rows_of, bins, basis, stripe_rows, offsets, best_res, best_t0)
+        return best_res, best_t0
 
     def band_contrast(self, r: NDArray, offsets: NDArray, band: float) -> float:
         """Median over rows of the mean grey level in ``band`` px inside the offsets minus
