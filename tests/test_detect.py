@@ -3,8 +3,8 @@
 import cv2
 import numpy as np
 import pytest
-from numpy.typing import NDArray
 
+from tools.sim.bars import bar_boundary_errors
 from tools.sim.render import frame_truth
 from tools.sim.scenario import RENDER_PRESETS, Scenario
 from tools.sim.simulator import simulate
@@ -782,32 +782,6 @@ def test_a_fading_edge_states_its_bias_in_haze():
     assert offset < 1.5 and angle < 3.0, (offset, angle)
 
 
-def _bar_boundary_errors(config: DetectorConfig, length_px: float, blur_px: float) -> NDArray:
-    """The boundary's error (px) on ideal profiles across a threshold bar ``length_px`` long,
-    bright over pavement, a stopway outside, Gaussian-blurred by ``blur_px`` with 1 DN of
-    noise: the threshold's stripe model (bars' length searched) as the tracker runs it."""
-    from scipy.ndimage import correlate1d
-    from scipy.special import ndtr
-
-    from vision.detect.profiles import Profiles
-    from vision.detect.tracker import _derivative_kernel
-
-    rng = np.random.default_rng([7, int(10 * length_px), int(10 * blur_px)])
-    steps = np.arange(-16.0, 16.01, config.step_px)
-    t0 = rng.uniform(-0.5, 0.5, 300)  # the bar's outer side (the threshold)
-    t = steps[None, :] - t0[:, None]
-    pavement, bar, stopway = 100.0, 160.0, 110.0
-    profile = (pavement + (bar - pavement) * (ndtr((t + length_px) / blur_px) - ndtr(t / blur_px))
-               + (stopway - pavement) * ndtr(t / blur_px) + rng.normal(0.0, 1.0, t.shape))
-    grad = correlate1d(profile, _derivative_kernel(config.derivative_sigma_px / config.step_px),
-                       axis=1, mode="nearest") / config.step_px
-    window = np.broadcast_to(np.abs(steps) <= 6.0, profile.shape)
-    prof = Profiles(profile, grad, window, steps, config)
-    rows, ks = prof.peaks(-1)
-    offsets, _ = prof.boundary(rows, ks, -1, np.full(len(rows), length_px), width_free=True)
-    return offsets - t0[rows]
-
-
 def test_an_unresolved_threshold_bar_keeps_its_nominal_length():
     """An unresolved bar shows its centre and its length times its brightness, not its length:
     searched freely, the length the least residual picks follows the noise and moves the
@@ -815,8 +789,8 @@ def test_an_unresolved_threshold_bar_keeps_its_nominal_length():
     length unless another halves the residual, the boundary is within 0.05 px."""
     for length in (0.8, 1.0, 1.3, 1.5, 1.8):
         for blur in (0.7, 0.9, 1.1):
-            bias = _bar_boundary_errors(DetectorConfig(), length, blur).mean()
+            bias = bar_boundary_errors(DetectorConfig(), length, blur).mean()
             assert abs(bias) < 0.06, (length, blur, bias)
-    free = [abs(_bar_boundary_errors(DetectorConfig(threshold_width_margin=1.0), length,
-                                     0.9).mean()) for length in (1.0, 1.8)]
+    free = [abs(bar_boundary_errors(DetectorConfig(threshold_width_margin=1.0), length,
+                                    0.9).mean()) for length in (1.0, 1.8)]
     assert min(free) > 0.15, free

@@ -92,6 +92,7 @@ from vision.detect import (
     MAX_SEGMENTS,
     ApproachPrior,
     CameraRotations,
+    DetectorConfig,
     LineTracker,
     acquire,
     find_segments,
@@ -558,6 +559,63 @@ def bias(seed: int) -> str:
     return "\n".join(rows)
 
 
+def bars(margins: tuple[float, ...]) -> str:
+    """The threshold's stripe model on ideal blurred bars (:mod:`tools.sim.bars`): the
+    boundary's mean error (px, + outward) by bar length and blur, for each
+    ``threshold_width_margin``."""
+    from tools.sim.bars import bar_boundary_errors
+
+    lengths = (0.8, 1.0, 1.3, 1.5, 1.8, 2.3, 3.0, 4.6)
+    rows = ["| margin | blur σ px | " + " | ".join(f"bar {v:g} px" for v in lengths) + " |",
+            "|---|---|" + "---|" * len(lengths)]
+    for margin in margins:
+        config = DetectorConfig(threshold_width_margin=margin)
+        for blur in (0.7, 0.9, 1.1):
+            rows.append(f"| {margin:g} | {blur:g} | " + " | ".join(
+                f"{bar_boundary_errors(config, v, blur).mean():+.3f}" for v in lengths) + " |")
+    return "\n".join(rows)
+
+
+def _range_bias_one(args: tuple[int, float]) -> list[tuple[float, ...]]:
+    seed, margin = args
+    sim = simulate(Scenario(seed=seed))
+    tracker = LineTracker(sim.camera, sim.runway, DetectorConfig(threshold_width_margin=margin))
+    out = []
+    for f in sim.frames[::4]:
+        d = _distance(sim, f)
+        truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+        if not (200.0 <= d < 2600.0 and truth.in_view):
+            continue
+        det = tracker.track(sim.image(f), f.R_cw, f.position_w,
+                            np.diag([0.3e-3**2] * 3 + [0.5**2] * 3))
+        if det.found and det.lines.threshold is not None:
+            out.append((d, *_outward_offsets(det.lines, truth)))
+    return out
+
+
+def range_bias(seeds: int, margins: tuple[float, ...]) -> str:
+    """The lines' outward errors by range (seeds ``0..seeds-1`` of the default approach, every
+    4th frame tracked from the true pose, 200 m bands): the threshold's mean and spread, and
+    the two edges' sum (the runway's apparent width), for each ``threshold_width_margin``."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    bands = list(range(200, 2600, 200))
+    rows = ["| margin | " + " | ".join(f"{b}-{b + 200} m" for b in bands) + " |",
+            "|---|" + "---|" * len(bands)]
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        for margin in margins:
+            r = np.array([row for rows in pool.map(_range_bias_one,
+                                                   [(s, margin) for s in range(seeds)])
+                          for row in rows])
+            cells = []
+            for b in bands:
+                m = (r[:, 0] >= b) & (r[:, 0] < b + 200)
+                cells.append(f"{r[m, 3].mean():+.2f} ± {r[m, 3].std():.2f}, edges "
+                             f"{(r[m, 1] + r[m, 2]).mean():+.2f}" if m.any() else "—")
+            rows.append(f"| {margin:g} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 def edge_thirds(seed: int, near: float, far: float) -> str:
     """The edges' inlier points' mean outward offset from the true edge over the near, middle
     and far thirds of each edge (from its threshold corner), tracked from the true pose, every
@@ -745,6 +803,13 @@ def main() -> int:
                    metavar=("EDGES", "THRESHOLD"), help="its part at the segment's ends, px")
     b = sub.add_parser("bias")
     b.add_argument("--seed", type=int, default=2)
+    bb = sub.add_parser("bars")
+    bb.add_argument("--margins", type=float, nargs="+", default=(1.0, 0.5),
+                    help="threshold_width_margin values")
+    rb = sub.add_parser("range-bias")
+    rb.add_argument("--seeds", type=int, default=4)
+    rb.add_argument("--margins", type=float, nargs="+", default=(1.0, 0.5),
+                    help="threshold_width_margin values")
     e = sub.add_parser("edge-thirds")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--near", type=float, default=2100.0, help="metres out, from")
@@ -771,6 +836,10 @@ def main() -> int:
         print(lock(args.seed, args.frames, args.contrast_offset, args.contrast_end))
     elif args.what == "bias":
         print(bias(args.seed))
+    elif args.what == "bars":
+        print(bars(tuple(args.margins)))
+    elif args.what == "range-bias":
+        print(range_bias(args.seeds, tuple(args.margins)))
     elif args.what == "edge-thirds":
         print(edge_thirds(args.seed, args.near, args.far))
     elif args.what == "correlation":
