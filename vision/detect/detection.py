@@ -98,9 +98,10 @@ class DetectorConfig:
     #: nominal's residual; 1: the least residual wins. For an unresolved bar only its centre
     #: and its length times its brightness are measured, so the least residual picked a length
     #: by the noise and moved the boundary with it: on ideal blurred bars 0.8-1.8 px long the
-    #: boundary was -0.16 to +0.22 px off (0.5: within 0.05), and the default approach's
-    #: tracked thresholds swung from -0.16 to +0.20 px by range (0.5: -0.02 to +0.14,
-    #: their scatter halved beyond 1 km). Acquisition keeps 1 (:func:`hypothesis_tracker`)
+    #: boundary was -0.21 to +0.21 px off (0.5: within 0.05), and beyond 800 m the default
+    #: approach's tracked thresholds swung from -0.16 to +0.20 px by range (0.5: -0.02 to
+    #: +0.14, their scatter halved; ``python -m tools.bench_detect bars | range-bias``).
+    #: Acquisition keeps 1 (:func:`hypothesis_tracker`)
     threshold_width_margin: float = 0.5
 
     def validate(self) -> None:
