@@ -785,7 +785,7 @@ def test_a_fading_edge_states_its_bias_in_haze():
 def test_an_unresolved_threshold_bar_keeps_its_nominal_length():
     """An unresolved bar shows its centre and its length times its brightness, not its length:
     searched freely, the length the least residual picks follows the noise and moves the
-    boundary with it (on these ideal bars -0.16 to +0.22 px, measured). Held to the nominal
+    boundary with it (on these ideal bars -0.21 to +0.21 px, `bench_detect bars`). Held to the nominal
     length unless another halves the residual, the boundary is within 0.05 px."""
     for length in (0.8, 1.0, 1.3, 1.5, 1.8):
         for blur in (0.7, 0.9, 1.1):
