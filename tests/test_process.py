@@ -187,6 +187,16 @@ def test_the_acquisition_keys_are_validated_and_set_the_envelope(tmp_path):
     assert prior.range_m == (30.0, 1800.0) and prior.min_match == 0.0  # 0: the check is off
 
 
+def test_the_first_pass_rate_is_validated(tmp_path):
+    path = tmp_path / "c.toml"
+    for text in ("first_pass_every = 0", "first_pass_every = 1.5"):
+        path.write_text(text + "\n")
+        with pytest.raises(ConfigError, match="first_pass_every"):
+            load_config(path)
+    path.write_text("first_pass_every = 3\n")
+    assert load_config(path).first_pass_every == 3
+
+
 @pytest.mark.parametrize(("argv", "message"), [
     (["process", "missing.mcap", "--out", "o", *_RUNWAY], "no such file"),
     (["process", "LOG", "--out", "o"], "runway"),

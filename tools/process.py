@@ -138,9 +138,10 @@ class ProcessConfig:
     #: detect a second time with the first pass's smoothed poses as the tracking prior
     guided_pass: bool = True
     #: with the guided pass, the first pass searches every this-many-th frame: it only gives
-    #: the second pass its prior, and 2 cost it nothing over 4 seeds of the default approach
-    #: (the smoothed RMSE of the last 30 s 0.21 / 2.27 / 0.58 m against 0.25 / 2.43 / 0.59 m
-    #: with every frame, ``python -m tools.bench_filter detected --seeds 4``) in 30 % less time
+    #: the second pass its prior. 2 cost nothing over 4 seeds of the default approach (the
+    #: smoothed RMSE of the last 30 s 0.21 / 2.27 / 0.58 m against 0.25 / 2.43 / 0.59 m with
+    #: every frame, ``python -m tools.bench_filter detected --seeds 4 --process-config F``),
+    #: and halved the first pass's time (4.2 → 2.1 s, ``python -m tools.bench_process``)
     first_pass_every: int = 2
     #: also track each first-pass lock backward in time, into the frames before it (beyond
     #: ``acquisition_range_m``). Off:
@@ -202,6 +203,7 @@ def print_config() -> str:
 NOT_SEARCHED = "not searched by the first pass (it takes every first_pass_every-th frame)"
 #: frames decoded ahead of the detector on a thread (:class:`data.prefetch.DecodeAhead`; 0: none)
 DECODE_AHEAD = 4
+
 
 @dataclass
 class FrameLines:
@@ -974,8 +976,8 @@ def _worker(args) -> tuple[str, dict | None, str | None]:
 def process_many(paths: list[str], config: ProcessConfig, out: Path, jobs: int = 1,
                  quiet: bool = False) -> tuple[list[dict], list[str]]:
     """Each log into ``out/<log name>/``; several logs in parallel processes (one each), one
-    log with its guided detection pass spread over ``jobs`` processes. Returns the summaries and the
-    failures (one line each); a combined ``summary.csv`` goes into ``out``."""
+    log with its guided detection pass spread over ``jobs`` processes. Returns the summaries
+    and the failures (one line each); a combined ``summary.csv`` goes into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     folders = _folders(paths, out)
     summaries, failures = [], []
