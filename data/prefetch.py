@@ -31,7 +31,7 @@ class DecodedImage:
     def gray(self) -> NDArray:
         """The decoded single-channel image; a decoding error is raised here, as by
         :meth:`data.events.ImageEvent.gray`."""
-        if self._future is None or self._future.cancelled():
+        if self._future is None:
             return self.event.gray()
         return self._future.result()
 

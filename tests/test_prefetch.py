@@ -1,6 +1,7 @@
 """Frames decoded ahead on a thread (data.prefetch): the same pixels, only the frames asked for."""
 
 import threading
+import time
 
 import cv2
 import numpy as np
@@ -51,11 +52,14 @@ def test_frames_the_caller_skips_are_not_decoded():
     events = [_Counted(k, decoded, lock) for k in range(12)]
     with DecodeAhead(events, depth=2) as ahead:
         assert ahead.take(0).gray()[0, 0] == 0
-        ahead.take(1, skip=6)  # frames 1-6 are passed over: 7 is the next looked at
+        ahead.take(1, skip=6)  # frames 1-6 are passed over: 7 and 8 are decoded ahead
+        deadline = time.monotonic() + 5.0
+        while 8 not in decoded and time.monotonic() < deadline:
+            time.sleep(0.001)
+        # frames 1 and 2 may have been decoding when the skip came; none after them
+        assert 8 in decoded and not set(decoded) & {3, 4, 5, 6}, decoded
         assert ahead.take(7).gray()[0, 0] == 7
-    # frames 1 and 2 may have been decoding when the skip came; none after them
     assert set(decoded) - {1, 2} <= {0, 7, 8, 9}
-    assert not set(decoded) & {3, 4, 5, 6}
 
 
 def test_only_every_nth_frame_is_decoded_ahead():

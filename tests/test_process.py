@@ -189,7 +189,7 @@ def test_the_acquisition_keys_are_validated_and_set_the_envelope(tmp_path):
 
 def test_the_first_pass_rate_is_validated(tmp_path):
     path = tmp_path / "c.toml"
-    for text in ("first_pass_every = 0", "first_pass_every = 1.5"):
+    for text in ("first_pass_every = 0", "first_pass_every = 1.5", "first_pass_every = true"):
         path.write_text(text + "\n")
         with pytest.raises(ConfigError, match="first_pass_every"):
             load_config(path)

@@ -146,10 +146,18 @@ def _acquisition_frame(f, every: int, d: float) -> bool:
     return d < 3000 and f.index % (2 * every) == 0
 
 
-def run_condition(name: str, seeds: int, every: int) -> dict:
-    tracked: dict[tuple[int, int], list] = {b: [] for b in BANDS}
-    acq = {"right": 0, "wrong": 0, "none": 0}
-    acq_bands = {b: {"right": 0, "wrong": 0, "none": 0} for b in BANDS[:3]}
+def _filter_like_prior(f, d: float, rng: np.random.Generator):
+    """Frame ``f``'s true pose (``d`` m out) moved by a draw from the covariance a converged
+    filter might give (0.3 mrad, 0.3 m + 0.05 % of the range): ``(R_cw, position_w, cov)``."""
+    cov = np.diag([0.3e-3**2] * 3 + [(0.3 + 5e-4 * d) ** 2] * 3)
+    R, p = apply_pose_error(f.R_cw, f.position_w, rng.multivariate_normal(np.zeros(6), cov))
+    return R, p, cov
+
+
+def _tracked_frames(name: str, seeds: int, every: int):
+    """The ``accuracy`` command's frames of condition ``name``, each tracked from a filter-like
+    prior (:func:`_filter_like_prior`, seeded per seed): ``(simulation, frame, truth, metres
+    out, range band, image, detection)``."""
     for seed in range(seeds):
         sim = simulate(Scenario(seed=seed).replace(**CONDITIONS[name]))
         tracker = LineTracker(sim.camera, sim.runway)
@@ -161,15 +169,20 @@ def run_condition(name: str, seeds: int, every: int) -> dict:
             if not truth.in_view or band is None:
                 continue
             img = sim.image(f)
-            cov = np.diag([0.3e-3**2] * 3 + [(0.3 + 5e-4 * d) ** 2] * 3)
-            R, p = apply_pose_error(f.R_cw, f.position_w, rng.multivariate_normal(np.zeros(6), cov))
-            det = tracker.track(img, R, p, cov)
-            tracked[band].append(None if not det.found else
-                                 (_corner_errors(det.lines, truth), _normalized(det.lines, truth)))
-            if _acquisition_frame(f, every, d):
-                key = _acquired(acquire(img, sim.camera, sim.runway), truth)
-                acq[key] += 1
-                acq_bands[band][key] += 1
+            yield sim, f, truth, d, band, img, tracker.track(img, *_filter_like_prior(f, d, rng))
+
+
+def run_condition(name: str, seeds: int, every: int) -> dict:
+    tracked: dict[tuple[int, int], list] = {b: [] for b in BANDS}
+    acq = {"right": 0, "wrong": 0, "none": 0}
+    acq_bands = {b: {"right": 0, "wrong": 0, "none": 0} for b in BANDS[:3]}
+    for sim, f, truth, d, band, img, det in _tracked_frames(name, seeds, every):
+        tracked[band].append(None if not det.found else
+                             (_corner_errors(det.lines, truth), _normalized(det.lines, truth)))
+        if _acquisition_frame(f, every, d):
+            key = _acquired(acquire(img, sim.camera, sim.runway), truth)
+            acq[key] += 1
+            acq_bands[band][key] += 1
     return {"tracked": tracked, "acquisition": acq, "acquisition_bands": acq_bands}
 
 
@@ -394,12 +407,14 @@ def first_pass(seed: int, track_back: bool, acquisition_range_m: float,
         f"| time s | {elapsed:.1f} |"])
 
 
-def _outward_offsets(lines, truth) -> list[float]:
+def _outward_offsets(lines, truth, names: tuple[str, ...] = ("left", "right", "threshold")
+                     ) -> list[float]:
     """Each line's offset from the true one at its decoupling point (px), positive away from
-    the runway (left, right, threshold)."""
+    the runway (``names`` of left, right, threshold)."""
     inside = {"left": 1, "right": 0, "threshold": 3}
     out = []
-    for name, k in inside.items():
+    for name in names:
+        k = inside[name]
         line, true = getattr(lines, name), getattr(truth.lines, name)
         point, _, _ = line.local_uncertainty()
         outward = -np.sign(true.distance(truth.corners_ideal[[k]])[0])
@@ -616,6 +631,31 @@ def range_bias(seeds: int, margins: tuple[float, ...]) -> str:
     return "\n".join(rows)
 
 
+def edge_flanks(seeds: int, every: int, conditions: tuple[str, ...] = ("clear", "haze")) -> str:
+    """Where the tracked edges come from (:attr:`vision.detect.LineFit.flank`), by condition
+    and range, and each flank's outward error (px): the ``accuracy`` command's frames and
+    filter-like prior; the edges' median gradient (DN per px) beside them."""
+    rows = ["| condition | range m | edges | median gradient DN/px | flank: edges, outward "
+            "mean ± sd px |", "|---|---|---|---|---|"]
+    for name in conditions:
+        found: dict[tuple[int, int], list] = {b: [] for b in BANDS[:3]}
+        for _, _, truth, _, band, _, det in _tracked_frames(name, seeds, every):
+            if det.found and band in found:
+                outward = _outward_offsets(det.lines, truth, ("left", "right"))
+                found[band] += [(det.fits[side].flank, e, det.fits[side].contrast)
+                                for side, e in zip(("left", "right"), outward, strict=True)]
+        for band, items in found.items():
+            cells = []
+            for flank in ("outer", "inner", "either"):
+                e = np.array([x[1] for x in items if x[0] == flank])
+                if len(e):
+                    cells.append(f"{flank} {len(e)}, {e.mean():+.2f} ± {e.std():.2f}")
+            gradient = np.median([x[2] for x in items]) if items else np.nan
+            rows.append(f"| {name} | {band[0]}–{band[1]} | {len(items)} | {gradient:.1f} | "
+                        + "; ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 def edge_thirds(seed: int, near: float, far: float) -> str:
     """The edges' inlier points' mean outward offset from the true edge over the near, middle
     and far thirds of each edge (from its threshold corner), tracked from the true pose, every
@@ -806,6 +846,9 @@ def main() -> int:
     bb = sub.add_parser("bars")
     bb.add_argument("--margins", type=float, nargs="+", default=(1.0, 0.5),
                     help="threshold_width_margin values")
+    ef = sub.add_parser("edge-flanks")
+    ef.add_argument("--seeds", type=int, default=2)
+    ef.add_argument("--every", type=int, default=8, help="every N-th frame")
     rb = sub.add_parser("range-bias")
     rb.add_argument("--seeds", type=int, default=4)
     rb.add_argument("--margins", type=float, nargs="+", default=(1.0, 0.5),
@@ -838,6 +881,8 @@ def main() -> int:
         print(bias(args.seed))
     elif args.what == "bars":
         print(bars(tuple(args.margins)))
+    elif args.what == "edge-flanks":
+        print(edge_flanks(args.seeds, args.every))
     elif args.what == "range-bias":
         print(range_bias(args.seeds, tuple(args.margins)))
     elif args.what == "edge-thirds":

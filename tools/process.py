@@ -170,7 +170,7 @@ class ProcessConfig:
     def __post_init__(self) -> None:
         check(self.acquisition_range_m > ApproachPrior().range_m[0], "acquisition_range_m",
               f"must exceed {ApproachPrior().range_m[0]:g} m, got {self.acquisition_range_m:g}")
-        check(isinstance(self.first_pass_every, int) and self.first_pass_every >= 1,
+        check(type(self.first_pass_every) is int and self.first_pass_every >= 1,
               "first_pass_every", f"must be an integer >= 1, got {self.first_pass_every!r}")
         check(0.0 <= self.acquisition_min_match < 1.0, "acquisition_min_match",
               f"must be in [0, 1) (0 disables it), got {self.acquisition_min_match:g}")
@@ -322,6 +322,11 @@ class FrameDetector:
         if self.keep_locks:
             self.locks.append(_Lock(self.frame, self.frame, copy.deepcopy(self.track)))
         return det.lines, "found", det.quality
+
+    @property
+    def passing_over(self) -> int:
+        """How many of the next frames an acquisition backing off will not look at."""
+        return self.skip if self.track is None else 0
 
     def track_back(self, images: list, stamps: NDArray, results: list) -> list:
         """``results`` (this detector's, frame by frame over ``images``) with the frames before
@@ -523,8 +528,8 @@ def first_pass_lines(images: list, stamps: NDArray, camera, runway: Runway,
                 results.append((None, NOT_SEARCHED, 0.0))
             else:
                 # frames an acquisition backing off passes over are not decoded
-                skip = (detector.skip if detector.track is None else 0) * every
-                results.append(detector(frames.take(k, skip), float(t)))
+                results.append(detector(frames.take(k, detector.passing_over * every),
+                                        float(t)))
             if progress:
                 progress.update(len(results))
     return detector.track_back(images, stamps, results) if track_back else results
@@ -663,16 +668,15 @@ def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig
                            for image, t in zip(log.images, log.frame_stamps, strict=True)])
     out: list = [None] * n
     shares = np.array_split(work, jobs) if jobs > 1 and len(work) >= 2 * jobs else [work]
-    with contextlib.ExitStack() as stack:
-        if len(shares) > 1:
-            pool = stack.enter_context(ProcessPoolExecutor(max_workers=jobs))
-            results = [pool.submit(guided_chunk, [log.images[k] for k in share],
+    if len(shares) > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = [pool.submit(guided_chunk, [log.images[k] for k in share],
                                    log.frame_stamps[share], log.camera, runway, config, rig,
                                    smoothed, 0) for share in shares]
-            results = [r.result() for r in results]
-        else:
-            results = [guided_chunk([log.images[k] for k in work], log.frame_stamps[work],
-                                    log.camera, runway, config, rig, smoothed)]
+            results = [f.result() for f in futures]
+    else:
+        results = [guided_chunk([log.images[k] for k in work], log.frame_stamps[work],
+                                log.camera, runway, config, rig, smoothed)]
     for share, lines in zip(shares, results, strict=True):
         for k, result in zip(share, lines, strict=True):
             out[k] = result

@@ -5,12 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import correlate1d
 from scipy.special import ndtr
 
 from vision.detect import DetectorConfig
 from vision.detect.profiles import Profiles
-from vision.detect.tracker import _derivative_kernel
 
 
 def bar_boundary_errors(config: DetectorConfig, length_px: float, blur_px: float,
@@ -27,10 +25,8 @@ def bar_boundary_errors(config: DetectorConfig, length_px: float, blur_px: float
     pavement, bar, stopway = 100.0, 160.0, 110.0
     profile = (pavement + (bar - pavement) * (ndtr((t + length_px) / blur_px) - ndtr(t / blur_px))
                + (stopway - pavement) * ndtr(t / blur_px) + rng.normal(0.0, noise_dn, t.shape))
-    grad = correlate1d(profile, _derivative_kernel(config.derivative_sigma_px / config.step_px),
-                       axis=1, mode="nearest") / config.step_px
     window = np.broadcast_to(np.abs(steps) <= 6.0, profile.shape)
-    prof = Profiles(profile, grad, window, steps, config)
+    prof = Profiles.across(profile, window, steps, config)
     rows, ks = prof.peaks(-1)
     offsets, _ = prof.boundary(rows, ks, -1, np.full(len(rows), length_px), width_free=True)
     return offsets - t0[rows]

@@ -135,6 +135,10 @@ class LineFit:
     profiles: int  # profiles searched
     contrast: float  # median |gradient| at the inliers, DN per pixel
     stripe_share: float = 0.0  # share of the inliers on a painted stripe's outer side
+    #: the flank the points came from: "outer" (darkening outward: a stripe's outer side),
+    #: "inner" (a stripe's inner flank, its outer one too faint, turned into the outer side by
+    #: the stripe model) or "either" (the majority polarity: no markings)
+    flank: str = "outer"
 
     @property
     def support(self) -> float:

@@ -10,12 +10,33 @@ import math
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
+from scipy.ndimage import correlate1d
 
 from vision.detect.detection import DetectorConfig
 
 
+@functools.lru_cache(maxsize=8)
+def _derivative_kernel(sigma: float) -> NDArray[np.float64]:
+    """The correlation weights of :func:`scipy.ndimage.gaussian_filter1d` with ``order=1`` (its
+    radius, 4σ), built once: building them cost a fifth of a millisecond a frame."""
+    radius = int(4.0 * sigma + 0.5)
+    x = np.arange(-radius, radius + 1)
+    phi = np.exp(-0.5 * x**2 / sigma**2)
+    phi /= phi.sum()
+    return (-x / sigma**2 * phi)[::-1].copy()
+
+
 class Profiles:
     """Grey-level profiles across a line (rows), their derivative and its peaks."""
+
+    @classmethod
+    def across(cls, profile: NDArray, window: NDArray, steps: NDArray, cfg: DetectorConfig
+               ) -> Profiles:
+        """Profiles sampled every ``cfg.step_px`` at ``steps``, their derivative that of a
+        Gaussian of ``cfg.derivative_sigma_px`` (DN per pixel)."""
+        grad = correlate1d(profile, _derivative_kernel(cfg.derivative_sigma_px / cfg.step_px),
+                           axis=1, mode="nearest") / cfg.step_px
+        return cls(profile, grad, window, steps, cfg)
 
     def __init__(self, profile: NDArray, grad: NDArray, window: NDArray, steps: NDArray,
                  cfg: DetectorConfig) -> None:

@@ -3,14 +3,12 @@ docstring)."""
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.ndimage import correlate1d
 
 from vision.camera import Camera
 from vision.detect.detection import (
@@ -38,17 +36,6 @@ def distort_ideal(camera: Camera, ideal_px: NDArray) -> NDArray[np.float64]:
     rays = np.column_stack([(px[:, 0] - camera.cx) / camera.fx, (px[:, 1] - camera.cy) / camera.fy,
                             np.ones(len(px))])
     return camera.project_camera(rays, distort=True)
-
-
-@functools.lru_cache(maxsize=8)
-def _derivative_kernel(sigma: float) -> NDArray[np.float64]:
-    """The correlation weights of :func:`scipy.ndimage.gaussian_filter1d` with ``order=1`` (its
-    radius, 4σ), built once: building them cost a fifth of a millisecond a frame."""
-    radius = int(4.0 * sigma + 0.5)
-    x = np.arange(-radius, radius + 1)
-    phi = np.exp(-0.5 * x**2 / sigma**2)
-    phi /= phi.sum()
-    return (-x / sigma**2 * phi)[::-1].copy()
 
 
 def _sample(img: NDArray, raw: NDArray) -> NDArray[np.float32]:
@@ -274,13 +261,10 @@ class LineTracker:
         grid = centres[:, None, :] + steps[None, :, None] * normal  # (n, m, 2) ideal
         raw = distort_ideal(cam, grid.reshape(-1, 2)).reshape(grid.shape).astype(np.float32)
         valid = cam.in_image(raw)
-        profiles = _sample(img, raw)
-        grad = correlate1d(profiles, _derivative_kernel(cfg.derivative_sigma_px / cfg.step_px),
-                           axis=1, mode="nearest") / cfg.step_px
         window = (np.abs(steps)[None, :] <= half[:, None]) & valid
         # the derivative's border is meaningless where the profile left the image
         window &= np.all(valid, axis=1)[:, None] | (np.abs(steps)[None, :] <= half[:, None])
-        prof = Profiles(profiles, grad, window, steps, cfg)
+        prof = Profiles.across(_sample(img, raw), window, steps, cfg)
         need = max(min(cfg.min_inliers, n // 2), cfg.min_inlier_fraction * n)
         if name == "threshold":  # bars 30 m long (Annex 14)
             found = self._threshold_points(prof, centres, normal, s, np.hypot(sigma, 0.5), need,
@@ -291,7 +275,7 @@ class LineTracker:
                                       / (2.0 * self.runway.half_width))
         if isinstance(found, str):
             return found
-        points, inliers, values, stripes = found
+        points, inliers, values, stripes, flank = found
         # bias floor: the markings' blur grows as they shrink (px per 100 m along the runway)
         kind = 1 if name == "threshold" else 0
         unresolved = cfg.unresolved_bias[kind] / max(pred.along_px, 0.1) ** 2
@@ -310,11 +294,13 @@ class LineTracker:
         line = self._fit_with_covariance(points[inliers], first,
                                          math.hypot(floor, cfg.contrast_offset_px[kind] * faded),
                                          math.hypot(end_floor, cfg.contrast_end_px[kind] * faded))
-        return LineFit(line, points, inliers, n, contrast, float(np.mean(stripes[inliers])))
+        return LineFit(line, points, inliers, n, contrast, float(np.mean(stripes[inliers])),
+                       flank)
 
     def _edge_points(self, prof: Profiles, centres: NDArray, normal: NDArray, need: float,
                      stripe_px: NDArray | None = None):
-        """Edge points, one per profile, and the RANSAC inliers.
+        """Edge points, one per profile, the RANSAC inliers, the points' gradients and stripe
+        flags, and the flank they came from (:attr:`LineFit.flank`).
 
         Markings are bright paint: first the boundary where the image darkens outward (the outer
         side of an edge stripe), then either polarity with the majority kept (no markings)."""
@@ -343,7 +329,8 @@ class LineTracker:
             points = centres[rows] + offsets[:, None] * normal
             inliers = ransac_line(points, cfg, np.random.default_rng(len(points)))
             if inliers.sum() >= need:
-                return points, inliers, prof.grad[rows, ks], stripes
+                flank = {-1: "outer", 1: "inner"}.get(side, "either")
+                return points, inliers, prof.grad[rows, ks], stripes, flank
         return LOW_CONTRAST if len(rows) < need else INCONSISTENT
 
     def _threshold_points(self, prof: Profiles, centres: NDArray, normal: NDArray, s: NDArray,
@@ -390,7 +377,7 @@ class LineTracker:
                 mask = np.zeros(len(points), bool)
                 mask[idx] = True
                 return (points[mask], np.ones(mask.sum(), bool), prof.grad[rows[mask], ks[mask]],
-                        stripes[mask])
+                        stripes[mask], "outer")
         return self._edge_points(prof, centres, normal, need, bars_px)
 
     def _along_px(self, R_cw: NDArray, position_w: NDArray) -> float:
