@@ -18,6 +18,7 @@ from vision.detect import (
     LineTracker,
     acquire,
     distort_ideal,
+    find_segments,
     predicted_corners,
 )
 from vision.errors import InvalidInputError
@@ -109,6 +110,11 @@ def test_not_found_says_why(approach):
     flat = np.full_like(img, 120)
     assert tracker.track(flat, f.R_cw, f.position_w).reason == LOW_CONTRAST
     assert acquire(flat, approach.camera, approach.runway).reason in (LOW_CONTRAST, INCONSISTENT)
+    # bright rows only: segments, but none steep enough for an edge (once an argmax of nothing)
+    rows = flat.copy()
+    rows[60:300:40] = 250
+    assert len(find_segments(rows, approach.camera)) >= 2
+    assert acquire(rows, approach.camera, approach.runway).reason == INCONSISTENT
     with pytest.raises(InvalidInputError, match="does not match"):
         tracker.track(img[:100], f.R_cw, f.position_w)
     with pytest.raises(InvalidInputError, match="positive"):
@@ -185,23 +191,32 @@ def test_acquisition_refuses_a_threshold_its_stripes_do_not_match(monkeypatch):
 
 
 def test_acquisition_does_not_track_hypotheses_whose_edges_are_too_short(monkeypatch):
-    """3.9 km out the five best-ranked hypotheses are runways about a hundred metres away made of
+    """3.9 km out the best-ranked hypotheses are runways about a hundred metres away made of
     two short segments (their edges under 15 % of the threshold width they imply), each of
-    which fails when tracked: none is tracked now, and the frame's verdict is the same."""
+    which fails when tracked. At the first ridge level only the two further down whose edges
+    are long enough are tracked; unchecked, the five best-ranked are. The verdict is the same."""
     import vision.detect.acquisition as acquisition
 
     sim = simulate(Scenario(seed=0))
     image = sim.image(sim.frames[38])
-    calls = []
+    monkeypatch.setattr(acquisition, "RIDGE_LEVELS", acquisition.RIDGE_LEVELS[:1])
+    ranked = acquisition.rank_hypotheses(image, sim.camera, sim.runway)
+    shares = []
     track = LineTracker.track
-    monkeypatch.setattr(LineTracker, "track",
-                        lambda self, *a, **k: calls.append(1) or track(self, *a, **k))
-    results = {}
-    for key, share in (("checked", acquisition.MIN_EDGE_SHARE), ("unchecked", 0.0)):
+
+    def recorded(self, img, R_cw, p, *args, **kwargs):
+        k = int(np.argmin(np.abs(ranked.position_w - p).max(axis=1)))
+        shares.append(float(ranked.edge_share[k]))
+        return track(self, img, R_cw, p, *args, **kwargs)
+
+    monkeypatch.setattr(LineTracker, "track", recorded)
+    results, floor = {}, acquisition.MIN_EDGE_SHARE
+    for key, share in (("checked", floor), ("unchecked", 0.0)):
         monkeypatch.setattr(acquisition, "MIN_EDGE_SHARE", share)
-        calls.clear()
-        results[key] = (acquire(image, sim.camera, sim.runway).found, len(calls))
-    assert results == {"checked": (False, 0), "unchecked": (False, 5)}, results
+        shares.clear()
+        results[key] = (acquire(image, sim.camera, sim.runway).found, len(shares),
+                        min(shares) >= floor)
+    assert results == {"checked": (False, 2, True), "unchecked": (False, 5, False)}, results
 
 
 @pytest.mark.parametrize("condition, index, verdict", [("low-sun", 416, "right"),
@@ -224,6 +239,9 @@ def test_far_hypotheses_are_tracked_with_a_prior_stated_in_the_image(condition, 
             return "none"
         return "right" if np.max(_corner_errors(det.lines, truth)) < 2.0 else "wrong"
 
+    assert verdict_of(acquire(image, sim.camera, sim.runway)) == verdict
+    # at the first ridge level alone: the next one finds the first frame's runway either way
+    monkeypatch.setattr(acquisition, "RIDGE_LEVELS", acquisition.RIDGE_LEVELS[:1])
     assert verdict_of(acquire(image, sim.camera, sim.runway)) == verdict
     monkeypatch.setattr(acquisition, "hypothesis_covariance", _one_percent_prior)
     assert verdict_of(acquire(image, sim.camera, sim.runway)) == {"right": "none",
@@ -250,16 +268,58 @@ def test_far_edges_beyond_the_forty_longest_segments_are_paired():
 
 
 def test_a_hazy_frame_with_few_segments_is_searched_again_at_a_lower_level(monkeypatch):
-    """1.25 km out in haze (6 km visibility) the ridge stage gives 27 segments at 5σ and no
+    """1.5 km out in haze (6 km visibility) the ridge stage gives 24 segments at 5σ and no
     runway among them: searched again at 3.5σ, a conclusive runway is found. At 5σ alone it
     is not."""
     import vision.detect.acquisition as acquisition
 
-    sim, truth, image = _rendered_frame(0, 784, render=RENDER_PRESETS["haze"])
+    sim, truth, image = _rendered_frame(0, 704, render=RENDER_PRESETS["haze"])
     det = acquire(image, sim.camera, sim.runway)
     assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
+    assert len(acquisition.find_segments(image, sim.camera)) == 24
+    monkeypatch.setattr(acquisition, "RIDGE_LEVELS", acquisition.RIDGE_LEVELS[:2])
+    assert acquire(image, sim.camera, sim.runway).found
     monkeypatch.setattr(acquisition, "RIDGE_LEVELS", acquisition.RIDGE_LEVELS[:1])
-    assert len(acquisition.find_segments(image, sim.camera)) < acquisition.RIDGE_MIN_SEGMENTS[0]
+    assert not acquire(image, sim.camera, sim.runway).found
+
+
+def test_hypotheses_not_worth_a_track_do_not_take_the_runways_place():
+    """2.8 km out in clear air most of the best-ranked hypotheses are pairs of segments too
+    short for the threshold they imply (not tracked, :data:`MIN_EDGE_SHARE`). They used to
+    count against ``max_hypotheses``: the runway, ranked below five of them, was never tracked.
+    Now only those worth a track count, and it is found."""
+    import vision.detect.acquisition as acquisition
+
+    sim, truth, image = _rendered_frame(0, 336)
+    det = acquire(image, sim.camera, sim.runway)
+    assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
+    ranked = acquisition.rank_hypotheses(image, sim.camera, sim.runway)
+    right = [k for k in range(len(ranked))
+             if np.max(np.abs(frame_truth(sim.camera, sim.runway, ranked.R_cw[k],
+                                          ranked.position_w[k]).corners_ideal[:2]
+                              - truth.corners_ideal[:2])) < 4.0]
+    assert right and right[0] >= 5, right  # beyond the first max_hypotheses places
+    worth = np.flatnonzero(ranked.edge_share >= acquisition.MIN_EDGE_SHARE)
+    assert right[0] in worth[:5]
+
+
+@pytest.mark.parametrize("seed, index, changes", [
+    (0, 1120, {}),  # 78 m out
+    (1, 288, {"approach": {"crosswind_mps": 10.0}})])  # 2990 m out, crabbed
+def test_a_frame_with_many_segments_and_no_runway_is_searched_again(seed, index, changes,
+                                                                    monkeypatch):
+    """A frame where the first ridge level finds no runway is searched at the next whatever
+    its count of segments. 78 m out the edge stripes' segments at 5σ end where the threshold
+    bars begin, 50 px short of the threshold, and no threshold is found where they end; 3 km
+    out a crabbed runway's edges are among the 3.5σ segments only. With the former guard (no
+    second level after 40 segments or more at 5σ) neither frame's runway is found."""
+    import vision.detect.acquisition as acquisition
+
+    sim, truth, image = _rendered_frame(seed, index, **changes)
+    det = acquire(image, sim.camera, sim.runway)
+    assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
+    assert len(acquisition.find_segments(image, sim.camera)) >= 40
+    monkeypatch.setattr(acquisition, "RIDGE_MIN_SEGMENTS", (40, 80))
     assert not acquire(image, sim.camera, sim.runway).found
 
 

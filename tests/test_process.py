@@ -510,9 +510,9 @@ def test_a_lock_starts_with_the_rates_of_the_acquisitions_that_confirmed_it(defa
 
 
 def test_the_first_pass_acquires_only_inside_the_configured_range(default_approach):
-    """2.7 to 2.35 km out the detector acquires the default approach's runway (from 2.45 km),
-    but not with the process's envelope (2.3 km), whose lock is what the filter's model of the
-    lines' errors holds (docs/BENCHMARKS.md)."""
+    """2.7 to 2.35 km out the detector acquires the default approach's runway, but not with
+    the process's envelope (2 km), whose lock is what the filter's model of the lines' errors
+    holds (docs/BENCHMARKS.md)."""
     import tools.process as process
 
     sim = default_approach
@@ -530,17 +530,19 @@ def test_the_first_pass_acquires_only_inside_the_configured_range(default_approa
 
 def test_the_first_pass_tracks_each_lock_backward_beyond_the_range_acquisition_reaches(
         default_approach):
-    """Acquisition does not find the default approach's runway beyond about 2.5 km; tracked
-    backward in time from its lock (``track_back = true``), the frames out to 2.7 km have lines
-    too, and they are the runway's (JPEG frames, as the camera's log has them)."""
+    """Acquisition inside ``process``'s envelope (``acquisition_range_m``, 2 km) does not
+    find the default approach's runway beyond it; tracked backward in time from its lock
+    (``track_back = true``), the frames out to 2.7 km have lines too, and they are the
+    runway's (JPEG frames, as the camera's log has them)."""
     import tools.process as process
 
     sim = default_approach
-    frames = sim.frames[372:560]
+    frames = sim.frames[372:600]
     images = [_jpeg(sim, f) for f in frames]
     stamps = np.array([f.stamp for f in frames])
     out = process.first_pass_lines(images, stamps, sim.camera, sim.runway,
-                                   process.DetectorConfig(), track_back=True)
+                                   process.DetectorConfig(), track_back=True,
+                                   prior=process.ProcessConfig().approach_prior)
     back = [k for k, (_, reason, _) in enumerate(out) if reason.startswith("found (tracked back")]
     assert frames[back[0]].position_w[1] - sim.runway.half_length > 2650 and len(back) >= 55, back
     for k in back:

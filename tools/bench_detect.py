@@ -74,8 +74,9 @@ after it, the largest (and median) distance of the predicted
 edges' ends from the true edges, and of the true threshold corners from the fitted edges.
 
 ``speed``: ms per 1280x720 frame on the same rendered frames, best of 3: the renderer,
-acquisition, tracking, and OpenCV's LSD and Canny + HoughLinesP (the segment detectors an
-acquisition could start from) for scale.
+acquisition (on all of them, and on those closer than 3 km, where its rate is judged; farther
+out it searches every level in vain), tracking, and OpenCV's LSD and Canny + HoughLinesP (the
+segment detectors an acquisition could start from) for scale.
 """
 
 from __future__ import annotations
@@ -759,12 +760,15 @@ def speed(n_frames: int) -> str:
     frames = [f for f in sim.frames if f.visible][:: max(1, sum(f.visible for f in sim.frames)
                                                           // n_frames)][:n_frames]
     images = {f.index: sim.image(f) for f in frames}
+    near = [f for f in frames if _distance(sim, f) < 3000]
     tracker = LineTracker(sim.camera, sim.runway)
     lsd = cv2.createLineSegmentDetector()
     timings = {
         "render (tools.sim.render)": _best(lambda f: sim.image(f), frames, 1),
         "acquisition (vision.detect.acquire)": _best(
             lambda f: acquire(images[f.index], sim.camera, sim.runway), frames),
+        f"acquisition, the {len(near)} of them closer than 3 km": _best(
+            lambda f: acquire(images[f.index], sim.camera, sim.runway), near),
         "tracking (LineTracker.track)": _best(
             lambda f: tracker.track(images[f.index], f.R_cw, f.position_w,
                                     np.diag([0.3e-3**2] * 3 + [1.0] * 3)), frames),

@@ -17,10 +17,13 @@
   rendered, written as a log without lines and processed as ``runway-nav process`` does
   (detection, the guided second pass); on those detected lines, the paper's design and the
   ``lines`` mode, each taking the lines' errors as white and estimating their correlated part
-  (:data:`vision.detect.CORRELATED_ERRORS`), filtered and smoothed: the RMSE over the final 30 s,
-  the mean NEES and the restarts (``FilterConfig.restart_after_s``); ``--sigmas 0.05 0.2`` adds
-  the paper's design with those ``line_bias_sigma`` on every component; ``--acquisition-range
-  M`` lets the first pass acquire out to M metres (``ProcessConfig.acquisition_range_m``).
+  (:data:`vision.detect.CORRELATED_ERRORS`), filtered and smoothed: the RMSE over the final 30 s
+  (``--window S``: S), the mean NEES and the restarts (``FilterConfig.restart_after_s``);
+  ``--sigmas 0.05 0.2`` adds the paper's design with those ``line_bias_sigma`` on every
+  component; ``--acquisition-range M`` lets the first pass acquire out to M metres
+  (``ProcessConfig.acquisition_range_m``). Lines that begin nearer leave the far part of the
+  final 30 s without epochs, where the errors are largest: compare such runs over a window
+  all of them cover (``--window 20``).
 * ``python -m tools.bench_filter correlated [--seeds N]``: the simulated detector's lines with
   errors correlated exactly as :mod:`fusion.line_bias` models them (σ 0.7, τ 5 s) added; each
   mode taking them as white and estimating them: RMSE over the final 30 s (filter, smoother)
@@ -343,9 +346,10 @@ def speed() -> None:
         print("\n(smsfusion not installed: `make bench-filter` runs this in .venv-bench with it)")
 
 
-def _detected_one(args: tuple[int, tuple[float, ...], float | None, str | None, str | None]
+def _detected_one(args: tuple[int, tuple[float, ...], float | None, str | None, str | None,
+                                float]
                   ) -> list[tuple]:
-    seed, sigmas, acquisition_range_m, process_config, render = args
+    seed, sigmas, acquisition_range_m, process_config, render, window_s = args
     import tempfile
     from pathlib import Path
 
@@ -367,7 +371,7 @@ def _detected_one(args: tuple[int, tuple[float, ...], float | None, str | None, 
         res = process_log(path, config)
     lines, stamps = res.frames.lines, res.log.frame_stamps
     truth = res.log.truth  # on the log's clock
-    final = (truth.t[-1] - 30.0, truth.t[-1])
+    final = (truth.t[-1] - window_s, truth.t[-1])
     variants = {"line-position": FilterConfig(),
                 "line-position, correlated errors estimated": FilterConfig(
                     line_bias_sigma=CORRELATED_ERRORS[0], line_bias_time_s=CORRELATED_ERRORS[1]),
@@ -428,13 +432,15 @@ def correlated(seeds: int) -> None:
 
 
 def detected(seeds: int, sigmas: tuple[float, ...] = (), acquisition_range_m: float | None = None,
-             process_config: str | None = None, render: str | None = None) -> None:
+             process_config: str | None = None, render: str | None = None,
+             window_s: float = 30.0) -> None:
+    print(f"RMSE over the final {window_s:g} s")
     print("| seed | method | cross m | along m | height m | NEES pos | vel | att | restarts | "
           "frames with lines |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     with ProcessPoolExecutor(max_workers=2) as pool:
         for rows in pool.map(_detected_one, [(seed, sigmas, acquisition_range_m, process_config,
-                                              render) for seed in range(seeds)]):
+                                              render, window_s) for seed in range(seeds)]):
             for seed, label, rmse, nees, restarts, found in rows:
                 print(f"| {seed} | {label} | {rmse[0]:.3f} | {rmse[1]:.3f} | {rmse[2]:.3f} | "
                       f"{nees[0]:.2f} | {nees[1]:.2f} | {nees[2]:.2f} | {restarts} | {found} |")
@@ -456,6 +462,9 @@ def main() -> None:
                              "file (its runway replaced by the scenario's)")
     parser.add_argument("--render", choices=sorted(RENDER_PRESETS), default=None,
                         help="detected: the scenarios rendered with this [render] preset")
+    parser.add_argument("--window", type=float, default=30.0, metavar="S",
+                        help="detected: the RMSE over the final S seconds (compare lines that "
+                             "begin at other ranges over a span all of them cover)")
     parser.add_argument("--plain-draws", action="store_true",
                         help="draw the turn-on biases from each seed instead of stratifying them "
                              "over the runs")
@@ -466,7 +475,7 @@ def main() -> None:
         speed()
     elif args.what == "detected":
         detected(args.seeds, tuple(args.sigmas), args.acquisition_range, args.process_config,
-                 args.render)
+                 args.render, args.window)
     elif args.what == "correlated":
         correlated(args.seeds)
     elif args.what == "initialisation":

@@ -154,8 +154,14 @@ class ProcessConfig:
     #: (``python -m tools.bench_detect fix-bias``) that the filter's model of their errors does
     #: not hold: locking at 2.5 km instead of 2.2 took the paper's design's smoothed along-track
     #: / height RMSE of the last 30 s from 2.5 / 0.6 to 4.0 / 1.6 m over four seeds (``python -m
-    #: tools.bench_filter detected --seeds 4 [--acquisition-range 15000]``)
-    acquisition_range_m: float = 2300.0
+    #: tools.bench_filter detected --seeds 4 [--acquisition-range 15000]``). 2.3 km served while
+    #: acquisition missed most frames beyond 2.2 km; now that it finds them, the lock comes at
+    #: the limit, and over the final 20 s (which every variant's lines cover, ``--window 20``)
+    #: 2 km against 2.3 gives the paper's design 0.155 / 0.94 / 0.241 m against 0.257 / 1.45 /
+    #: 0.557 in clear air and 0.180 / 0.60 / 0.255 against 0.230 / 0.71 / 0.675 in haze; the
+    #: tightly coupled mode 0.047 / 0.68 / 0.099 against 0.032 / 0.84 / 0.127 (clear) and
+    #: 0.166 / 0.48 / 0.234 against 0.142 / 1.01 / 0.230 (haze; docs/BENCHMARKS.md)
+    acquisition_range_m: float = 2000.0
     #: acquisition refuses a runway whose threshold stripes, where wide enough to see, match
     #: the Annex 14 pattern less than this (:attr:`vision.detect.ApproachPrior.min_match`);
     #: 0 for a runway with other threshold markings

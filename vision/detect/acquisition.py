@@ -81,14 +81,19 @@ RIDGE_GAP_PX = 6
 #: taken, if that level gave fewer segments than its ``RIDGE_MIN_SEGMENTS``: a frame with
 #: many is not short of contrast, and searching it again costs ~15 ms a level. At 5σ clear air
 #: at 1280x720 gives 40-60, haze 7-26 beyond 1.5 km, where the edge stripes stand 2-4σ above
-#: the mean; at 3.5σ haze gives 14-31 and clear air 100 or more. The last level smooths along
+#: the mean; at 3.5σ haze gives 14-31 and clear air 100 or more. The second level is searched
+#: whatever the first gave: 2.7-3 km out in clear air (40-55 segments at 5σ) a far runway's
+#: edges are often among its segments only, and 78 m out the edge stripes' segments at 5σ end
+#: where the threshold bars begin, 50 px short of the threshold. That found 361 runways of 424
+#: instead of 348, none false, and costs frames with no runway ~25 ms (``python -m
+#: tools.bench_detect acquisition``, ``speed``; BENCHMARKS). The last level smooths along
 #: the columns, the way a far runway's edges run (within ~15° of them on approach, plus the
 #: roll): the sensor noise falls by ``sqrt(2 sqrt(π) σ)`` (2.3 at 1.5 px) and a 1 px stripe
 #: hardly at all, so that in haze at 1.5-2 km its edges are among the segments. Merging a lower
 #: level's segments into the first's found more at 1280x720 but took false runways at 960x540
 #: and 640x360 (``python -m tools.bench_detect acquisition [--camera WxH]``, BENCHMARKS)
 RIDGE_LEVELS = ((5.0, 0.0), (3.5, 0.0), (3.5, 1.5))
-RIDGE_MIN_SEGMENTS = (40, 80)
+RIDGE_MIN_SEGMENTS = (math.inf, 80)
 #: the top-hat's least level (DN) on a frame not smoothed: on a clean frame the mean + kσ is
 #: noise; smoothed, it falls with the noise
 RIDGE_FLOOR_DN = 10.0
@@ -363,16 +368,17 @@ def _best_hypothesis(ranked: Hypotheses, img: NDArray, blurred: NDArray, tracker
     if ranked.reason is not None:
         return not_found(ranked.reason)
     # a hypothesis its stripes refute does not count against max_hypotheses (up to twice as
-    # many are tracked): near the runway its few thresholds' variants fill the first places
-    R_all, p_all = ranked.R_cw[:2 * max_hypotheses], ranked.position_w[:2 * max_hypotheses]
+    # many are tracked): near the runway its few thresholds' variants fill the first places.
+    # Nor does one not worth a track: far out they filled the first places, and the runway
+    # ranked below them was never tracked
+    worth = np.flatnonzero(ranked.edge_share >= MIN_EDGE_SHARE)[:2 * max_hypotheses]
     best: Detection | None = None
     best_score = 0.0
     refuted = 0
-    for tracked, (R_cw, p) in enumerate(zip(R_all, p_all, strict=True)):
+    for tracked, (R_cw, p) in enumerate(zip(ranked.R_cw[worth], ranked.position_w[worth],
+                                            strict=True)):
         if tracked - refuted >= max_hypotheses:
             break
-        if ranked.edge_share[tracked] < MIN_EDGE_SHARE:
-            continue  # considered, not worth a track
         try:
             det = tracker.track(img, R_cw, p, hypothesis_covariance(camera, runway, R_cw, p),
                                 prepared=img)
@@ -670,6 +676,8 @@ def _hypotheses(segments: list[Segment], camera: Camera, runway: Runway, prior: 
     batch = solve_pose_batch(np.stack([lines[i], lines[j], threshold], axis=1), camera.ideal, runway)
     ok = batch.ok & _plausible(batch.R_cw, batch.position_w, runway, prior)
     i, j = i[ok], j[ok]
+    if not len(i):  # no pair of steep segments a plausible runway (perhaps none steep at all)
+        return np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0)
     R_cw, p = batch.R_cw[ok], batch.position_w[ok]
     li, lj = lengths[i], lengths[j]
     evidence = 2.0 * np.minimum(li, lj)
