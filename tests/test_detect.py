@@ -842,6 +842,26 @@ def test_a_fading_edge_states_its_bias_in_haze():
     assert offset < 1.5 and angle < 3.0, (offset, angle)
 
 
+@pytest.mark.parametrize("render, flank, inward", [("haze", "inner", (0.3, 0.9)),
+                                                    ("clear", "outer", (-0.06, 0.06))])
+def test_an_edges_flank_is_the_one_it_was_fitted_from(render, flank, inward):
+    """2 km out in haze the edge stripes' outer flanks are too faint to count: both edges are
+    fitted from the inner flank (:attr:`LineFit.flank`), and lie inward of the true edges by
+    about a stripe's width (0.9 m, 0.5 px there). In clear air the same frame's edges come
+    from the outer flank, on the true edges (tracked from the true pose)."""
+    from tools.bench_detect import _outward_offsets
+
+    sim, truth, image = _rendered_frame(0, 580, render=RENDER_PRESETS[render])
+    f = sim.frames[580]
+    det = LineTracker(sim.camera, sim.runway).track(image, f.R_cw, f.position_w,
+                                                    np.diag([0.3e-3**2] * 3 + [0.5**2] * 3))
+    assert det.found
+    for side, outward in zip(("left", "right"), _outward_offsets(det.lines, truth,
+                                                                ("left", "right")), strict=True):
+        assert det.fits[side].flank == flank, side
+        assert inward[0] < -outward < inward[1], (side, outward)
+
+
 def test_an_unresolved_threshold_bar_keeps_its_nominal_length():
     """An unresolved bar shows its centre and its length times its brightness, not its length:
     searched freely, the length the least residual picks follows the noise and moves the

@@ -548,8 +548,7 @@ def accuracy(seeds: int, every: int) -> str:
 def bias(seed: int) -> str:
     sim = simulate(Scenario(seed=seed).replace(approach={"start_distance_m": 1500.0}))
     tracker = LineTracker(sim.camera, sim.runway)
-    inside = {"left": 1, "right": 0, "threshold": 3}
-    errors: dict[str, list[tuple[float, float]]] = {k: [] for k in inside}
+    errors: dict[str, list[tuple[float, float]]] = {k: [] for k in ("left", "right", "threshold")}
     for f in sim.frames[::10]:
         truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
         if not truth.in_view:
@@ -558,13 +557,9 @@ def bias(seed: int) -> str:
                             np.diag([0.3e-3**2] * 3 + [0.5**2] * 3))
         if not det.found:
             continue
-        for name, line in det.lines.items():
-            if name not in inside:
-                continue
-            point, _, s_offset = line.local_uncertainty()
-            true = getattr(truth.lines, name)
-            outward = -np.sign(true.distance(truth.corners_ideal[[inside[name]]])[0])
-            e = outward * true.distance(point[None])[0]
+        names = tuple(name for name in errors if getattr(det.lines, name) is not None)
+        for name, e in zip(names, _outward_offsets(det.lines, truth, names), strict=True):
+            _, _, s_offset = getattr(det.lines, name).local_uncertainty()
             errors[name].append((e, e / s_offset))
     rows = [f"| line (seed {seed}, 1.5 km approach, every 10th frame) | frames | outward bias px | "
             "σ px | mean z | σ z |", "|---|---|---|---|---|---|"]
