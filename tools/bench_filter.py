@@ -347,8 +347,7 @@ def speed() -> None:
 
 
 def _detected_one(args: tuple[int, tuple[float, ...], float | None, str | None, str | None,
-                                float]
-                  ) -> list[tuple]:
+                              float]) -> list[tuple]:
     seed, sigmas, acquisition_range_m, process_config, render, window_s = args
     import tempfile
     from pathlib import Path

@@ -335,9 +335,9 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     they match the Annex 14 pattern (:attr:`ApproachPrior.min_match`); one they refute does not
     count against ``max_hypotheses``, and one whose edge segments are too short for the
     threshold it implies (:data:`MIN_EDGE_SHARE`) is not tracked. A hypothesis that shows the
-    runway conclusively (:func:`_conclusive`) wins at once. A frame with few ridge segments
-    and no runway is searched again at lower levels, where only a conclusive runway counts
-    (:data:`RIDGE_LEVELS`)."""
+    runway conclusively (:func:`_conclusive`) wins at once. A frame with no runway is searched
+    again at the second ridge level, and at the third if the second gave few segments; there
+    only a conclusive runway counts (:data:`RIDGE_LEVELS`, :data:`RIDGE_MIN_SEGMENTS`)."""
     tracker = hypothesis_tracker(camera, runway, config)
     prior = prior if prior is not None else ApproachPrior()
     img = tracker.prepare(image)
