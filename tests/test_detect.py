@@ -874,3 +874,39 @@ def test_an_unresolved_threshold_bar_keeps_its_nominal_length():
     free = [abs(bar_boundary_errors(DetectorConfig(threshold_width_margin=1.0), length,
                                     0.9).mean()) for length in (1.0, 1.8)]
     assert min(free) > 0.15, free
+
+
+def test_the_lower_ridge_levels_track_only_hypotheses_with_a_centreline(monkeypatch):
+    """Where only a conclusive runway counts (the lower ridge levels), a hypothesis whose
+    centreline stands less than 1 DN above the pavement before it is tracked is not tracked
+    (:data:`PRESCREEN_CENTRELINE`): 3.7 km out, where no runway can be acquired, two are
+    tracked there instead of five, each with a centreline, and the verdict is the same."""
+    import vision.detect.acquisition as acquisition
+
+    sim = simulate(Scenario(seed=0))
+    image = sim.image(sim.frames[74])
+    current: dict = {}
+    best, track = acquisition._best_hypothesis, LineTracker.track
+
+    def spied(ranked, *args, conclusive_only=False, **kwargs):
+        current.update(ranked=ranked, lower=conclusive_only)
+        return best(ranked, *args, conclusive_only=conclusive_only, **kwargs)
+
+    def recorded(self, img, R_cw, p, *args, **kwargs):
+        if current["lower"]:
+            ranked = current["ranked"]
+            k = int(np.argmin(np.abs(ranked.position_w - p).max(axis=1)))
+            centres.append(float(ranked.centreline_dn[k]))
+        return track(self, img, R_cw, p, *args, **kwargs)
+
+    monkeypatch.setattr(acquisition, "_best_hypothesis", spied)
+    monkeypatch.setattr(LineTracker, "track", recorded)
+    results = {}
+    for key, share in (("screened", acquisition.PRESCREEN_CENTRELINE), ("unscreened", 0.0)):
+        monkeypatch.setattr(acquisition, "PRESCREEN_CENTRELINE", share)
+        centres: list[float] = []
+        results[key] = (acquire(image, sim.camera, sim.runway).found, list(centres))
+    (found, screened), (found_unscreened, unscreened) = results["screened"], results["unscreened"]
+    assert not found and not found_unscreened
+    assert min(screened) >= 1.0 and len(screened) < len(unscreened), results
+    assert sum(c < 0.8 for c in unscreened) >= 2, results

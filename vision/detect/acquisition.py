@@ -107,6 +107,13 @@ RANK_OVERHANG_FLOOR = 0.75
 #: away made of two short segments, each 3 ms to fail; skipped, acquisition's verdicts are the
 #: same to the frame, in 22.2 instead of 24.8 ms (``python -m tools.bench_detect acquisition``)
 MIN_EDGE_SHARE = 0.15
+#: at the lower ridge levels, where only a conclusive runway counts, a hypothesis whose
+#: centreline stands less than this share of :attr:`ApproachPrior.conclusive_centreline_dn`
+#: above the pavement before it is tracked is not tracked. Of the 380 hypotheses those levels
+#: tracked on the acquisition command's frames and the speed command's 8 beyond 3 km, the 30
+#: conclusive ones stood 1.57 DN or more before tracking, and 142 of the 350 others less than 1
+#: (a one-off count over ``python -m tools.bench_detect acquisition``'s frames; BENCHMARKS)
+PRESCREEN_CENTRELINE = 1.0
 #: the longest segments paired into hypotheses (:func:`rank_hypotheses`). Far out a runway's
 #: edges are short; at 2-3 km, in about one frame of six, they were among a frame's segments
 #: but not its 40 longest. 60 found 328 runways of 424 against 325, no false one, in the same
@@ -230,6 +237,9 @@ class Hypotheses:
     edge_share: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     #: how many segments the frame gave, before the longest were kept
     segment_count: int = 0
+    #: each hypothesis's centreline contrast (DN, :func:`_centreline_contrasts`) before it is
+    #: tracked (n,)
+    centreline_dn: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
     def __len__(self) -> int:
         return len(self.likeness)
@@ -268,10 +278,11 @@ def _ranked(grey: NDArray, blurred: NDArray, camera: Camera, runway: Runway, pri
     evidence, R_cw, p, edge_share = _hypotheses(segments, camera, runway, prior)
     if not len(evidence):
         return replace(none, reason=INCONSISTENT)
-    likeness = _likeness(blurred, camera, runway, evidence, R_cw, p, centreline_dn, overhang_floor)
+    likeness, centre = _likeness(blurred, camera, runway, evidence, R_cw, p, centreline_dn,
+                                 overhang_floor)
     order = np.argsort(-likeness, kind="stable")
     return Hypotheses(R_cw[order], p[order], likeness[order], None, edge_share[order],
-                      len(lengths))
+                      len(lengths), centre[order])
 
 
 def hypothesis_tracker(camera: Camera, runway: Runway, config: DetectorConfig | None = None
@@ -371,7 +382,13 @@ def _best_hypothesis(ranked: Hypotheses, img: NDArray, blurred: NDArray, tracker
     # many are tracked): near the runway its few thresholds' variants fill the first places.
     # Nor does one not worth a track: far out they filled the first places, and the runway
     # ranked below them was never tracked
-    worth = np.flatnonzero(ranked.edge_share >= MIN_EDGE_SHARE)[:2 * max_hypotheses]
+    worth = ranked.edge_share >= MIN_EDGE_SHARE
+    if conclusive_only:
+        # only a conclusive runway counts here, and its centreline stands at least
+        # conclusive_centreline_dn above the pavement once tracked: one with less before
+        # tracking is not worth a track (PRESCREEN_CENTRELINE)
+        worth &= ranked.centreline_dn >= PRESCREEN_CENTRELINE * prior.conclusive_centreline_dn
+    worth = np.flatnonzero(worth)[:2 * max_hypotheses]
     best: Detection | None = None
     best_score = 0.0
     refuted = 0
@@ -422,7 +439,8 @@ def _best_hypothesis(ranked: Hypotheses, img: NDArray, blurred: NDArray, tracker
 
 def _likeness(blurred: NDArray, camera: Camera, runway: Runway, evidence: NDArray, R_cw: NDArray,
               p: NDArray, centreline_dn: float = RANK_CENTRELINE_DN,
-              overhang_floor: float = RANK_OVERHANG_FLOOR) -> NDArray[np.float64]:
+              overhang_floor: float = RANK_OVERHANG_FLOOR
+              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """How much each hypothesis ``(evidence (n,), R_cw (n, 3, 3), position_w (n, 3))`` looks
     like a runway before any is tracked (a few dozen samples each, on the lightly blurred
     frame): its segments' evidence, a centreline in the middle (``centreline_dn`` of contrast
@@ -430,12 +448,14 @@ def _likeness(blurred: NDArray, camera: Camera, runway: Runway, evidence: NDArra
     its edges (``overhang_floor``): a hypothesis's threshold is where its edges' segments end,
     which may be short of the bars, so that a runway's own overhang was often high (``python -m
     tools.bench_detect ranking`` compares these weights with the overhang's full weight and the
-    centreline's at 5 DN)."""
-    centre = np.maximum(_centreline_contrasts(blurred, camera, runway, R_cw, p), 0.0)
+    centreline's at 5 DN), and each one's centreline contrast (DN; 0 where too little of it is
+    in view)."""
+    contrast = _centreline_contrasts(blurred, camera, runway, R_cw, p)
+    centre = np.maximum(contrast, 0.0)
     overhang = _threshold_overhangs(blurred, camera, runway, R_cw, p)
     return (np.sqrt(evidence) * (1.0 + centre / centreline_dn)
             * np.maximum(1.0 - overhang, overhang_floor)
-            * _edge_symmetries(blurred, camera, runway, R_cw, p))
+            * _edge_symmetries(blurred, camera, runway, R_cw, p)), contrast
 
 
 def _conclusive(centre_dn: float, overhang: float, alike: float, match: float,
