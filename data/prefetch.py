@@ -42,10 +42,12 @@ class DecodeAhead:
     at); only frames whose index is a multiple of ``every`` are decoded ahead. Use as a context
     manager, or :meth:`close`.
 
-    ``take(k, skip)`` returns frame ``k`` (a :class:`DecodedImage`, or None) and queues the
-    decodes of the ``depth`` frames after it, leaving out the first ``skip`` frames from ``k`` on
-    (``k`` included), which the caller says it will not look at (an acquisition backing off);
-    queued decodes of frames passed over are cancelled where they have not started.
+    ``take(k, skip, every)`` returns frame ``k`` (a :class:`DecodedImage`, or None) and queues
+    the decodes of the ``depth`` frames after it, leaving out the first ``skip`` frames from
+    ``k`` on (``k`` included), which the caller says it will not look at (an acquisition backing
+    off), and taking only multiples of ``every`` (the constructor's unless given: a caller
+    whose cadence changes says so); queued decodes of frames passed over, or off the cadence,
+    are cancelled where they have not started.
     """
 
     def __init__(self, images: Sequence[ImageEvent | None], depth: int = 4, every: int = 1
@@ -60,17 +62,20 @@ class DecodeAhead:
                       if depth > 0 else None)
         self._futures: dict[int, Future] = {}
 
-    def take(self, k: int, skip: int = 0) -> DecodedImage | None:
+    def take(self, k: int, skip: int = 0, every: int | None = None) -> DecodedImage | None:
+        every = self.every if every is None else every
+        if every < 1:
+            raise ValueError(f"every must be >= 1, got {every}")
         future = self._futures.pop(k, None)
         if skip > 0 and future is not None:
             future.cancel()
             future = None
-        for j in [j for j in self._futures if j < k + skip]:
+        for j in [j for j in self._futures if j < k + skip or j % every]:
             self._futures.pop(j).cancel()
         if self._pool is None:
             return None if self.images[k] is None else DecodedImage(self.images[k], None)
-        first = -(-(k + max(skip, 1)) // self.every) * self.every
-        for j in range(first, min(first + self.depth * self.every, len(self.images)), self.every):
+        first = -(-(k + max(skip, 1)) // every) * every
+        for j in range(first, min(first + self.depth * every, len(self.images)), every):
             if j not in self._futures and self.images[j] is not None:
                 self._futures[j] = self._pool.submit(self.images[j].gray)
         event = self.images[k]

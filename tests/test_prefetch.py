@@ -74,6 +74,24 @@ def test_only_every_nth_frame_is_decoded_ahead():
     assert all(k % 3 == 0 for k in decoded) and 15 in decoded, decoded
 
 
+def test_a_caller_whose_cadence_changes_gets_the_frames_of_its_new_cadence_decoded():
+    decoded: list[int] = []
+    lock = threading.Lock()
+    events = [_Counted(k, decoded, lock) for k in range(40)]
+    with DecodeAhead(events, depth=2, every=2) as ahead:
+        for k in (0, 2, 4):
+            assert ahead.take(k).gray()[0, 0] == k
+        for k in (8, 12, 16):  # now every 4th (a first pass tracking): 6, 10, 14 not needed
+            assert ahead.take(k, every=4).gray()[0, 0] == k
+        deadline = time.monotonic() + 5.0
+        while 24 not in decoded and time.monotonic() < deadline:
+            time.sleep(0.001)
+    # 6 was queued at the old cadence (after 4) and may have started before it was passed over
+    assert 24 in decoded and not set(decoded) & {10, 14, 18, 22}, decoded
+    with pytest.raises(ValueError, match="every"):
+        DecodeAhead(events, depth=2).take(0, every=0)
+
+
 def test_a_missing_frame_is_none_and_a_damaged_one_fails_when_it_is_looked_at():
     frames = _jpeg_frames(3)
     damaged = ImageEvent(0.1, "/camera", "cam", "jpeg", b"\xff\xd8 not a jpeg")

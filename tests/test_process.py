@@ -2,6 +2,7 @@
 
 import csv
 import json
+import threading
 
 import numpy as np
 import pytest
@@ -82,9 +83,28 @@ def test_process_detects_lines_in_images(tmp_path):
     assert rmse[0] < 0.5 and rmse[1] < 5.0 and rmse[2] < 0.5
 
 
-def test_the_guided_pass_gives_the_same_lines_on_any_number_of_processes(tmp_path):
+class _Unpicklable:
+    """An image that refuses to be pickled: a forked worker must inherit it."""
+
+    def __init__(self, event) -> None:
+        self.event = event
+
+    def gray(self):
+        return self.event.gray()
+
+    def __reduce__(self):
+        raise TypeError("an image was pickled to a worker")
+
+
+@pytest.mark.parametrize("inherit", [True, False])
+def test_the_guided_pass_gives_the_same_lines_on_any_number_of_processes(tmp_path, monkeypatch,
+                                                                         inherit):
     """Each frame of the second pass has its own prior (the first pass's smoother), so its
-    frames split over two processes give the same lines as one."""
+    frames split over two processes give the same lines as one; the forked workers inherit
+    the images (none is pickled), or are sent a copy (``INHERIT_IMAGES`` off)."""
+    import dataclasses
+
+    import tools.process
     from tools.process import _guided, process_log
 
     sim = simulate(Scenario(seed=6).replace(approach={"start_distance_m": 900.0,
@@ -95,8 +115,13 @@ def test_the_guided_pass_gives_the_same_lines_on_any_number_of_processes(tmp_pat
     config = type(config)(runway=type(config.runway)(3000.0, 45.0))
     res = process_log(log, config)
     assert res.result is not None and res.result.smoothed is not None
+    monkeypatch.setattr(tools.process, "INHERIT_IMAGES", inherit)
+    if inherit:
+        images = [None if e is None else _Unpicklable(e) for e in res.log.images]
+        res.log = dataclasses.replace(res.log, images=images)
     one, two = (_guided(res.log, res.runway, config.detector, res.rig, res.result.smoothed,
                         res.frames, jobs) for jobs in (1, 2))
+    assert not tools.process._FORKED
     assert one.reasons == two.reasons and sum(x is not None for x in one.lines) > 20
     for a, b in zip(one.lines, two.lines, strict=True):
         assert (a is None) == (b is None)
@@ -187,14 +212,24 @@ def test_the_acquisition_keys_are_validated_and_set_the_envelope(tmp_path):
     assert prior.range_m == (30.0, 1800.0) and prior.min_match == 0.0  # 0: the check is off
 
 
-def test_the_first_pass_rate_is_validated(tmp_path):
+def test_the_first_pass_tracks_sparsely_only_when_the_gyro_aids_it():
+    import tools.process as process
+
+    config = ProcessConfig(first_pass_every=2, first_pass_track_every=4)
+    assert process.first_pass_rates(config, gyro_aided=True) == (2, 4)
+    assert process.first_pass_rates(config, gyro_aided=False) == (2, 2)
+    assert process.first_pass_rates(ProcessConfig(guided_pass=False), True) == (1, 1)
+
+
+@pytest.mark.parametrize("key", ["first_pass_every", "first_pass_track_every"])
+def test_the_first_pass_rate_is_validated(tmp_path, key):
     path = tmp_path / "c.toml"
-    for text in ("first_pass_every = 0", "first_pass_every = 1.5", "first_pass_every = true"):
+    for text in (f"{key} = 0", f"{key} = 1.5", f"{key} = true"):
         path.write_text(text + "\n")
-        with pytest.raises(ConfigError, match="first_pass_every"):
+        with pytest.raises(ConfigError, match=key):
             load_config(path)
-    path.write_text("first_pass_every = 3\n")
-    assert load_config(path).first_pass_every == 3
+    path.write_text(f"{key} = 3\n")
+    assert getattr(load_config(path), key) == 3
 
 
 @pytest.mark.parametrize(("argv", "message"), [
@@ -380,36 +415,55 @@ def test_the_first_pass_keeps_its_lock_while_the_approach_weaves(default_approac
 
 
 class _Rendered:
-    """A frame rendered when the detector decodes it, which it records."""
+    """A frame rendered when the detector decodes it, which it records. One at a time: the
+    renderer keeps its work images between frames, and the first pass decodes on a thread
+    while its own thread may decode a frame not queued."""
+
+    lock = threading.Lock()
 
     def __init__(self, sim, frame, decoded: list) -> None:
         self.sim, self.frame, self.decoded = sim, frame, decoded
 
     def gray(self):
-        self.decoded.append(self.frame.index)
-        return self.sim.image(self.frame)
+        with self.lock:
+            self.decoded.append(self.frame.index)
+            return self.sim.image(self.frame)
 
 
-def test_a_first_pass_on_every_second_frame_keeps_its_lock_through_the_weave(default_approach):
-    """The guided pass's prior needs the first pass on every second frame only
-    (``first_pass_every = 2``): through the weave at 4°/s the gyro-aided track still holds the
-    runway 0.1 s apart (every searched frame after the lock has the runway's lines), and the
-    frames it does not search are not even decoded."""
+@pytest.mark.parametrize(("track_every", "gyro"), [(2, False), (4, True)])
+def test_a_sparse_first_pass_keeps_its_lock_through_the_weave(default_approach, track_every,
+                                                              gyro):
+    """The guided pass's prior needs the first pass on every second frame only while it
+    acquires (``first_pass_every = 2``) and, gyro-aided, on every fourth while it tracks
+    (``first_pass_track_every``): through the weave at 4°/s the track still holds the runway
+    0.1 s apart on images alone and 0.2 s apart with the gyro (every searched frame after the
+    lock has the runway's lines), and the frames it does not search are not even decoded."""
     import tools.process as process
+    from vision.detect import CameraRotations
 
     sim = default_approach
     frames = sim.frames[560:680]
     decoded: list[int] = []
     images = [_Rendered(sim, f, decoded) for f in frames]
+    rotations = CameraRotations(sim.imu.t, sim.imu.gyro, sim.R_cb) if gyro else None
     out = process.first_pass_lines(images, np.array([f.stamp for f in frames]), sim.camera,
-                                   sim.runway, process.DetectorConfig(), every=2)
-    assert all(out[k][1] == process.NOT_SEARCHED for k in range(1, len(frames), 2))
+                                   sim.runway, process.DetectorConfig(), every=2,
+                                   track_every=track_every, rotations=rotations)
+    searched = [k for k, r in enumerate(out) if r[1] != process.NOT_SEARCHED]
+    assert all(k % 2 == 0 for k in searched)
+    lock = next(k for k, r in enumerate(out) if r[0] is not None)
+    after = [k for k in searched if k > lock]
+    assert after == list(range(lock + track_every - lock % track_every, len(frames),
+                               track_every)), after
     assert all((index - frames[0].index) % 2 == 0 for index in decoded), decoded
-    found = [None if lines is None else _line_error(lines, sim, frames[k])
-             for k, (lines, _, _) in enumerate(out) if k % 2 == 0]
-    locked = found[next(i for i, f in enumerate(found) if f is not None):]
-    assert sum(f is not None for f in locked) >= 0.98 * len(locked), found
-    assert len(locked) > 45 and max(f for f in locked if f is not None) < 2.0
+    # the decodes queued at the acquiring cadence before the lock may have started
+    queued = lock + 2 * process.DECODE_AHEAD
+    assert not {frames[k].index for k in range(queued + 1, len(frames)) if k % track_every} & set(
+        decoded)
+    found = [None if out[k][0] is None else _line_error(out[k][0], sim, frames[k])
+             for k in [lock, *after]]
+    assert sum(f is not None for f in found) >= 0.98 * len(found), found
+    assert len(found) > 90 / track_every and max(f for f in found if f is not None) < 2.0
 
 
 def test_process_estimates_a_camera_latency_the_config_asks_for(tmp_path):

@@ -32,24 +32,30 @@ class Variant:
     config: ProcessConfig
     jobs: int = 1
     decode_ahead: int = process.DECODE_AHEAD
+    inherit_images: bool = process.INHERIT_IMAGES
 
 
 def variants(base: ProcessConfig) -> list[Variant]:
-    every_frame = dataclasses.replace(base, first_pass_every=1)
+    """The defaults in one and two processes; with two, the images pickled to the guided
+    pass's workers instead of inherited (``tools.process.INHERIT_IMAGES`` off, as before the
+    eleventh session), and the first pass tracking every fourth frame
+    (``first_pass_track_every = 4``, not the default: ``tools.process.ProcessConfig``)."""
+    sparse = dataclasses.replace(base, first_pass_track_every=4)
     return [
-        Variant("the first pass on every frame, no decoding ahead, 1 process", every_frame, 1, 0),
-        Variant("the first pass on every frame, 1 process", every_frame, 1),
         Variant("the defaults, 1 process", base, 1),
         Variant("the defaults, --jobs 2", base, 2),
+        Variant("images pickled to the workers, --jobs 2", base, 2, inherit_images=False),
+        Variant("first_pass_track_every = 4, --jobs 2", sparse, 2),
     ]
 
 
 def _run(path: Path, variant: Variant, folder: Path) -> dict:
     depth, process.DECODE_AHEAD = process.DECODE_AHEAD, variant.decode_ahead
+    inherit, process.INHERIT_IMAGES = process.INHERIT_IMAGES, variant.inherit_images
     try:
         summary = write_outputs(process_log(path, variant.config, variant.jobs), folder)
     finally:
-        process.DECODE_AHEAD = depth
+        process.DECODE_AHEAD, process.INHERIT_IMAGES = depth, inherit
     return summary
 
 

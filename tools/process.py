@@ -27,6 +27,7 @@ import copy
 import csv
 import json
 import math
+import multiprocessing
 import sys
 import time
 from collections import Counter
@@ -143,6 +144,18 @@ class ProcessConfig:
     #: every frame, ``python -m tools.bench_filter detected --seeds 4 --process-config F``),
     #: and halved the first pass's time (4.2 → 2.1 s, ``python -m tools.bench_process``)
     first_pass_every: int = 2
+    #: with the guided pass and the gyro, while the first pass tracks a lock it looks at every
+    #: this-many-th frame (of the log's, like ``first_pass_every``, which applies while it
+    #: acquires; :func:`first_pass_rates`): the gyro-aided pose track predicts 0.2 s ahead as
+    #: well as 0.1 s, and the second pass tracks every frame from the smoother anyway. 4 takes
+    #: the first pass from 3.98 to 2.74 s on the default log (``python -m tools.bench_process``),
+    #: but changes which hazy lines the second pass fits: over 16 hazy
+    #: seeds the paper's design's smoothed RMSE went from 0.168 / 0.73 / 0.516 to 0.218 / 0.69 /
+    #: 0.629 m, the tightly coupled mode's from 0.091 / 0.58 / 0.226 to 0.087 / 0.55 / 0.212;
+    #: clear air alike over 4 (``python -m tools.bench_filter detected --seeds 16 --window 20
+    #: --render haze --process-config F``; docs/BENCHMARKS.md). Not the default until that
+    #: scatter is understood
+    first_pass_track_every: int = 2
     #: also track each first-pass lock backward in time, into the frames before it (beyond
     #: ``acquisition_range_m``). Off:
     #: on the default approach the lines then reach 2.57 km and are right (95 % within 0.5 px),
@@ -176,8 +189,10 @@ class ProcessConfig:
     def __post_init__(self) -> None:
         check(self.acquisition_range_m > ApproachPrior().range_m[0], "acquisition_range_m",
               f"must exceed {ApproachPrior().range_m[0]:g} m, got {self.acquisition_range_m:g}")
-        check(type(self.first_pass_every) is int and self.first_pass_every >= 1,
-              "first_pass_every", f"must be an integer >= 1, got {self.first_pass_every!r}")
+        for name in ("first_pass_every", "first_pass_track_every"):
+            value = getattr(self, name)
+            check(type(value) is int and value >= 1, name,
+                  f"must be an integer >= 1, got {value!r}")
         check(0.0 <= self.acquisition_min_match < 1.0, "acquisition_min_match",
               f"must be in [0, 1) (0 disables it), got {self.acquisition_min_match:g}")
 
@@ -206,7 +221,8 @@ def print_config() -> str:
 
 # -- detection ---------------------------------------------------------------------------------
 
-NOT_SEARCHED = "not searched by the first pass (it takes every first_pass_every-th frame)"
+NOT_SEARCHED = ("not searched by the first pass (it takes every first_pass_every-th frame "
+                "while it acquires, every first_pass_track_every-th while it tracks)")
 #: frames decoded ahead of the detector on a thread (:class:`data.prefetch.DecodeAhead`; 0: none)
 DECODE_AHEAD = 4
 
@@ -519,22 +535,26 @@ class FilterGuidedDetector:
 def first_pass_lines(images: list, stamps: NDArray, camera, runway: Runway,
                      config: DetectorConfig, track_back: bool = False,
                      progress: Progress | None = None, rotations: CameraRotations | None = None,
-                     prior: ApproachPrior | None = None, every: int = 1
+                     prior: ApproachPrior | None = None, every: int = 1,
+                     track_every: int | None = None
                      ) -> list[tuple[RunwayLines | None, str, float]]:
-    """:class:`FrameDetector` over consecutive frames, every ``every``-th of them (the others
+    """:class:`FrameDetector` over consecutive frames, every ``every``-th of them while it
+    acquires and every ``track_every``-th (``every`` unless given) while it tracks (the others
     :data:`NOT_SEARCHED`), decoded ahead on a thread (:data:`DECODE_AHEAD`), ``progress``
     updated after each; each lock also tracked backward if ``track_back``, gyro-aided with
     ``rotations``, acquiring inside ``prior``."""
     detector = FrameDetector(camera, runway, config, keep_locks=track_back, rotations=rotations,
                              prior=prior)
+    track_every = every if track_every is None else track_every
     results = []
     with DecodeAhead(images, DECODE_AHEAD, every) as frames:
         for k, t in enumerate(stamps):
-            if k % every:
+            step = every if detector.track is None else track_every
+            if k % step:
                 results.append((None, NOT_SEARCHED, 0.0))
             else:
                 # frames an acquisition backing off passes over are not decoded
-                results.append(detector(frames.take(k, detector.passing_over * every),
+                results.append(detector(frames.take(k, detector.passing_over * every, step),
                                         float(t)))
             if progress:
                 progress.update(len(results))
@@ -544,14 +564,15 @@ def first_pass_lines(images: list, stamps: NDArray, camera, runway: Runway,
 def detect_frames(log: LogData, runway: Runway, config: DetectorConfig,
                   progress: Progress | None = None, track_back: bool = False,
                   rotations: CameraRotations | None = None,
-                  prior: ApproachPrior | None = None, every: int = 1) -> FrameLines:
+                  prior: ApproachPrior | None = None, every: int = 1,
+                  track_every: int | None = None) -> FrameLines:
     """The first pass over the log's frames (:func:`first_pass_lines`), in this process: each
     frame's search starts from the frames before it, so the pass runs in order (split over
     processes, each share acquired afresh, and a share's first lock, 2.1-2.4 km out on the
     default log, was once a false runway); its decoding runs on a second thread."""
     started = time.perf_counter()
     results = first_pass_lines(log.images, log.frame_stamps, log.camera, runway, config,
-                               track_back, progress, rotations, prior, every)
+                               track_back, progress, rotations, prior, every, track_every)
     return FrameLines([r[0] for r in results], [r[1] for r in results],
                       np.array([r[2] for r in results]), "detect", time.perf_counter() - started)
 
@@ -660,6 +681,21 @@ def guided_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: 
         return [detector(frames.take(k), float(t)) for k, t in enumerate(stamps)]
 
 
+#: the guided pass's forked workers inherit the log's images from this process's memory
+#: instead of receiving a pickled copy (:func:`_guided`); off, or where the workers are not
+#: forked, each is sent its share
+INHERIT_IMAGES = True
+#: the log's images while the guided pass's workers are forked
+_FORKED: dict[str, list] = {}
+
+
+def _forked_chunk(indices: NDArray, *args) -> list:
+    """:func:`guided_chunk` over the frames ``indices`` of the images a forked worker
+    inherited (:data:`_FORKED`), decoding each when it comes to it."""
+    images = _FORKED["images"]
+    return guided_chunk([images[k] for k in indices], *args, 0)
+
+
 def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig,
             smoothed: StateHistory, first: FrameLines, jobs: int = 1) -> FrameLines:
     """The second pass (:class:`FilterGuidedDetector`), in ``jobs`` processes (which decode
@@ -667,7 +703,8 @@ def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig
     this one, decoding ahead; a frame the first pass saw and this one does not keeps no lines
     (its first-pass lines had no better prior). Only the frames inside the smoother's span are
     searched, in equal shares (split over all frames, the worker with the approach's far half
-    had nothing to do)."""
+    had nothing to do). Forked workers inherit the images (:data:`_FORKED`): pickled, the
+    default log's 600 frames were 89 MB to copy through the pipes."""
     n = len(log.images)
     detector = FilterGuidedDetector(log.camera, runway, config, rig, smoothed)
     work = np.flatnonzero([image is not None and detector.covers(float(t))
@@ -675,11 +712,19 @@ def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig
     out: list = [None] * n
     shares = np.array_split(work, jobs) if jobs > 1 and len(work) >= 2 * jobs else [work]
     if len(shares) > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(guided_chunk, [log.images[k] for k in share],
-                                   log.frame_stamps[share], log.camera, runway, config, rig,
-                                   smoothed, 0) for share in shares]
-            results = [f.result() for f in futures]
+        forked = INHERIT_IMAGES and multiprocessing.get_start_method() == "fork"
+        if forked:
+            _FORKED["images"] = log.images  # before the pool forks its workers
+        try:
+            with ProcessPoolExecutor(max_workers=jobs) as pool:
+                futures = [pool.submit(_forked_chunk, share, log.frame_stamps[share], log.camera,
+                                       runway, config, rig, smoothed) if forked else
+                           pool.submit(guided_chunk, [log.images[k] for k in share],
+                                       log.frame_stamps[share], log.camera, runway, config, rig,
+                                       smoothed, 0) for share in shares]
+                results = [f.result() for f in futures]
+        finally:
+            _FORKED.clear()
     else:
         results = [guided_chunk([log.images[k] for k in work], log.frame_stamps[work],
                                 log.camera, runway, config, rig, smoothed)]
@@ -716,9 +761,22 @@ def _lines(log: LogData, runway: Runway, config: ProcessConfig, progress: Progre
                           np.zeros(len(log.images)), "detect")
     if log.camera is None:
         raise LogError(f"{log.path}: images but no CameraInfo: the detector needs the camera model")
-    every = config.first_pass_every if config.guided_pass else 1
-    return detect_frames(log, runway, config.detector, progress, config.track_back,
-                         camera_rotations(log, R_cb), config.approach_prior, every)
+    rotations = camera_rotations(log, R_cb)
+    return detect_frames(log, runway, config.detector, progress, config.track_back, rotations,
+                         config.approach_prior, *first_pass_rates(config, rotations is not None))
+
+
+def first_pass_rates(config: ProcessConfig, gyro_aided: bool) -> tuple[int, int]:
+    """Every how-many-th frame the first pass looks at while it acquires and while it tracks:
+    every frame without a guided pass; :attr:`ProcessConfig.first_pass_track_every` only when
+    the track is ``gyro_aided``. Without the gyro its constant-rate model does not predict
+    0.2 s ahead through the weave: 4 frames apart it lost the runway after 3 tracked frames
+    (the gyro-aided track, 8 frames apart, held it; ``tests/test_process.py::
+    test_a_sparse_first_pass_keeps_its_lock_through_the_weave``'s frames, a one-off run)."""
+    if not config.guided_pass:
+        return 1, 1
+    every = config.first_pass_every
+    return every, config.first_pass_track_every if gyro_aided else every
 
 
 def earth_model(cfg: EarthConfig) -> EarthModel:
