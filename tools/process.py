@@ -149,12 +149,13 @@ class ProcessConfig:
     #: acquires; :func:`first_pass_rates`): the gyro-aided pose track predicts 0.2 s ahead as
     #: well as 0.1 s, and the second pass tracks every frame from the smoother anyway. 4 takes
     #: the first pass from 3.98 to 2.74 s on the default log (``python -m tools.bench_process``),
-    #: but changes which hazy lines the second pass fits: over 16 hazy
-    #: seeds the paper's design's smoothed RMSE went from 0.168 / 0.73 / 0.516 to 0.218 / 0.69 /
-    #: 0.629 m, the tightly coupled mode's from 0.091 / 0.58 / 0.226 to 0.087 / 0.55 / 0.212;
-    #: clear air alike over 4 (``python -m tools.bench_filter detected --seeds 16 --window 20
-    #: --render haze --process-config F``; docs/BENCHMARKS.md). Not the default until that
-    #: scatter is understood
+    #: and the second pass's hazy lines then sample their noise through other windows: over
+    #: 16 hazy seeds the paper's design's smoothed RMSE went from 0.168 / 0.73 / 0.516 to
+    #: 0.218 / 0.69 / 0.629 m (worse on 9 seeds, better on 7), the tightly coupled mode's from
+    #: 0.091 / 0.58 / 0.226 to 0.087 / 0.55 / 0.212, and clear air was alike over 4 seeds
+    #: (``python -m tools.bench_filter detected --seeds 16 --window 20 --render haze
+    #: --process-config F``, F holding ``first_pass_track_every = 4``; docs/BENCHMARKS.md). The
+    #: default mode's hazy figures being worse, 2 stays the default
     first_pass_track_every: int = 2
     #: also track each first-pass lock backward in time, into the frames before it (beyond
     #: ``acquisition_range_m``). Off:

@@ -348,7 +348,8 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     threshold it implies (:data:`MIN_EDGE_SHARE`) is not tracked. A hypothesis that shows the
     runway conclusively (:func:`_conclusive`) wins at once. A frame with no runway is searched
     again at the second ridge level, and at the third if the second gave few segments; there
-    only a conclusive runway counts (:data:`RIDGE_LEVELS`, :data:`RIDGE_MIN_SEGMENTS`)."""
+    only a conclusive runway counts, and only hypotheses with a centreline are tracked
+    (:data:`RIDGE_LEVELS`, :data:`RIDGE_MIN_SEGMENTS`, :data:`PRESCREEN_CENTRELINE`)."""
     tracker = hypothesis_tracker(camera, runway, config)
     prior = prior if prior is not None else ApproachPrior()
     img = tracker.prepare(image)
