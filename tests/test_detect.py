@@ -305,13 +305,13 @@ def test_hypotheses_not_worth_a_track_do_not_take_the_runways_place():
 
 @pytest.mark.parametrize("seed, index, changes", [
     (0, 1120, {}),  # 78 m out
-    (1, 288, {"approach": {"crosswind_mps": 10.0}})])  # 2990 m out, crabbed
+    (1, 384, {"approach": {"crosswind_mps": 10.0}})])  # 2650 m out, crabbed
 def test_a_frame_with_many_segments_and_no_runway_is_searched_again(seed, index, changes,
                                                                     monkeypatch):
     """A frame where the first ridge level finds no runway is searched at the next whatever
     its count of segments. 78 m out the edge stripes' segments at 5σ end where the threshold
-    bars begin, 50 px short of the threshold, and no threshold is found where they end; 3 km
-    out a crabbed runway's edges are among the 3.5σ segments only. With the former guard (no
+    bars begin, 50 px short of the threshold, and no threshold is found where they end; 2.65
+    km out a crabbed runway's edges are among the 3.5σ segments only. With the former guard (no
     second level after 40 segments or more at 5σ) neither frame's runway is found."""
     import vision.detect.acquisition as acquisition
 
@@ -403,22 +403,29 @@ def test_a_hazy_runways_centreline_is_judged_against_its_edges(seed, index):
 
 def test_the_lower_ridge_level_takes_only_a_conclusive_runway(monkeypatch):
     """640x360, 300 m out in haze: the frame gives few segments and no runway at 5σ; at 3.5σ
-    its best hypothesis is a false runway (an edge 40 px off), which is not conclusive and is
-    refused; taking the second level's best as the first level's is taken, it is accepted.
-    The last level (smoothed along the columns) finds the runway itself."""
+    in 0.5° bins its best hypothesis is a false runway (an edge 40 px off), which is not
+    conclusive and is refused; taking the second level's best as the first level's is taken,
+    it is accepted. The second level's own 1° bins, and the last level (smoothed along the
+    columns), find the runway itself."""
     import vision.detect.acquisition as acquisition
 
     sim, truth, image = _rendered_frame(0, 1056, render=RENDER_PRESETS["haze"],
                                         camera={"width": 640, "height": 360})
     det = acquire(image, sim.camera, sim.runway)
     assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
-    monkeypatch.setattr(acquisition, "RIDGE_LEVELS", acquisition.RIDGE_LEVELS[:2])
+    # the second level in 0.5° bins: in its own 1° bins it finds the runway itself
+    first, second = acquisition.RIDGE_LEVELS[:2]
+    monkeypatch.setattr(acquisition, "RIDGE_LEVELS", (first, (*second[:2], first[2])))
     assert not acquire(image, sim.camera, sim.runway).found
     best = acquisition._best_hypothesis
     monkeypatch.setattr(acquisition, "_best_hypothesis",
                         lambda *a, **k: best(*a, **{**k, "conclusive_only": False}))
     det = acquire(image, sim.camera, sim.runway)
     assert det.found and np.max(_corner_errors(det.lines, truth)) > 10.0
+    monkeypatch.setattr(acquisition, "_best_hypothesis", best)
+    monkeypatch.setattr(acquisition, "RIDGE_LEVELS", (first, second))
+    det = acquire(image, sim.camera, sim.runway)
+    assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
 
 
 def test_a_hypothesis_prior_moves_its_lines_by_the_pixels_it_states(approach):
@@ -756,7 +763,9 @@ def test_field_boundaries_converging_like_a_runway_are_not_acquired():
     threshold bars or its centreline; these lines show neither, so they are not a runway. (Ten
     hypotheses are tracked, not the default five: ranked first by their centrelines, the
     triangles are now seldom among the first five at all. The threshold stripes' check, which
-    refutes them too, is off in both runs: this is the markings' check.)"""
+    refutes them too, is off in both runs: this is the markings' check. On its own, in a third
+    run, the stripes' check takes no false runway and refutes one on a frame at least; on the
+    others the runway itself is found, 3 km out, since the second ridge level's 1° bins.)"""
     from vision.detect import ApproachPrior
 
     sim = simulate(Scenario(seed=3).replace(approach={"start_distance_m": 3040.0,
@@ -764,19 +773,18 @@ def test_field_boundaries_converging_like_a_runway_are_not_acquired():
     frames = sim.frames[::8][:3]
     checked = ApproachPrior(min_match=0.0)
     unchecked = ApproachPrior(markings_from_px=0.0, min_match=0.0)
-    wrong = {"checked": 0, "unchecked": 0}
+    wrong = {"checked": 0, "unchecked": 0, "stripes": 0}
     refuted = 0  # by the stripes alone, which say so
     for f in frames:
         truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
         image = sim.image(f)
-        for key, prior in (("checked", checked), ("unchecked", unchecked)):
+        stripes = ApproachPrior(markings_from_px=0.0)
+        for key, prior in (("checked", checked), ("unchecked", unchecked), ("stripes", stripes)):
             det = acquire(image, sim.camera, sim.runway, prior=prior, max_hypotheses=10)
             wrong[key] += det.found and np.max(_corner_errors(det.lines, truth)) >= 2.0
-        det = acquire(image, sim.camera, sim.runway, prior=ApproachPrior(markings_from_px=0.0),
-                      max_hypotheses=10)
-        refuted += not det.found and det.reason == UNLIKE_ANNEX_14
-    assert wrong["checked"] == 0 and wrong["unchecked"] >= 2, wrong
-    assert refuted >= 2
+            refuted += key == "stripes" and not det.found and det.reason == UNLIKE_ANNEX_14
+    assert wrong["checked"] == 0 and wrong["stripes"] == 0 and wrong["unchecked"] >= 2, wrong
+    assert refuted >= 1
 
 
 def test_segment_methods_and_their_union(approach):
@@ -879,12 +887,12 @@ def test_an_unresolved_threshold_bar_keeps_its_nominal_length():
 def test_the_lower_ridge_levels_track_only_hypotheses_with_a_centreline(monkeypatch):
     """Where only a conclusive runway counts (the lower ridge levels), a hypothesis whose
     centreline stands less than 1 DN above the pavement before it is tracked is not tracked
-    (:data:`PRESCREEN_CENTRELINE`): 3.7 km out, where no runway can be acquired, two are
+    (:data:`PRESCREEN_CENTRELINE`): 3.1 km out, where no runway can be acquired, two are
     tracked there instead of five, each with a centreline, and the verdict is the same."""
     import vision.detect.acquisition as acquisition
 
     sim = simulate(Scenario(seed=0))
-    image = sim.image(sim.frames[74])
+    image = sim.image(sim.frames[259])
     current: dict = {}
     best, track = acquisition._best_hypothesis, LineTracker.track
 

@@ -76,9 +76,10 @@ class ApproachPrior:
 #: the longest gap (px) the ``ridge`` segments bridge (:func:`find_segments`)
 RIDGE_GAP_PX = 6
 #: the ``ridge`` stage's levels (:func:`acquire`), each ``(σ of the top-hat above its mean,
-#: σ px of a smoothing along the image columns first)``. A frame where a level finds no runway
-#: is searched again at the next, where only a conclusive runway (:func:`_conclusive`) is
-#: taken, if that level gave fewer segments than its ``RIDGE_MIN_SEGMENTS``: a frame with
+#: σ px of a smoothing along the image columns first, the Hough transform's angle step)``. A
+#: frame where a level finds no runway is searched again at the next, where only a conclusive
+#: runway (:func:`_conclusive`) is taken, if that level gave fewer segments than its
+#: ``RIDGE_MIN_SEGMENTS``: a frame with
 #: many is not short of contrast, and searching it again costs ~15 ms a level. At 5σ clear air
 #: at 1280x720 gives 40-60, haze 7-26 beyond 1.5 km, where the edge stripes stand 2-4σ above
 #: the mean; at 3.5σ haze gives 14-31 and clear air 100 or more. The second level is searched
@@ -91,8 +92,13 @@ RIDGE_GAP_PX = 6
 #: roll): the sensor noise falls by ``sqrt(2 sqrt(π) σ)`` (2.3 at 1.5 px) and a 1 px stripe
 #: hardly at all, so that in haze at 1.5-2 km its edges are among the segments. Merging a lower
 #: level's segments into the first's found more at 1280x720 but took false runways at 960x540
-#: and 640x360 (``python -m tools.bench_detect acquisition [--camera WxH]``, BENCHMARKS)
-RIDGE_LEVELS = ((5.0, 0.0), (3.5, 0.0), (3.5, 1.5))
+#: and 640x360 (``python -m tools.bench_detect acquisition [--camera WxH]``, BENCHMARKS).
+#: The angle step is 0.5° but at the second level, 1°: a far or hazy edge stripe, sub-pixel
+#: and broken, gathers its votes in coarser bins, and that level takes only a conclusive
+#: runway. That found 368 runways of 424 instead of 362, none false, no cell fewer. 1° at every
+#: level took 2 false runways inside 1 km; at both lower levels, 369 but the 78 m frame in
+#: crosswind lost (``python -m tools.bench_detect acquisition``; BENCHMARKS)
+RIDGE_LEVELS = ((5.0, 0.0, math.pi / 360), (3.5, 0.0, math.pi / 180), (3.5, 1.5, math.pi / 360))
 RIDGE_MIN_SEGMENTS = (math.inf, 80)
 #: the top-hat's least level (DN) on a frame not smoothed: on a clean frame the mean + kσ is
 #: noise; smoothed, it falls with the noise
@@ -146,14 +152,14 @@ class Segment:
 
 def find_segments(image: NDArray, camera: Camera, method: str = "ridge",
                   min_length_px: float = 12.0, max_gap_px: int = RIDGE_GAP_PX,
-                  sigmas: float = RIDGE_LEVELS[0][0], along_px: float = RIDGE_LEVELS[0][1]
-                  ) -> list[Segment]:
+                  sigmas: float = RIDGE_LEVELS[0][0], along_px: float = RIDGE_LEVELS[0][1],
+                  angle_step: float = RIDGE_LEVELS[0][2]) -> list[Segment]:
     """Line segments in a raw grey image, end points undistorted.
 
     * ``ridge`` (default): thin bright lines (a white top-hat of 5 px, thresholded at
       ``sigmas`` σ above its mean, then :func:`cv2.HoughLinesP` bridging gaps of up to
-      ``max_gap_px``; with ``along_px``, the frame first smoothed along its columns by a
-      Gaussian of that σ, :data:`RIDGE_LEVELS`): runway
+      ``max_gap_px`` in ``angle_step`` bins (rad); with ``along_px``, the frame first smoothed
+      along its columns by a Gaussian of that σ, :data:`RIDGE_LEVELS`): runway
       edge stripes and centrelines, which field boundaries and terrain texture do not have. A
       far runway's sub-pixel edge stripe passes the threshold in pieces, hence 6 px, not 3
       (``python -m tools.bench_detect ranking`` counts the frames whose runway edges are among
@@ -179,7 +185,7 @@ def find_segments(image: NDArray, camera: Camera, method: str = "ridge",
         mean, std = cv2.meanStdDev(tophat)
         level = max(floor, float(mean[0, 0] + sigmas * std[0, 0]))
         binary = cv2.threshold(tophat, level, 255, cv2.THRESH_BINARY)[1]
-        found = cv2.HoughLinesP(binary, 1, np.pi / 360, 12, minLineLength=int(min_length_px),
+        found = cv2.HoughLinesP(binary, 1, angle_step, 12, minLineLength=int(min_length_px),
                                 maxLineGap=int(max_gap_px))
     elif method == "hough":
         smooth = cv2.GaussianBlur(img, (5, 5), 1.0)
@@ -265,11 +271,11 @@ def _ranked(grey: NDArray, blurred: NDArray, camera: Camera, runway: Runway, pri
             method: str, max_segments: int, max_gap_px: int,
             centreline_dn: float = RANK_CENTRELINE_DN,
             overhang_floor: float = RANK_OVERHANG_FLOOR,
-            level: tuple[float, float] = RIDGE_LEVELS[0]) -> Hypotheses:
+            level: tuple[float, float, float] = RIDGE_LEVELS[0]) -> Hypotheses:
     """:func:`rank_hypotheses` on a frame already grey (``grey``) and lightly blurred, its
     ridge segments at ``level`` (:data:`RIDGE_LEVELS`)."""
     segments = find_segments(grey, camera, method, max_gap_px=max_gap_px, sigmas=level[0],
-                             along_px=level[1])
+                             along_px=level[1], angle_step=level[2])
     none = Hypotheses(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), segment_count=len(segments))
     if len(segments) < 2:
         return replace(none, reason=LOW_CONTRAST)
