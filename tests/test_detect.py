@@ -381,7 +381,7 @@ def test_a_far_hazy_runway_is_found_among_segments_smoothed_along_the_columns(mo
     sim, truth, image = _rendered_frame(0, 656, render=RENDER_PRESETS["haze"])
     det = acquire(image, sim.camera, sim.runway)
     assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
-    assert acquisition.RIDGE_LEVELS[-1][1] > 0
+    assert acquisition.RIDGE_LEVELS[-1].along_px > 0
     monkeypatch.setattr(acquisition, "RIDGE_LEVELS", acquisition.RIDGE_LEVELS[:-1])
     assert not acquire(image, sim.camera, sim.runway).found
 
@@ -415,7 +415,8 @@ def test_the_lower_ridge_level_takes_only_a_conclusive_runway(monkeypatch):
     assert det.found and np.max(_corner_errors(det.lines, truth)) < 2.0
     # the second level in 0.5° bins: in its own 1° bins it finds the runway itself
     first, second = acquisition.RIDGE_LEVELS[:2]
-    monkeypatch.setattr(acquisition, "RIDGE_LEVELS", (first, (*second[:2], first[2])))
+    monkeypatch.setattr(acquisition, "RIDGE_LEVELS",
+                        (first, second._replace(angle_step=first.angle_step)))
     assert not acquire(image, sim.camera, sim.runway).found
     best = acquisition._best_hypothesis
     monkeypatch.setattr(acquisition, "_best_hypothesis",

@@ -35,6 +35,13 @@ class _Counted:
         return np.full((2, 2), self.k, np.uint8)
 
 
+def _counted(n: int) -> tuple[list[_Counted], list[int]]:
+    """``n`` counted image events and the list of the frames decoded, in decoding order."""
+    decoded: list[int] = []
+    lock = threading.Lock()
+    return [_Counted(k, decoded, lock) for k in range(n)], decoded
+
+
 @pytest.mark.parametrize("depth", [0, 3])
 def test_frames_decoded_ahead_are_the_frames_opencv_decodes(depth):
     frames = _jpeg_frames(6)
@@ -47,9 +54,7 @@ def test_frames_decoded_ahead_are_the_frames_opencv_decodes(depth):
 
 
 def test_frames_the_caller_skips_are_not_decoded():
-    decoded: list[int] = []
-    lock = threading.Lock()
-    events = [_Counted(k, decoded, lock) for k in range(12)]
+    events, decoded = _counted(12)
     with DecodeAhead(events, depth=2) as ahead:
         assert ahead.take(0).gray()[0, 0] == 0
         ahead.take(1, skip=6)  # frames 1-6 are passed over: 7 and 8 are decoded ahead
@@ -63,9 +68,7 @@ def test_frames_the_caller_skips_are_not_decoded():
 
 
 def test_only_every_nth_frame_is_decoded_ahead():
-    decoded: list[int] = []
-    lock = threading.Lock()
-    events = [_Counted(k, decoded, lock) for k in range(20)]
+    events, decoded = _counted(20)
     with DecodeAhead(events, depth=2, every=3) as ahead:
         for k in (0, 3, 6):
             assert ahead.take(k).gray()[0, 0] == k
@@ -75,9 +78,7 @@ def test_only_every_nth_frame_is_decoded_ahead():
 
 
 def test_a_caller_whose_cadence_changes_gets_the_frames_of_its_new_cadence_decoded():
-    decoded: list[int] = []
-    lock = threading.Lock()
-    events = [_Counted(k, decoded, lock) for k in range(40)]
+    events, decoded = _counted(40)
     with DecodeAhead(events, depth=2, every=2) as ahead:
         for k in (0, 2, 4):
             assert ahead.take(k).gray()[0, 0] == k

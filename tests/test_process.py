@@ -101,7 +101,8 @@ def test_the_guided_pass_gives_the_same_lines_on_any_number_of_processes(tmp_pat
                                                                          inherit):
     """Each frame of the second pass has its own prior (the first pass's smoother), so its
     frames split over two processes give the same lines as one; the forked workers inherit
-    the images (none is pickled), or are sent a copy (``INHERIT_IMAGES`` off)."""
+    the images when they start (none is pickled), or are sent a copy with each task
+    (``INHERIT_IMAGES`` off)."""
     import dataclasses
 
     import tools.process
@@ -121,7 +122,6 @@ def test_the_guided_pass_gives_the_same_lines_on_any_number_of_processes(tmp_pat
         res.log = dataclasses.replace(res.log, images=images)
     one, two = (_guided(res.log, res.runway, config.detector, res.rig, res.result.smoothed,
                         res.frames, jobs) for jobs in (1, 2))
-    assert not tools.process._FORKED
     assert one.reasons == two.reasons and sum(x is not None for x in one.lines) > 20
     for a, b in zip(one.lines, two.lines, strict=True):
         assert (a is None) == (b is None)

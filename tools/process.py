@@ -682,19 +682,24 @@ def guided_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: 
         return [detector(frames.take(k), float(t)) for k, t in enumerate(stamps)]
 
 
-#: the guided pass's forked workers inherit the log's images from this process's memory
-#: instead of receiving a pickled copy (:func:`_guided`); off, or where the workers are not
-#: forked, each is sent its share
+#: forked guided-pass workers get the log's images when the pool starts them
+#: (:func:`_take_images`), inheriting them from this process's memory, no copy made; off, or
+#: where workers are not forked (the initializer's arguments would then be pickled whole to
+#: each), each is sent its share with its task, pickled (the previous way)
 INHERIT_IMAGES = True
-#: the log's images while the guided pass's workers are forked
-_FORKED: dict[str, list] = {}
+#: the log's images in a guided-pass worker (:func:`_take_images`)
+_WORKER_IMAGES: list = []
 
 
-def _forked_chunk(indices: NDArray, *args) -> list:
-    """:func:`guided_chunk` over the frames ``indices`` of the images a forked worker
-    inherited (:data:`_FORKED`), decoding each when it comes to it."""
-    images = _FORKED["images"]
-    return guided_chunk([images[k] for k in indices], *args, 0)
+def _take_images(images: list) -> None:
+    """A guided-pass worker's initializer: keeps the log's ``images``, which a forked worker
+    receives without a copy (the pool's ``initargs`` are not pickled under ``fork``)."""
+    _WORKER_IMAGES[:] = images
+
+
+def _worker_chunk(indices: NDArray, *args) -> list:
+    """:func:`guided_chunk` over the frames ``indices`` of the images the worker kept."""
+    return guided_chunk([_WORKER_IMAGES[k] for k in indices], *args)
 
 
 def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig,
@@ -704,8 +709,8 @@ def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig
     this one, decoding ahead; a frame the first pass saw and this one does not keeps no lines
     (its first-pass lines had no better prior). Only the frames inside the smoother's span are
     searched, in equal shares (split over all frames, the worker with the approach's far half
-    had nothing to do). Forked workers inherit the images (:data:`_FORKED`): pickled, the
-    default log's 600 frames were 89 MB to copy through the pipes."""
+    had nothing to do). Forked workers get the images when they start (:data:`INHERIT_IMAGES`)
+    instead of 89 MB pickled through the pipes with the tasks (the default log's 600 frames)."""
     n = len(log.images)
     detector = FilterGuidedDetector(log.camera, runway, config, rig, smoothed)
     work = np.flatnonzero([image is not None and detector.covers(float(t))
@@ -713,19 +718,16 @@ def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig
     out: list = [None] * n
     shares = np.array_split(work, jobs) if jobs > 1 and len(work) >= 2 * jobs else [work]
     if len(shares) > 1:
-        forked = INHERIT_IMAGES and multiprocessing.get_start_method() == "fork"
-        if forked:
-            _FORKED["images"] = log.images  # before the pool forks its workers
-        try:
-            with ProcessPoolExecutor(max_workers=jobs) as pool:
-                futures = [pool.submit(_forked_chunk, share, log.frame_stamps[share], log.camera,
-                                       runway, config, rig, smoothed) if forked else
-                           pool.submit(guided_chunk, [log.images[k] for k in share],
-                                       log.frame_stamps[share], log.camera, runway, config, rig,
-                                       smoothed, 0) for share in shares]
-                results = [f.result() for f in futures]
-        finally:
-            _FORKED.clear()
+        if INHERIT_IMAGES and multiprocessing.get_start_method() == "fork":
+            start = {"initializer": _take_images, "initargs": (log.images,)}
+            chunk, firsts = _worker_chunk, shares
+        else:
+            start, chunk, firsts = {}, guided_chunk, [[log.images[k] for k in s] for s in shares]
+        with ProcessPoolExecutor(max_workers=jobs, **start) as pool:
+            futures = [pool.submit(chunk, first, log.frame_stamps[share], log.camera, runway,
+                                   config, rig, smoothed, 0)
+                       for first, share in zip(firsts, shares, strict=True)]
+            results = [f.result() for f in futures]
     else:
         results = [guided_chunk([log.images[k] for k in work], log.frame_stamps[work],
                                 log.camera, runway, config, rig, smoothed)]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -75,12 +76,20 @@ class ApproachPrior:
 
 #: the longest gap (px) the ``ridge`` segments bridge (:func:`find_segments`)
 RIDGE_GAP_PX = 6
-#: the ``ridge`` stage's levels (:func:`acquire`), each ``(σ of the top-hat above its mean,
-#: σ px of a smoothing along the image columns first, the Hough transform's angle step)``. A
-#: frame where a level finds no runway is searched again at the next, where only a conclusive
-#: runway (:func:`_conclusive`) is taken, if that level gave fewer segments than its
-#: ``RIDGE_MIN_SEGMENTS``: a frame with
-#: many is not short of contrast, and searching it again costs ~15 ms a level. At 5σ clear air
+
+
+class RidgeLevel(NamedTuple):
+    """One level of the ``ridge`` segments (:func:`find_segments`, :data:`RIDGE_LEVELS`)."""
+
+    sigmas: float  # the top-hat's threshold, σ above its mean
+    along_px: float  # σ (px) of a smoothing along the image columns first; 0: none
+    angle_step: float  # the Hough transform's angle bins (rad)
+
+
+#: the ``ridge`` stage's levels (:func:`acquire`). A frame where a level finds no runway is
+#: searched again at the next, where only a conclusive runway (:func:`_conclusive`) is taken,
+#: if that level gave fewer segments than its ``RIDGE_MIN_SEGMENTS``: a frame with many is
+#: not short of contrast, and searching it again costs ~15 ms a level. At 5σ clear air
 #: at 1280x720 gives 40-60, haze 7-26 beyond 1.5 km, where the edge stripes stand 2-4σ above
 #: the mean; at 3.5σ haze gives 14-31 and clear air 100 or more. The second level is searched
 #: whatever the first gave: 2.7-3 km out in clear air (40-55 segments at 5σ) a far runway's
@@ -98,7 +107,8 @@ RIDGE_GAP_PX = 6
 #: runway. That found 368 runways of 424 instead of 362, none false, no cell fewer. 1° at every
 #: level took 2 false runways inside 1 km; at both lower levels, 369 but the 78 m frame in
 #: crosswind lost (``python -m tools.bench_detect acquisition``; BENCHMARKS)
-RIDGE_LEVELS = ((5.0, 0.0, math.pi / 360), (3.5, 0.0, math.pi / 180), (3.5, 1.5, math.pi / 360))
+RIDGE_LEVELS = (RidgeLevel(5.0, 0.0, math.pi / 360), RidgeLevel(3.5, 0.0, math.pi / 180),
+                RidgeLevel(3.5, 1.5, math.pi / 360))
 RIDGE_MIN_SEGMENTS = (math.inf, 80)
 #: the top-hat's least level (DN) on a frame not smoothed: on a clean frame the mean + kσ is
 #: noise; smoothed, it falls with the noise
@@ -152,8 +162,9 @@ class Segment:
 
 def find_segments(image: NDArray, camera: Camera, method: str = "ridge",
                   min_length_px: float = 12.0, max_gap_px: int = RIDGE_GAP_PX,
-                  sigmas: float = RIDGE_LEVELS[0][0], along_px: float = RIDGE_LEVELS[0][1],
-                  angle_step: float = RIDGE_LEVELS[0][2]) -> list[Segment]:
+                  sigmas: float = RIDGE_LEVELS[0].sigmas,
+                  along_px: float = RIDGE_LEVELS[0].along_px,
+                  angle_step: float = RIDGE_LEVELS[0].angle_step) -> list[Segment]:
     """Line segments in a raw grey image, end points undistorted.
 
     * ``ridge`` (default): thin bright lines (a white top-hat of 5 px, thresholded at
@@ -271,11 +282,11 @@ def _ranked(grey: NDArray, blurred: NDArray, camera: Camera, runway: Runway, pri
             method: str, max_segments: int, max_gap_px: int,
             centreline_dn: float = RANK_CENTRELINE_DN,
             overhang_floor: float = RANK_OVERHANG_FLOOR,
-            level: tuple[float, float, float] = RIDGE_LEVELS[0]) -> Hypotheses:
+            level: RidgeLevel = RIDGE_LEVELS[0]) -> Hypotheses:
     """:func:`rank_hypotheses` on a frame already grey (``grey``) and lightly blurred, its
     ridge segments at ``level`` (:data:`RIDGE_LEVELS`)."""
-    segments = find_segments(grey, camera, method, max_gap_px=max_gap_px, sigmas=level[0],
-                             along_px=level[1], angle_step=level[2])
+    segments = find_segments(grey, camera, method, max_gap_px=max_gap_px, sigmas=level.sigmas,
+                             along_px=level.along_px, angle_step=level.angle_step)
     none = Hypotheses(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), segment_count=len(segments))
     if len(segments) < 2:
         return replace(none, reason=LOW_CONTRAST)
