@@ -919,3 +919,46 @@ def test_the_lower_ridge_levels_track_only_hypotheses_with_a_centreline(monkeypa
     assert not found and not found_unscreened
     assert min(screened) >= 1.0 and len(screened) < len(unscreened), results
     assert sum(c < 0.8 for c in unscreened) >= 2, results
+
+
+_WARM_UP_CHECK = """
+import json, sys
+import numpy as np
+from numba.core.registry import CPUDispatcher
+import vision._position_kernel, vision.detect.profiles
+from tools.sim.scenario import Scenario
+from tools.sim.simulator import simulate
+from vision.detect import LineTracker, acquire
+from vision.detect.warmup import warm_up
+
+kernels = {name: f for module in (vision.detect.profiles, vision._position_kernel)
+           for name, f in vars(module).items() if isinstance(f, CPUDispatcher)}
+sims = [simulate(Scenario(seed=1).replace(render=render, approach=APPROACH)) for render in RENDERS]
+warm_up(sims[0].camera, sims[0].runway)
+warm = {name: len(f.signatures) for name, f in kernels.items()}
+for sim in sims:
+    tracker = LineTracker(sim.camera, sim.runway)
+    for frame in [f for f in sim.frames if f.visible][::60]:
+        image = sim.image(frame)
+        acquire(image, sim.camera, sim.runway)
+        tracker.track(image, frame.R_cw, frame.position_w, np.diag([1e-6] * 3 + [1.0] * 3))
+print(json.dumps({"warm": warm, "used": {name: len(f.signatures) for name, f in kernels.items()}}))
+"""
+
+
+def test_the_warm_up_loads_every_kernel_detection_uses():
+    """Workers forked after :func:`vision.detect.warmup.warm_up` inherit its compiled kernels
+    (checked in a fresh interpreter, as a new process is): it loads them, and acquisition and
+    tracking over approaches in clear air and haze then load none that it did not."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    renders = [RENDER_PRESETS["clear"], RENDER_PRESETS["haze"]]
+    code = (_WARM_UP_CHECK.replace("RENDERS", repr(renders))
+            .replace("APPROACH", repr({"start_distance_m": 2500.0, "duration_s": 25.0})))
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=600, cwd=Path(__file__).parents[1])
+    counts = json.loads(run.stdout.strip().splitlines()[-1])
+    assert sum(counts["warm"].values()) >= 5 and counts["warm"] == counts["used"], counts

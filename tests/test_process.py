@@ -97,16 +97,14 @@ class _Unpicklable:
 
 
 @pytest.mark.parametrize("inherit", [True, False])
-def test_the_guided_pass_gives_the_same_lines_on_any_number_of_processes(tmp_path, monkeypatch,
-                                                                         inherit):
+def test_the_guided_pass_gives_the_same_lines_on_any_number_of_processes(tmp_path, inherit):
     """Each frame of the second pass has its own prior (the first pass's smoother), so its
-    frames split over two processes give the same lines as one; the forked workers inherit
-    the images when they start (none is pickled), or are sent a copy with each task
-    (``INHERIT_IMAGES`` off)."""
+    frames split over two processes give the same lines as one; workers forked holding the
+    images (:func:`tools.process.worker_pool`) take them by their indices (none is pickled),
+    others are sent a copy with each task."""
     import dataclasses
 
-    import tools.process
-    from tools.process import _guided, process_log
+    from tools.process import _guided, process_log, worker_pool
 
     sim = simulate(Scenario(seed=6).replace(approach={"start_distance_m": 900.0,
                                                       "duration_s": 4.0}))
@@ -116,12 +114,14 @@ def test_the_guided_pass_gives_the_same_lines_on_any_number_of_processes(tmp_pat
     config = type(config)(runway=type(config.runway)(3000.0, 45.0))
     res = process_log(log, config)
     assert res.result is not None and res.result.smoothed is not None
-    monkeypatch.setattr(tools.process, "INHERIT_IMAGES", inherit)
     if inherit:
         images = [None if e is None else _Unpicklable(e) for e in res.log.images]
         res.log = dataclasses.replace(res.log, images=images)
-    one, two = (_guided(res.log, res.runway, config.detector, res.rig, res.result.smoothed,
-                        res.frames, jobs) for jobs in (1, 2))
+    one = _guided(res.log, res.runway, config.detector, res.rig, res.result.smoothed, res.frames)
+    with worker_pool(res.log.images, 2 if inherit else 1) as workers:
+        assert (workers is not None) == inherit
+        two = _guided(res.log, res.runway, config.detector, res.rig, res.result.smoothed,
+                      res.frames, 2, workers)
     assert one.reasons == two.reasons and sum(x is not None for x in one.lines) > 20
     for a, b in zip(one.lines, two.lines, strict=True):
         assert (a is None) == (b is None)
@@ -358,6 +358,84 @@ def test_acquisition_backs_off_while_it_keeps_failing(monkeypatch):
     for _ in range(13):
         detector(Image(), 0.0)
     assert len(calls) == 3  # the next frame, then 4 and 12 frames later
+
+
+def test_a_failing_detector_says_which_frames_it_will_try_next(monkeypatch):
+    """The tries run ahead in workers are the ones the detector makes: after every call, its
+    next try is the first it announced (:meth:`FrameDetector.upcoming_tries`), and so is each
+    further one while none finds a pose; after a find, the confirming calls."""
+    import tools.process as process
+    from vision.camera import Camera
+    from vision.detect import DetectorConfig
+    from vision.detect.detection import not_found
+    from vision.runway import Runway
+
+    tried: list[int] = []
+    call = [0]
+    monkeypatch.setattr(process, "acquire",
+                        lambda img, *args: tried.append(call[0]) or not_found("runway too small"))
+
+    class Image:
+        def gray(self):
+            return np.zeros((36, 64), np.uint8)
+
+    detector = process.FrameDetector(Camera.from_fov(64, 36, 60.0),
+                                     Runway.from_dimensions(3000.0, 45.0), DetectorConfig())
+    announced = [[o - 1 for o in detector.upcoming_tries(3)]]  # before the first call
+    for call[0] in range(120):
+        detector(Image(), 0.05 * call[0])
+        announced.append([call[0] + o for o in detector.upcoming_tries(3)])
+    assert len(tried) == 9
+    for k, expected in enumerate(announced[:-1]):
+        seen = [t for t in expected if t < 120]  # the calls made
+        assert len(expected) == 3 and seen == [t for t in tried if t >= k][:len(seen)], k
+    # a find: the next two calls confirm it
+    real_pose_of = detector._pose_of
+    detector._pose_of = lambda det: (np.eye(3), np.zeros(3))
+    while detector.skip:
+        detector(Image(), 0.0)
+    detector(Image(), 0.0)
+    assert detector.upcoming_tries(3) == [1, 2]
+    detector(Image(), 0.0)
+    detector._pose_of = real_pose_of
+    assert detector.upcoming_tries(3) == [1]
+    detector.track = object()  # a lock: it tracks, and tries nothing
+    assert detector.upcoming_tries(3) == []
+
+
+def test_acquisitions_run_ahead_in_workers_give_the_same_lines(default_approach, monkeypatch):
+    """2.3 to 1.9 km out the first pass (``process``'s 2 km envelope, every second frame)
+    tries again and again before it locks. With two workers holding the frames, every try is
+    acquired there, ahead (none in this process), and the lines are the same as those of the
+    pass alone."""
+    import multiprocessing
+
+    import tools.process as process
+
+    if multiprocessing.get_start_method() != "fork":
+        pytest.skip("the workers inherit the frames only where they are forked")
+    sim = default_approach
+    frames = sim.frames[520:640]
+    images = [_jpeg(sim, f) for f in frames]
+    stamps = np.array([f.stamp for f in frames])
+    args = (images, stamps, sim.camera, sim.runway, process.DetectorConfig())
+    options = {"prior": process.ProcessConfig().approach_prior, "every": 2}
+    alone = process.first_pass_lines(*args, **options)
+    with process.worker_pool(images, 2, sim.camera, sim.runway) as workers:
+        here = []
+        acquire = process.acquire  # the workers, forked, keep their own
+        monkeypatch.setattr(process, "acquire", lambda *a: here.append(1) or acquire(*a))
+        ahead = process.first_pass_lines(*args, **options, workers=workers)
+    lock = next(k for k, r in enumerate(alone) if r[0] is not None)
+    tries = [k for k, r in enumerate(alone[:lock]) if r[1] != process.NOT_SEARCHED
+             and not r[1].startswith("not searched")]
+    assert len(tries) >= 4 and not here, (tries, len(here))
+    assert [r[1] for r in ahead] == [r[1] for r in alone]
+    for (a, _, qa), (b, _, qb) in zip(alone, ahead, strict=True):
+        assert (a is None) == (b is None) and qa == qb
+        if a is not None:
+            for (_, la), (_, lb) in zip(a.items(), b.items(), strict=True):
+                np.testing.assert_array_equal(la.coeffs, lb.coeffs)
 
 
 class _Frame:

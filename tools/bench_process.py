@@ -1,6 +1,7 @@
 """``runway-nav process`` end to end: speed and accuracy of variants, run alternately in one run.
 
-    python -m tools.bench_process [--repeats 3] [--log LOG.mcap --runway-length M --runway-width M]
+    python -m tools.bench_process [--repeats 3] [--first-pass]
+                                  [--log LOG.mcap --runway-length M --runway-width M]
 
 Without ``--log`` the default approach (seed 0) is simulated with rendered JPEG images and no
 lines, as ``runway-nav simulate --no-lines`` writes it. Each variant processes the same log
@@ -9,6 +10,8 @@ folder), the variants taking turns ``--repeats`` times; the table gives each pha
 time (s), the whole run's (``total``: the command's own ``timings_s.total_s``, what it prints;
 ``+ outputs``: with the outputs written), the log's duration over each, and the smoother's RMSE
 over the last 30 s against the log's truth. The machine is shared and noisy: compare variants within a run.
+``--first-pass`` times the first pass alone, its acquisitions run ahead in two workers or in
+order (:func:`first_pass`).
 """
 
 from __future__ import annotations
@@ -16,14 +19,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 
 from tools import process
+from tools.logdata import load_log
 from tools.process import ProcessConfig, RunwaySpec, process_log, write_outputs
 
-PHASES = ("read_s", "detect_s", "detect_guided_s", "filter_s")
+PHASES = ("read_s", "workers_s", "detect_s", "detect_guided_s", "filter_s")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,18 +38,23 @@ class Variant:
     jobs: int = 1
     decode_ahead: int = process.DECODE_AHEAD
     inherit_images: bool = process.INHERIT_IMAGES
+    acquire_ahead: bool = process.ACQUIRE_AHEAD
 
 
 def variants(base: ProcessConfig) -> list[Variant]:
-    """The defaults in one and two processes; with two, the images pickled to the guided
-    pass's workers instead of inherited (``tools.process.INHERIT_IMAGES`` off, as before the
-    eleventh session), and the first pass tracking every fourth frame
+    """The defaults in one and two processes; with two: the first pass's acquisitions in
+    order in the main process (``tools.process.ACQUIRE_AHEAD`` off, as before the twelfth
+    session; the workers still forked warm before the first pass), no workers before the
+    guided pass, which is sent the images pickled (``tools.process.INHERIT_IMAGES`` off: the
+    tenth session's way), and the first pass tracking every fourth frame
     (``first_pass_track_every = 4``, not the default: ``tools.process.ProcessConfig``)."""
     sparse = dataclasses.replace(base, first_pass_track_every=4)
     return [
         Variant("the defaults, 1 process", base, 1),
         Variant("the defaults, --jobs 2", base, 2),
-        Variant("images pickled to the workers, --jobs 2", base, 2, inherit_images=False),
+        Variant("acquisitions in order, --jobs 2", base, 2, acquire_ahead=False),
+        Variant("no workers before the guided pass, images pickled, --jobs 2", base, 2,
+                inherit_images=False),
         Variant("first_pass_track_every = 4, --jobs 2", sparse, 2),
     ]
 
@@ -52,10 +62,12 @@ def variants(base: ProcessConfig) -> list[Variant]:
 def _run(path: Path, variant: Variant, folder: Path) -> dict:
     depth, process.DECODE_AHEAD = process.DECODE_AHEAD, variant.decode_ahead
     inherit, process.INHERIT_IMAGES = process.INHERIT_IMAGES, variant.inherit_images
+    ahead, process.ACQUIRE_AHEAD = process.ACQUIRE_AHEAD, variant.acquire_ahead
     try:
         summary = write_outputs(process_log(path, variant.config, variant.jobs), folder)
     finally:
         process.DECODE_AHEAD, process.INHERIT_IMAGES = depth, inherit
+        process.ACQUIRE_AHEAD = ahead
     return summary
 
 
@@ -66,10 +78,10 @@ def bench(path: Path, config: ProcessConfig, repeats: int) -> str:
             for k, variant in enumerate(variants(config)):
                 runs.setdefault(variant.name, []).append(
                     _run(path, variant, Path(scratch) / str(k)))
-    rows = ["| variant | frames with lines | read | first pass | guided pass | filters | total "
-            "| + outputs | × real time (total / + outputs) "
+    rows = ["| variant | frames with lines | read | workers started | first pass | guided pass "
+            "| filters | total | + outputs | × real time (total / + outputs) "
             "| smoothed RMSE last 30 s (cross / along / height) m |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, summaries in runs.items():
         timings = [s["timings_s"] for s in summaries]
         best = {k: min(t.get(k, 0.0) for t in timings) for k in PHASES}
@@ -79,10 +91,33 @@ def bench(path: Path, config: ProcessConfig, repeats: int) -> str:
         truth = s.get("truth", {}).get("smoother", {})
         rmse = truth.get("rmse_position_last_30s_m (cross, along, height)", [np.nan] * 3)
         rows.append(f"| {name} | {s['frames_with_lines']} | {best['read_s']:.2f} | "
-                    f"{best['detect_s']:.2f} | {best['detect_guided_s']:.2f} | "
+                    f"{best['workers_s']:.2f} | {best['detect_s']:.2f} | {best['detect_guided_s']:.2f} | "
                     f"{best['filter_s']:.2f} | {total:.2f} | {whole:.2f} | "
                     f"{s['duration_s'] / total:.1f} / {s['duration_s'] / whole:.1f} | "
                     + " / ".join(f"{v:.2f}" for v in rmse) + " |")
+    return "\n".join(rows)
+
+
+def first_pass(path: Path, config: ProcessConfig, repeats: int) -> str:
+    """The first pass alone (:func:`tools.process.detect_frames`) with two workers, its
+    acquisitions run ahead in them or in order in this process, taking turns ``repeats``
+    times; the workers forked once, warm (:func:`tools.process.worker_pool`)."""
+    log = load_log(path, config.topics.as_request())
+    runway = config.runway.build()
+    mounting = config.mounting.matrices() or log.mounting
+    rotations = process.camera_rotations(log, None if mounting is None else mounting[0])
+    rates = process.first_pass_rates(config, rotations is not None)
+    seconds: dict[str, list[float]] = {"run ahead in the workers": [], "in order here": []}
+    with process.worker_pool(log.images, 2, log.camera, runway, config.detector) as workers:
+        for _ in range(repeats):
+            for name, ahead in zip(seconds, (workers, None), strict=True):
+                started = time.perf_counter()
+                process.detect_frames(log, runway, config.detector, None, config.track_back,
+                                      rotations, config.approach_prior, *rates, workers=ahead)
+                seconds[name].append(time.perf_counter() - started)
+    rows = ["| the first pass's acquisitions | s, each run | fastest | median |", "|---|---|---|---|"]
+    rows += [f"| {name} | {' '.join(f'{v:.2f}' for v in runs)} | {min(runs):.2f} | "
+             f"{float(np.median(runs)):.2f} |" for name, runs in seconds.items()]
     return "\n".join(rows)
 
 
@@ -105,13 +140,17 @@ def main() -> int:
     parser.add_argument("--log", type=Path, default=None, help="a log instead of the default")
     parser.add_argument("--runway-length", type=float, default=3000.0, metavar="M")
     parser.add_argument("--runway-width", type=float, default=45.0, metavar="M")
+    parser.add_argument("--first-pass", action="store_true",
+                        help="time the first pass alone, its acquisitions run ahead or in order")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as folder:
         if args.log is None:
             path, runway = _default_log(Path(folder))
         else:
             path, runway = args.log, RunwaySpec(args.runway_length, args.runway_width)
-        print(bench(path, dataclasses.replace(ProcessConfig(), runway=runway), args.repeats))
+        config = dataclasses.replace(ProcessConfig(), runway=runway)
+        print(first_pass(path, config, args.repeats) if args.first_pass
+              else bench(path, config, args.repeats))
     return 0
 
 

@@ -31,7 +31,8 @@ import multiprocessing
 import sys
 import time
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -67,6 +68,7 @@ from vision.detect import (
     acquire,
     distort_ideal,
 )
+from vision.detect.warmup import warm_up
 from vision.errors import VisionError
 from vision.lines import ImageLine, RunwayLines
 from vision.pose import solve_pose
@@ -275,13 +277,17 @@ class FrameDetector:
     def __init__(self, camera, runway: Runway, config: DetectorConfig,
                  motion: MotionModel | None = None, keep_locks: bool = False,
                  rotations: CameraRotations | None = None,
-                 prior: ApproachPrior | None = None) -> None:
+                 prior: ApproachPrior | None = None,
+                 ahead: AcquisitionsAhead | None = None) -> None:
         """``keep_locks``: keep each lock's track for :meth:`track_back`; ``rotations``: the
         camera's rotation between frames from the log's gyro, which then turns the track's
         attitude from frame to frame (see :meth:`predict`); ``prior``: the approach envelope
-        acquisition accepts (:class:`vision.detect.ApproachPrior`)."""
+        acquisition accepts (:class:`vision.detect.ApproachPrior`); ``ahead``: acquisitions
+        run ahead in worker processes, taken where they ran for the frame tried (the frame's
+        index given with it)."""
         self.camera, self.runway, self.config = camera, runway, config
         self.prior = prior
+        self.ahead = ahead
         self.keep_locks = keep_locks
         self.rotations = rotations
         self.motion = motion if motion is not None else MotionModel()
@@ -297,9 +303,11 @@ class FrameDetector:
         self.locks: list[_Lock] = []
         self.acquisitions = 0  # tries so far
 
-    def __call__(self, image, t: float) -> tuple[RunwayLines | None, str, float]:
+    def __call__(self, image, t: float, index: int | None = None
+                 ) -> tuple[RunwayLines | None, str, float]:
         """The lines of the frame ``image`` taken at ``t`` (s), why there are none, and the
-        detection's quality."""
+        detection's quality; ``index``: the frame's in the log, by which an acquisition run
+        ahead for it is found (:attr:`ahead`)."""
         self.frame += 1
         if self.track is not None:  # a frame missing or damaged coasts like one without lines
             det, reason = self._track(image, t)
@@ -320,7 +328,8 @@ class FrameDetector:
                 self.skip -= 1
                 return None, "not searched (acquisition failed on a recent frame)", 0.0
             self.acquisitions += 1
-            det = acquire(image.gray(), self.camera, self.runway, self.config, self.prior)
+            det = (self.ahead(index, image) if self.ahead is not None and index is not None
+                   else acquire(image.gray(), self.camera, self.runway, self.config, self.prior))
         except (LogError, VisionError) as exc:
             self._lose()
             return None, str(exc), 0.0
@@ -350,6 +359,21 @@ class FrameDetector:
     def passing_over(self) -> int:
         """How many of the next frames an acquisition backing off will not look at."""
         return self.skip if self.track is None else 0
+
+    def upcoming_tries(self, n: int) -> list[int]:
+        """The next ``n`` calls at which this detector acquires if no acquisition finds the
+        runway until then (1: the next call): none while it tracks, the calls left to confirm
+        a runway just found, else the tries of the back-off (:attr:`RETRY_EVERY`)."""
+        if self.track is not None:
+            return []
+        if self.confirmations:
+            return list(range(1, min(n, self.CONFIRM - self.confirmations) + 1))
+        tries, at, failures = [], self.skip + 1, self.failures
+        while len(tries) < n:
+            tries.append(at)
+            at += min(self.RETRY_EVERY << failures, self.MAX_RETRY_EVERY)
+            failures += 1
+        return tries
 
     def track_back(self, images: list, stamps: NDArray, results: list) -> list:
         """``results`` (this detector's, frame by frame over ``images``) with the frames before
@@ -537,18 +561,25 @@ def first_pass_lines(images: list, stamps: NDArray, camera, runway: Runway,
                      config: DetectorConfig, track_back: bool = False,
                      progress: Progress | None = None, rotations: CameraRotations | None = None,
                      prior: ApproachPrior | None = None, every: int = 1,
-                     track_every: int | None = None
+                     track_every: int | None = None, workers: Workers | None = None
                      ) -> list[tuple[RunwayLines | None, str, float]]:
     """:class:`FrameDetector` over consecutive frames, every ``every``-th of them while it
     acquires and every ``track_every``-th (``every`` unless given) while it tracks (the others
     :data:`NOT_SEARCHED`), decoded ahead on a thread (:data:`DECODE_AHEAD`), ``progress``
     updated after each; each lock also tracked backward if ``track_back``, gyro-aided with
-    ``rotations``, acquiring inside ``prior``."""
+    ``rotations``, acquiring inside ``prior``; with ``workers`` (holding these ``images``,
+    :func:`worker_pool`), its next tries acquired ahead in them (:class:`AcquisitionsAhead`,
+    the same lines)."""
+    ahead = None if workers is None else AcquisitionsAhead(workers, camera, runway, config, prior,
+                                                           len(images))
     detector = FrameDetector(camera, runway, config, keep_locks=track_back, rotations=rotations,
-                             prior=prior)
+                             prior=prior, ahead=ahead)
     track_every = every if track_every is None else track_every
     results = []
-    with DecodeAhead(images, DECODE_AHEAD, every) as frames:
+    with DecodeAhead(images, DECODE_AHEAD, every) as frames, \
+            ahead if ahead is not None else contextlib.nullcontext():
+        if ahead is not None:  # the first frame is the first call
+            ahead.expect([(o - 1) * every for o in detector.upcoming_tries(ahead.depth)])
         for k, t in enumerate(stamps):
             step = every if detector.track is None else track_every
             if k % step:
@@ -556,24 +587,84 @@ def first_pass_lines(images: list, stamps: NDArray, camera, runway: Runway,
             else:
                 # frames an acquisition backing off passes over are not decoded
                 results.append(detector(frames.take(k, detector.passing_over * every, step),
-                                        float(t)))
+                                        float(t), k))
+                if ahead is not None:
+                    ahead.expect([k + o * every for o in detector.upcoming_tries(ahead.depth)])
             if progress:
                 progress.update(len(results))
     return detector.track_back(images, stamps, results) if track_back else results
+
+
+class AcquisitionsAhead:
+    """The first pass's next acquisitions, run ahead in worker processes.
+
+    Before the runway can be acquired (far out, for tens of seconds) the first pass tries
+    again and again, and those tries are most of its time: 20 of about 100 ms each on the
+    default log, one after another while the second core idles. Each is independent of the
+    others (a function of its frame alone), and a detector that keeps failing knows which
+    frames it will try next (:meth:`FrameDetector.upcoming_tries`): :meth:`expect` has the
+    pool's workers (:func:`worker_pool`, which hold the same images) acquire those frames,
+    ``depth`` at a time, and drops the ones no longer expected. Called for a frame
+    (:meth:`__call__`), it takes the worker's detection, raising what the worker raised, or
+    acquires the frame here where none ran ahead: the same detection either way."""
+
+    def __init__(self, workers: Workers, camera, runway: Runway, config: DetectorConfig,
+                 prior: ApproachPrior | None, frames: int) -> None:
+        self.pool, self.depth, self.frames = workers.pool, workers.jobs, frames
+        self.camera, self.runway, self.config, self.prior = camera, runway, config, prior
+        self._pending: dict[int, Future] = {}
+        self.taken = 0  # acquisitions taken from the workers
+
+    def expect(self, indices: list[int]) -> None:
+        """Acquire the frames ``indices`` (the log's, the first ``depth`` of those in it) ahead;
+        the ones expected before and not now are cancelled where they have not started."""
+        wanted = [k for k in indices if 0 <= k < self.frames][:self.depth]
+        for k in [k for k in self._pending if k not in wanted]:
+            self._pending.pop(k).cancel()
+        for k in wanted:
+            if k not in self._pending:
+                self._pending[k] = self.pool.submit(_acquire_in_worker, k, self.camera,
+                                                    self.runway, self.config, self.prior)
+
+    def __call__(self, index: int, image) -> Detection:
+        future = self._pending.pop(index, None)
+        if future is None or future.cancelled():
+            return acquire(image.gray(), self.camera, self.runway, self.config, self.prior)
+        self.taken += 1
+        return future.result()
+
+    def close(self) -> None:
+        for future in self._pending.values():
+            future.cancel()
+        self._pending.clear()
+
+    def __enter__(self) -> AcquisitionsAhead:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _acquire_in_worker(index: int, camera, runway: Runway, config: DetectorConfig,
+                       prior: ApproachPrior | None) -> Detection:
+    """:func:`vision.detect.acquire` on frame ``index`` of the images the worker kept."""
+    return acquire(_WORKER_IMAGES[index].gray(), camera, runway, config, prior)
 
 
 def detect_frames(log: LogData, runway: Runway, config: DetectorConfig,
                   progress: Progress | None = None, track_back: bool = False,
                   rotations: CameraRotations | None = None,
                   prior: ApproachPrior | None = None, every: int = 1,
-                  track_every: int | None = None) -> FrameLines:
+                  track_every: int | None = None, workers: Workers | None = None) -> FrameLines:
     """The first pass over the log's frames (:func:`first_pass_lines`), in this process: each
     frame's search starts from the frames before it, so the pass runs in order (split over
     processes, each share acquired afresh, and a share's first lock, 2.1-2.4 km out on the
-    default log, was once a false runway); its decoding runs on a second thread."""
+    default log, was once a false runway); its decoding runs on a second thread, and with
+    ``workers`` (holding the log's images) its next tries are acquired ahead in them."""
     started = time.perf_counter()
     results = first_pass_lines(log.images, log.frame_stamps, log.camera, runway, config,
-                               track_back, progress, rotations, prior, every, track_every)
+                               track_back, progress, rotations, prior, every, track_every,
+                               workers)
     return FrameLines([r[0] for r in results], [r[1] for r in results],
                       np.array([r[2] for r in results]), "detect", time.perf_counter() - started)
 
@@ -595,8 +686,9 @@ class ProcessResult:
 def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
                 show_progress: bool = False) -> ProcessResult:
     """One log end to end (see the module docstring), the guided detection pass in ``jobs``
-    processes (the first runs in order in this one); ``show_progress`` draws the detection's
-    progress bar on stderr."""
+    processes (the first runs in order in this one, its next acquisitions run ahead in them:
+    :class:`AcquisitionsAhead`); ``show_progress`` draws the detection's progress bar on
+    stderr."""
     t0 = time.perf_counter()
     runway = config.runway.build()
     log = load_log(path, config.topics.as_request())
@@ -607,42 +699,48 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
     rig = None
     if log.camera is not None and mounting is not None:
         rig = CameraRig(log.camera, mounting[0], mounting[1])
-    frames = _lines(log, runway, config, progress,
-                    None if mounting is None else mounting[0])
-    if progress is not None:
-        progress.update(progress.total)
-    timings["detect_s"] = frames.detect_s
-    earth = earth_model(config.earth)
-    result = free = None
-    if rig is not None and any(line is not None for line in frames.lines):
-        t1 = time.perf_counter()
-        result = run_filter(log.imu, log.frame_stamps, frames.lines, rig, runway, earth,
-                            filter_config(config.filter, frames.source))
-        timings["filter_s"] = time.perf_counter() - t1
-        first = result
-        if frames.source == "detect" and config.guided_pass and result.smoothed is not None:
-            t2 = time.perf_counter()
-            guided = _guided(log, runway, config.detector, rig, result.smoothed, frames, jobs)
-            timings["detect_guided_s"] = time.perf_counter() - t2
-            t3 = time.perf_counter()
-            try:
-                result = run_filter(log.imu, log.frame_stamps, guided.lines, rig, runway, earth,
-                                    filter_config(config.filter, guided.source))
-                frames = guided
-            except FusionError as exc:  # the second pass must never cost the first
-                notes.append(f"the guided second detection pass is not used: {exc}")
-            timings["filter_s"] += time.perf_counter() - t3
-        notes += _restart_notes(first, log, config.filter,
-                                "the " if result is first else "the first detection pass's ")
-        if result is not first:
-            notes += _restart_notes(result, log, config.filter, "the ")
-    else:
-        notes.append("no runway lines (or no camera model / mounting): nothing to filter; "
-                     "the log's IMU is integrated alone from the truth's first pose"
-                     if log.truth is not None else
-                     "no runway lines (or no camera model / mounting): nothing to filter, and "
-                     "no truth to start the INS from")
-        free = _free_ins(log, earth)
+    t_workers = time.perf_counter()
+    with worker_pool(log.images, jobs if _detects(log, config) else 1, log.camera, runway,
+                     config.detector) as workers:
+        if workers is not None:  # detection's warm-up, then the forks
+            timings["workers_s"] = time.perf_counter() - t_workers
+        frames = _lines(log, runway, config, progress,
+                        None if mounting is None else mounting[0], workers)
+        if progress is not None:
+            progress.update(progress.total)
+        timings["detect_s"] = frames.detect_s
+        earth = earth_model(config.earth)
+        result = free = None
+        if rig is not None and any(line is not None for line in frames.lines):
+            t1 = time.perf_counter()
+            result = run_filter(log.imu, log.frame_stamps, frames.lines, rig, runway, earth,
+                                filter_config(config.filter, frames.source))
+            timings["filter_s"] = time.perf_counter() - t1
+            first = result
+            if frames.source == "detect" and config.guided_pass and result.smoothed is not None:
+                t2 = time.perf_counter()
+                guided = _guided(log, runway, config.detector, rig, result.smoothed, frames, jobs,
+                                 workers)
+                timings["detect_guided_s"] = time.perf_counter() - t2
+                t3 = time.perf_counter()
+                try:
+                    result = run_filter(log.imu, log.frame_stamps, guided.lines, rig, runway,
+                                        earth, filter_config(config.filter, guided.source))
+                    frames = guided
+                except FusionError as exc:  # the second pass must never cost the first
+                    notes.append(f"the guided second detection pass is not used: {exc}")
+                timings["filter_s"] += time.perf_counter() - t3
+            notes += _restart_notes(first, log, config.filter,
+                                    "the " if result is first else "the first detection pass's ")
+            if result is not first:
+                notes += _restart_notes(result, log, config.filter, "the ")
+        else:
+            notes.append("no runway lines (or no camera model / mounting): nothing to filter; "
+                         "the log's IMU is integrated alone from the truth's first pose"
+                         if log.truth is not None else
+                         "no runway lines (or no camera model / mounting): nothing to filter, "
+                         "and no truth to start the INS from")
+            free = _free_ins(log, earth)
     timings["total_s"] = time.perf_counter() - t0
     return ProcessResult(log, runway, rig, frames, result, free, timings, notes)
 
@@ -682,18 +780,52 @@ def guided_chunk(images: list, stamps: NDArray, camera, runway: Runway, config: 
         return [detector(frames.take(k), float(t)) for k, t in enumerate(stamps)]
 
 
-#: forked guided-pass workers get the log's images when the pool starts them
-#: (:func:`_take_images`), inheriting them from this process's memory, no copy made; off, or
+#: forked workers get the log's images when the pool starts them (:func:`worker_pool`,
+#: :func:`_take_images`), inheriting them from this process's memory, no copy made; off, or
 #: where workers are not forked (the initializer's arguments would then be pickled whole to
-#: each), each is sent its share with its task, pickled (the previous way)
+#: each), the guided pass sends each its share with its task, pickled (the previous way), and
+#: the first pass acquires in order here
 INHERIT_IMAGES = True
-#: the log's images in a guided-pass worker (:func:`_take_images`)
+#: with workers (``--jobs`` 2 or more, :func:`worker_pool`), the first pass's next
+#: acquisitions run ahead in them (:class:`AcquisitionsAhead`); off, every try runs in order in
+#: this process (the previous way)
+ACQUIRE_AHEAD = True
+#: the log's images in a worker (:func:`_take_images`)
 _WORKER_IMAGES: list = []
 
 
+@dataclass(frozen=True)
+class Workers:
+    """``jobs`` worker processes that hold the log's images (:func:`worker_pool`)."""
+
+    pool: ProcessPoolExecutor
+    jobs: int
+
+
+@contextlib.contextmanager
+def worker_pool(images: list, jobs: int, camera=None, runway: Runway | None = None,
+                config: DetectorConfig | None = None) -> Iterator[Workers | None]:
+    """``jobs`` worker processes holding ``images`` (:func:`_take_images`), for the first
+    pass's acquisitions ahead and the guided pass; None with one job, or where the workers
+    would not inherit the images (not forked, or :data:`INHERIT_IMAGES` off). They are forked
+    here, before the first pass starts its decoding thread (a fork copies one thread only),
+    and after detection's start-up cost is paid in this process with ``camera`` and ``runway``
+    (:func:`vision.detect.warmup.warm_up`), so that they inherit it: forked cold, each paid
+    0.6 s of it before its first acquisition, which the first pass waited for."""
+    if jobs < 2 or not INHERIT_IMAGES or multiprocessing.get_start_method() != "fork":
+        yield None
+        return
+    if camera is not None and runway is not None:
+        warm_up(camera, runway, config)
+    with ProcessPoolExecutor(max_workers=jobs, initializer=_take_images,
+                             initargs=(images,)) as pool:
+        pool.submit(int).result()  # under fork, the first task starts every worker
+        yield Workers(pool, jobs)
+
+
 def _take_images(images: list) -> None:
-    """A guided-pass worker's initializer: keeps the log's ``images``, which a forked worker
-    receives without a copy (the pool's ``initargs`` are not pickled under ``fork``)."""
+    """A worker's initializer (:func:`worker_pool`): keeps the log's ``images``, which a forked
+    worker receives without a copy (the pool's ``initargs`` are not pickled under ``fork``)."""
     _WORKER_IMAGES[:] = images
 
 
@@ -703,14 +835,16 @@ def _worker_chunk(indices: NDArray, *args) -> list:
 
 
 def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig,
-            smoothed: StateHistory, first: FrameLines, jobs: int = 1) -> FrameLines:
+            smoothed: StateHistory, first: FrameLines, jobs: int = 1,
+            workers: Workers | None = None) -> FrameLines:
     """The second pass (:class:`FilterGuidedDetector`), in ``jobs`` processes (which decode
     each frame when they come to it: a decoding thread each would crowd the cores), else in
     this one, decoding ahead; a frame the first pass saw and this one does not keeps no lines
     (its first-pass lines had no better prior). Only the frames inside the smoother's span are
     searched, in equal shares (split over all frames, the worker with the approach's far half
-    had nothing to do). Forked workers get the images when they start (:data:`INHERIT_IMAGES`)
-    instead of 89 MB pickled through the pipes with the tasks (the default log's 600 frames)."""
+    had nothing to do). ``workers`` holding the images (:func:`worker_pool`) take the shares by
+    their indices, instead of 89 MB pickled through the pipes with the tasks (the default log's
+    600 frames); without them, ``jobs`` workers are started here and sent the shares."""
     n = len(log.images)
     detector = FilterGuidedDetector(log.camera, runway, config, rig, smoothed)
     work = np.flatnonzero([image is not None and detector.covers(float(t))
@@ -718,12 +852,12 @@ def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig
     out: list = [None] * n
     shares = np.array_split(work, jobs) if jobs > 1 and len(work) >= 2 * jobs else [work]
     if len(shares) > 1:
-        if INHERIT_IMAGES and multiprocessing.get_start_method() == "fork":
-            start = {"initializer": _take_images, "initargs": (log.images,)}
-            chunk, firsts = _worker_chunk, shares
-        else:
-            start, chunk, firsts = {}, guided_chunk, [[log.images[k] for k in s] for s in shares]
-        with ProcessPoolExecutor(max_workers=jobs, **start) as pool:
+        with contextlib.ExitStack() as stack:
+            if workers is not None:
+                pool, chunk, firsts = workers.pool, _worker_chunk, shares
+            else:
+                pool = stack.enter_context(ProcessPoolExecutor(max_workers=jobs))
+                chunk, firsts = guided_chunk, [[log.images[k] for k in s] for s in shares]
             futures = [pool.submit(chunk, first, log.frame_stamps[share], log.camera, runway,
                                    config, rig, smoothed, 0)
                        for first, share in zip(firsts, shares, strict=True)]
@@ -751,10 +885,10 @@ def camera_rotations(log: LogData, R_cb: NDArray | None) -> CameraRotations | No
 
 
 def _lines(log: LogData, runway: Runway, config: ProcessConfig, progress: Progress | None,
-           R_cb: NDArray | None = None) -> FrameLines:
-    """The frames' lines: the log's, or detected (gyro-aided through the mounting ``R_cb``)."""
-    use_log = config.lines == "log" or (config.lines == "auto" and log.log_lines is not None)
-    if use_log:
+           R_cb: NDArray | None = None, workers: Workers | None = None) -> FrameLines:
+    """The frames' lines: the log's, or detected (gyro-aided through the mounting ``R_cb``,
+    acquiring ahead in ``workers``)."""
+    if _uses_log_lines(log, config):
         if log.log_lines is None:
             raise LogError(f"{log.path}: lines = 'log' but the log has no RunwayLines topic")
         reasons = ["found" if x is not None else "not in the log" for x in log.log_lines]
@@ -766,7 +900,18 @@ def _lines(log: LogData, runway: Runway, config: ProcessConfig, progress: Progre
         raise LogError(f"{log.path}: images but no CameraInfo: the detector needs the camera model")
     rotations = camera_rotations(log, R_cb)
     return detect_frames(log, runway, config.detector, progress, config.track_back, rotations,
-                         config.approach_prior, *first_pass_rates(config, rotations is not None))
+                         config.approach_prior, *first_pass_rates(config, rotations is not None),
+                         workers=workers if ACQUIRE_AHEAD else None)
+
+
+def _uses_log_lines(log: LogData, config: ProcessConfig) -> bool:
+    return config.lines == "log" or (config.lines == "auto" and log.log_lines is not None)
+
+
+def _detects(log: LogData, config: ProcessConfig) -> bool:
+    """Whether :func:`_lines` detects the lines in the log's images."""
+    return (not _uses_log_lines(log, config) and log.camera is not None
+            and any(i is not None for i in log.images))
 
 
 def first_pass_rates(config: ProcessConfig, gyro_aided: bool) -> tuple[int, int]:
