@@ -80,9 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
     process.add_argument("--mode", choices=["line-position", "lines", "ins-attitude"],
                          help="filter measurement model (default: line-position, the paper's)")
     process.add_argument("--jobs", "-j", type=int, default=1, metavar="N",
-                         help="worker processes: logs in parallel, or one log's second "
-                              "detection pass (its first pass runs in order, decoding on a "
-                              "second thread)")
+                         help="worker processes: logs in parallel, or one log's detection "
+                              "(the first pass tracks in order, decoding on a second thread, "
+                              "its acquisitions run ahead in the workers; the second pass is "
+                              "split over them)")
     process.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     tune = sub.add_parser(
         "tune", help="tune the filter's noise parameters over logs (Optuna)",

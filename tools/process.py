@@ -570,8 +570,8 @@ def first_pass_lines(images: list, stamps: NDArray, camera, runway: Runway,
     ``rotations``, acquiring inside ``prior``; with ``workers`` (holding these ``images``,
     :func:`worker_pool`), its next tries acquired ahead in them (:class:`AcquisitionsAhead`,
     the same lines)."""
-    ahead = None if workers is None else AcquisitionsAhead(workers, camera, runway, config, prior,
-                                                           len(images))
+    ahead = None if workers is None else AcquisitionsAhead(workers, images, camera, runway,
+                                                           config, prior)
     detector = FrameDetector(camera, runway, config, keep_locks=track_back, rotations=rotations,
                              prior=prior, ahead=ahead)
     track_every = every if track_every is None else track_every
@@ -599,8 +599,8 @@ class AcquisitionsAhead:
     """The first pass's next acquisitions, run ahead in worker processes.
 
     Before the runway can be acquired (far out, for tens of seconds) the first pass tries
-    again and again, and those tries are most of its time: 20 of about 100 ms each on the
-    default log, one after another while the second core idles. Each is independent of the
+    again and again, and those tries are about half its time: 20 of about 100 ms each on the
+    default log, one after another while the second core idled. Each is independent of the
     others (a function of its frame alone), and a detector that keeps failing knows which
     frames it will try next (:meth:`FrameDetector.upcoming_tries`): :meth:`expect` has the
     pool's workers (:func:`worker_pool`, which hold the same images) acquire those frames,
@@ -608,17 +608,19 @@ class AcquisitionsAhead:
     (:meth:`__call__`), it takes the worker's detection, raising what the worker raised, or
     acquires the frame here where none ran ahead: the same detection either way."""
 
-    def __init__(self, workers: Workers, camera, runway: Runway, config: DetectorConfig,
-                 prior: ApproachPrior | None, frames: int) -> None:
-        self.pool, self.depth, self.frames = workers.pool, workers.jobs, frames
+    def __init__(self, workers: Workers, images: list, camera, runway: Runway,
+                 config: DetectorConfig, prior: ApproachPrior | None) -> None:
+        self.pool, self.depth, self.images = workers.pool, workers.jobs, images
         self.camera, self.runway, self.config, self.prior = camera, runway, config, prior
         self._pending: dict[int, Future] = {}
         self.taken = 0  # acquisitions taken from the workers
 
     def expect(self, indices: list[int]) -> None:
-        """Acquire the frames ``indices`` (the log's, the first ``depth`` of those in it) ahead;
-        the ones expected before and not now are cancelled where they have not started."""
-        wanted = [k for k in indices if 0 <= k < self.frames][:self.depth]
+        """Acquire the frames ``indices`` (the log's; the first ``depth`` of those it has an
+        image for) ahead; the ones expected before and not now are cancelled where they have
+        not started."""
+        wanted = [k for k in indices
+                  if 0 <= k < len(self.images) and self.images[k] is not None][:self.depth]
         for k in [k for k in self._pending if k not in wanted]:
             self._pending.pop(k).cancel()
         for k in wanted:
