@@ -427,8 +427,7 @@ def test_acquisitions_run_ahead_in_workers_give_the_same_lines(default_approach,
         monkeypatch.setattr(process, "acquire", lambda *a: here.append(1) or acquire(*a))
         ahead = process.first_pass_lines(*args, **options, workers=workers)
     lock = next(k for k, r in enumerate(alone) if r[0] is not None)
-    tries = [k for k, r in enumerate(alone[:lock]) if r[1] != process.NOT_SEARCHED
-             and not r[1].startswith("not searched")]
+    tries = [k for k, r in enumerate(alone[:lock]) if not r[1].startswith("not searched")]
     assert len(tries) >= 4 and not here, (tries, len(here))
     assert [r[1] for r in ahead] == [r[1] for r in alone]
     for (a, _, qa), (b, _, qb) in zip(alone, ahead, strict=True):

@@ -3,8 +3,10 @@
 Per log: read it (:func:`tools.logdata.load_log`), find the runway lines in its images
 (:mod:`vision.detect`: acquisition, then tracking from a constant-velocity track of the frames'
 poses, forward and, if the configuration asks, backward from each lock; then a second pass
-guided by the first pass's smoother) or take the log's own ``RunwayLines``, run the error-state
-filter and its smoother (:func:`fusion.pipeline.run_filter`), and write into the output folder:
+guided by the first pass's smoother; with ``--jobs``, the first pass's next acquisitions run
+ahead in worker processes and the second pass is split over them) or take the log's own
+``RunwayLines``, run the error-state filter and its smoother (:func:`fusion.pipeline.run_filter`),
+and write into the output folder:
 
 * ``result.mcap``: filtered and smoothed IMU poses with covariance, the vision-only fixes, the
   detected lines as Foxglove image annotations (raw pixels, over the log's images), and one
@@ -613,7 +615,6 @@ class AcquisitionsAhead:
         self.pool, self.depth, self.images = workers.pool, workers.jobs, images
         self.camera, self.runway, self.config, self.prior = camera, runway, config, prior
         self._pending: dict[int, Future] = {}
-        self.taken = 0  # acquisitions taken from the workers
 
     def expect(self, indices: list[int]) -> None:
         """Acquire the frames ``indices`` (the log's; the first ``depth`` of those it has an
@@ -632,7 +633,6 @@ class AcquisitionsAhead:
         future = self._pending.pop(index, None)
         if future is None or future.cancelled():
             return acquire(image.gray(), self.camera, self.runway, self.config, self.prior)
-        self.taken += 1
         return future.result()
 
     def close(self) -> None:
@@ -813,7 +813,7 @@ def worker_pool(images: list, jobs: int, camera=None, runway: Runway | None = No
     here, before the first pass starts its decoding thread (a fork copies one thread only),
     and after detection's start-up cost is paid in this process with ``camera`` and ``runway``
     (:func:`vision.detect.warmup.warm_up`), so that they inherit it: forked cold, each paid
-    0.6 s of it before its first acquisition, which the first pass waited for."""
+    0.46 s of it before its first acquisition, which the first pass waited for."""
     if jobs < 2 or not INHERIT_IMAGES or multiprocessing.get_start_method() != "fork":
         yield None
         return

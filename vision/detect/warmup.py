@@ -11,6 +11,7 @@ dashes, blurred and with noise), so that every kernel they use is loaded.
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import cv2
@@ -21,6 +22,7 @@ from vision.camera import Camera
 from vision.detect.acquisition import acquire
 from vision.detect.detection import DetectorConfig
 from vision.detect.tracker import LineTracker
+from vision.errors import VisionError
 from vision.runway import THRESHOLD_STRIPE_LENGTH_M, Runway, threshold_stripes
 
 #: the drawn frame's camera: this far before the threshold (m), on this glide (deg)
@@ -29,12 +31,15 @@ GLIDE_DEG = 3.0
 
 
 def warm_up(camera: Camera, runway: Runway, config: DetectorConfig | None = None) -> None:
-    """Acquire and track the runway once in a drawn frame (module docstring)."""
+    """Acquire and track the runway once in a drawn frame (module docstring). A frame that
+    does not solve (an odd camera or runway) only leaves some of the cost to be paid later:
+    its error is not raised."""
     R_cw, position_w = approach_pose(runway)
-    image = drawn_frame(camera, runway, R_cw, position_w)
-    acquire(image, camera, runway, config)
-    covariance = np.diag([1e-3**2] * 3 + [1.0] * 3)
-    LineTracker(camera, runway, config).track(image, R_cw, position_w, covariance)
+    with contextlib.suppress(VisionError):
+        image = drawn_frame(camera, runway, R_cw, position_w)
+        acquire(image, camera, runway, config)
+        covariance = np.diag([1e-3**2] * 3 + [1.0] * 3)
+        LineTracker(camera, runway, config).track(image, R_cw, position_w, covariance)
 
 
 def approach_pose(runway: Runway) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
