@@ -20,10 +20,11 @@
   (:data:`vision.detect.CORRELATED_ERRORS`), filtered and smoothed: the RMSE over the final 30 s
   (``--window S``: S), the mean NEES and the restarts (``FilterConfig.restart_after_s``);
   ``--sigmas 0.05 0.2`` adds the paper's design with those ``line_bias_sigma`` on every
-  component; ``--acquisition-range M`` lets the first pass acquire out to M metres
-  (``ProcessConfig.acquisition_range_m``). Lines that begin nearer leave the far part of the
-  final 30 s without epochs, where the errors are largest: compare such runs over a window
-  all of them cover (``--window 20``).
+  component, ``--start-scales 4 16`` both modes (correlated errors estimated) with their start's
+  covariance scaled so (``FilterConfig.init_covariance_scale``); ``--acquisition-range M``
+  lets the first pass acquire out to M metres (``ProcessConfig.acquisition_range_m``). Lines
+  that begin nearer leave the far part of the final 30 s without epochs, where the errors are
+  largest: compare such runs over a window all of them cover (``--window 20``).
 * ``python -m tools.bench_filter correlated [--seeds N]``: the simulated detector's lines with
   errors correlated exactly as :mod:`fusion.line_bias` models them (σ 0.7, τ 5 s) added; each
   mode taking them as white and estimating them: RMSE over the final 30 s (filter, smoother)
@@ -348,7 +349,7 @@ def speed() -> None:
 
 def _detected_one(args: tuple[int, tuple[float, ...], float | None, str | None, str | None,
                               float]) -> list[tuple]:
-    seed, sigmas, acquisition_range_m, process_config, render, window_s = args
+    seed, sigmas, acquisition_range_m, process_config, render, window_s, start_scales = args
     import tempfile
     from pathlib import Path
 
@@ -378,6 +379,11 @@ def _detected_one(args: tuple[int, tuple[float, ...], float | None, str | None, 
                 "lines, correlated errors estimated": FilterConfig(
                     mode="lines", line_bias_sigma=CORRELATED_ERRORS[0],
                     line_bias_time_s=CORRELATED_ERRORS[1])}
+    for scale in start_scales:  # the start's covariance understated?
+        for mode, label in (("line-position", "line-position"), ("lines", "lines")):
+            variants[f"{label}, correlated errors estimated, start covariance x{scale:g}"] = (
+                FilterConfig(mode=mode, line_bias_sigma=CORRELATED_ERRORS[0],
+                             line_bias_time_s=CORRELATED_ERRORS[1], init_covariance_scale=scale))
     for sigma in sigmas:  # the paper's design's sensitivity to the model's size
         variants[f"line-position, σ {sigma:g} on every component"] = FilterConfig(
             line_bias_sigma=sigma, line_bias_time_s=CORRELATED_ERRORS[1])
@@ -432,14 +438,15 @@ def correlated(seeds: int) -> None:
 
 def detected(seeds: int, sigmas: tuple[float, ...] = (), acquisition_range_m: float | None = None,
              process_config: str | None = None, render: str | None = None,
-             window_s: float = 30.0) -> None:
+             window_s: float = 30.0, start_scales: tuple[float, ...] = ()) -> None:
     print(f"RMSE over the final {window_s:g} s")
     print("| seed | method | cross m | along m | height m | NEES pos | vel | att | restarts | "
           "frames with lines |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     with ProcessPoolExecutor(max_workers=2) as pool:
         for rows in pool.map(_detected_one, [(seed, sigmas, acquisition_range_m, process_config,
-                                              render, window_s) for seed in range(seeds)]):
+                                              render, window_s, start_scales)
+                                             for seed in range(seeds)]):
             for seed, label, rmse, nees, restarts, found in rows:
                 print(f"| {seed} | {label} | {rmse[0]:.3f} | {rmse[1]:.3f} | {rmse[2]:.3f} | "
                       f"{nees[0]:.2f} | {nees[1]:.2f} | {nees[2]:.2f} | {restarts} | {found} |")
@@ -464,6 +471,8 @@ def main() -> None:
     parser.add_argument("--window", type=float, default=30.0, metavar="S",
                         help="detected: the RMSE over the final S seconds (compare lines that "
                              "begin at other ranges over a span all of them cover)")
+    parser.add_argument("--start-scales", type=float, nargs="*", default=(),
+                        help="detected: also both modes with the start's covariance scaled so")
     parser.add_argument("--plain-draws", action="store_true",
                         help="draw the turn-on biases from each seed instead of stratifying them "
                              "over the runs")
@@ -474,7 +483,7 @@ def main() -> None:
         speed()
     elif args.what == "detected":
         detected(args.seeds, tuple(args.sigmas), args.acquisition_range, args.process_config,
-                 args.render, args.window)
+                 args.render, args.window, tuple(args.start_scales))
     elif args.what == "correlated":
         correlated(args.seeds)
     elif args.what == "initialisation":
