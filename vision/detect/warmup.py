@@ -1,7 +1,7 @@
 """Detection's one-off start-up cost paid up front, on a drawn runway.
 
 The first acquisition and the first track in a process load the profiles' compiled kernels
-(:mod:`vision.detect.profiles`, numba's on-disk cache) and build their tables: about 0.6 s on
+(:mod:`vision.detect.profiles`, numba's on-disk cache) and build their tables: 0.46 s on
 the development machine, once per process. Worker processes forked from a process that has
 paid it inherit it; forked before, each pays it again, on the critical path of whatever waits
 for them. :func:`warm_up` runs acquisition and tracking once on a frame drawn here (the
