@@ -370,10 +370,9 @@ def test_a_failing_detector_says_which_frames_it_will_try_next(monkeypatch):
     from vision.detect.detection import not_found
     from vision.runway import Runway
 
-    tried: list[int] = []
-    call = [0]
-    monkeypatch.setattr(process, "acquire",
-                        lambda img, *args: tried.append(call[0]) or not_found("runway too small"))
+    tried: list[int] = []  # the calls (detector.frame: 0 the first) that acquired
+    monkeypatch.setattr(process, "acquire", lambda img, *args: tried.append(detector.frame)
+                        or not_found("runway too small"))
 
     class Image:
         def gray(self):
@@ -382,9 +381,9 @@ def test_a_failing_detector_says_which_frames_it_will_try_next(monkeypatch):
     detector = process.FrameDetector(Camera.from_fov(64, 36, 60.0),
                                      Runway.from_dimensions(3000.0, 45.0), DetectorConfig())
     announced = [[o - 1 for o in detector.upcoming_tries(3)]]  # before the first call
-    for call[0] in range(120):
-        detector(Image(), 0.05 * call[0])
-        announced.append([call[0] + o for o in detector.upcoming_tries(3)])
+    for call in range(120):
+        detector(Image(), 0.05 * call)
+        announced.append([call + o for o in detector.upcoming_tries(3)])
     assert len(tried) == 9
     for k, expected in enumerate(announced[:-1]):
         seen = [t for t in expected if t < 120]  # the calls made
