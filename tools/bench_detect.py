@@ -686,8 +686,9 @@ def edge_thirds(seed: int, near: float, far: float) -> str:
     return "\n".join(rows)
 
 
-def correlation(seed: int) -> str:
-    sim = simulate(Scenario(seed=seed))
+def correlation(seed: int, render: str | None = None) -> str:
+    scenario = Scenario(seed=seed)
+    sim = simulate(scenario if render is None else scenario.replace(**CONDITIONS[render]))
     tracker = LineTracker(sim.camera, sim.runway)
     rng = np.random.default_rng([seed, 23])
     rate = sim.scenario.camera.rate_hz
@@ -713,7 +714,8 @@ def correlation(seed: int) -> str:
         rows.append([d, *z])
     a = np.array(rows)
     lags_s = (1.0, 4.0, 8.0)
-    out = [f"| range m (seed {seed}, every frame, {rate:.0f} Hz) | component | frames | E[z²] | "
+    where = "" if render is None else f", {render}"
+    out = [f"| range m (seed {seed}{where}, every frame, {rate:.0f} Hz) | component | frames | E[z²] | "
            + " | ".join(f"ρ {lag:g} s" for lag in lags_s) + " |",
            "|---|---|---|---|" + "---|" * len(lags_s)]
     names = ("left angle", "left offset", "right angle", "right offset", "threshold angle",
@@ -802,6 +804,8 @@ def main() -> int:
     s.add_argument("--frames", type=int, default=40)
     c = sub.add_parser("correlation")
     c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--render", choices=sorted(CONDITIONS), default=None,
+                   help="the approach in this condition (default: the default scenario)")
     q = sub.add_parser("acquisition")
     q.add_argument("--seeds", type=int, default=2)
     q.add_argument("--every", type=int, default=8, help="every N-th frame")
@@ -887,7 +891,7 @@ def main() -> int:
     elif args.what == "edge-thirds":
         print(edge_thirds(args.seed, args.near, args.far))
     elif args.what == "correlation":
-        print(correlation(args.seed))
+        print(correlation(args.seed, args.render))
     else:
         print(speed(args.frames))
     return 0
