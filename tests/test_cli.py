@@ -1,5 +1,7 @@
 """The runway-nav command."""
 
+import os
+
 import pytest
 
 from tools.cli import main
@@ -29,6 +31,7 @@ def test_demo_processes_a_rendered_log_and_reports_against_truth(capsys, tmp_pat
     cross, along, height, *_ = (float(v) for v in row.split()[3:])
     assert cross < 0.2 and along < 4.0 and height < 0.4
     assert "vision only" in out and "smoothed" in out
+    assert ("on 2 processes" in out) == (min(2, os.cpu_count() or 1) == 2)
     assert (tmp_path / "d" / "out" / "errors.png").exists()
 
 
@@ -37,6 +40,9 @@ def test_demo_rejects_bad_options(capsys):
         main(["demo", "--seed", "many"])
     assert info.value.code == 2
     assert "--seed" in capsys.readouterr().err
+    assert main(["demo", "--jobs", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "--jobs must be at least 1" in err and "Traceback" not in err
 
 
 def test_demo_bad_scenario_is_a_clear_error(capsys, tmp_path):

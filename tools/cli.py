@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from importlib.metadata import PackageNotFoundError, version
 
@@ -38,6 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, help="override the scenario's seed")
     demo.add_argument("--out", metavar="DIR",
                       help="keep the log and the results here (default: a temporary folder)")
+    demo.add_argument("--jobs", "-j", type=int, default=min(2, os.cpu_count() or 1), metavar="N",
+                      help="worker processes for the log's detection, as process --jobs "
+                           "(default: 2, or 1 on a one-core machine; the results are the same)")
     simulate = sub.add_parser("simulate", help="simulate an approach and write it as an MCAP log")
     simulate.add_argument("--scenario", metavar="TOML", help="scenario file (default: built-in)")
     simulate.add_argument("--seed", type=int, help="override the scenario's seed")
@@ -272,7 +276,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "demo":
             from tools.demo import run
 
-            print(run(_scenario(args), args.out))
+            if args.jobs < 1:
+                raise ConfigError(f"--jobs must be at least 1, got {args.jobs}")
+            print(run(_scenario(args), args.out, args.jobs))
             return 0
         if args.command == "inspect":
             return _inspect(args)

@@ -3,7 +3,8 @@
 Simulates the default scenario (tactical IMU at 200 Hz, 1280x720 camera at 20 Hz) with rendered
 images, writes it as an MCAP log the way a camera system records it (images, no lines) into a
 temporary folder, and processes that log as ``runway-nav process`` does: the runway detected in
-the images, then the filter and its smoother. Prints against the log's ground truth, RMSE over
+the images (on ``--jobs`` worker processes, two by default where the machine has them), then
+the filter and its smoother. Prints against the log's ground truth, RMSE over
 the final 30 s and NEES over the run:
 
 * vision-only: every frame's detected lines solved on their own (the paper's P3P solution);
@@ -61,7 +62,9 @@ def _nees_note(sim, scenario: Scenario) -> list[str]:
             "(python -m tools.bench_filter accuracy)."]
 
 
-def run(scenario: Scenario | None = None, out: Path | None = None) -> str:
+def run(scenario: Scenario | None = None, out: Path | None = None, jobs: int = 1) -> str:
+    """The demo (module docstring), the log processed with ``jobs`` worker processes as
+    ``runway-nav process --jobs`` does (the same lines and results on any number)."""
     scenario = scenario if scenario is not None else Scenario()
     folder = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="runway-nav-demo-"))
     folder.mkdir(parents=True, exist_ok=True)
@@ -75,7 +78,7 @@ def run(scenario: Scenario | None = None, out: Path | None = None) -> str:
                                              tuple(map(tuple, r.corners_w))
                                              if not r.is_canonical else ()))
     t1 = time.perf_counter()
-    res = process_log(log_path, config)
+    res = process_log(log_path, config, jobs)
     t_proc = time.perf_counter() - t1
     write_outputs(res, folder / "out")
     truth, lines, stamps = res.log.truth, res.frames.lines, res.log.frame_stamps
@@ -117,8 +120,9 @@ def run(scenario: Scenario | None = None, out: Path | None = None) -> str:
         used = sum(c.get("accepted", 0) for c in counts.values())
         gated = sum(c.get("gated", 0) for c in counts.values())
         timings.append(f"  {mode}: {used} updates, {gated} gated, {seconds:.2f} s")
-    out_lines += ["", f"simulate and write the log: {t_sim:.1f} s; process it: {t_proc:.1f} s "
-                  f"(detection {res.timings.get('detect_s', 0.0):.1f} s, guided pass "
+    workers = f" on {jobs} processes" if jobs > 1 else ""
+    out_lines += ["", f"simulate and write the log: {t_sim:.1f} s; process it{workers}: "
+                  f"{t_proc:.1f} s (detection {res.timings.get('detect_s', 0.0):.1f} s, guided pass "
                   f"{res.timings.get('detect_guided_s', 0.0):.1f} s, filters:)", *timings, "",
                   f"plots, trajectories and the report: {folder / 'out'}",
                   *_nees_note(sim, scenario)]
