@@ -380,8 +380,8 @@ def _detected_one(args: tuple[int, tuple[float, ...], float | None, str | None, 
                     mode="lines", line_bias_sigma=CORRELATED_ERRORS[0],
                     line_bias_time_s=CORRELATED_ERRORS[1])}
     for scale in start_scales:  # the start's covariance understated?
-        for mode, label in (("line-position", "line-position"), ("lines", "lines")):
-            variants[f"{label}, correlated errors estimated, start covariance x{scale:g}"] = (
+        for mode in ("line-position", "lines"):
+            variants[f"{mode}, correlated errors estimated, start covariance x{scale:g}"] = (
                 FilterConfig(mode=mode, line_bias_sigma=CORRELATED_ERRORS[0],
                              line_bias_time_s=CORRELATED_ERRORS[1], init_covariance_scale=scale))
     for sigma in sigmas:  # the paper's design's sensitivity to the model's size

@@ -99,21 +99,19 @@ def bench(path: Path, config: ProcessConfig, repeats: int) -> str:
 
 
 def first_pass(path: Path, config: ProcessConfig, repeats: int) -> str:
-    """The first pass alone (:func:`tools.process.detect_frames`) with two workers, its
+    """The first pass alone (:func:`tools.process.frame_lines`) with two workers, its
     acquisitions run ahead in them or in order in this process, taking turns ``repeats``
     times; the workers forked once, warm (:func:`tools.process.worker_pool`)."""
     log = load_log(path, config.topics.as_request())
     runway = config.runway.build()
     mounting = config.mounting.matrices() or log.mounting
-    rotations = process.camera_rotations(log, None if mounting is None else mounting[0])
-    rates = process.first_pass_rates(config, rotations is not None)
+    R_cb = None if mounting is None else mounting[0]
     seconds: dict[str, list[float]] = {"run ahead in the workers": [], "in order here": []}
     with process.worker_pool(log.images, 2, log.camera, runway, config.detector) as workers:
         for _ in range(repeats):
             for name, ahead in zip(seconds, (workers, None), strict=True):
                 started = time.perf_counter()
-                process.detect_frames(log, runway, config.detector, None, config.track_back,
-                                      rotations, config.approach_prior, *rates, workers=ahead)
+                process.frame_lines(log, runway, config, R_cb=R_cb, workers=ahead)
                 seconds[name].append(time.perf_counter() - started)
     rows = ["| the first pass's acquisitions | s, each run | fastest | median |", "|---|---|---|---|"]
     rows += [f"| {name} | {' '.join(f'{v:.2f}' for v in runs)} | {min(runs):.2f} | "

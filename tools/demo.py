@@ -120,8 +120,8 @@ def run(scenario: Scenario | None = None, out: Path | None = None, jobs: int = 1
         used = sum(c.get("accepted", 0) for c in counts.values())
         gated = sum(c.get("gated", 0) for c in counts.values())
         timings.append(f"  {mode}: {used} updates, {gated} gated, {seconds:.2f} s")
-    workers = f" on {jobs} processes" if jobs > 1 else ""
-    out_lines += ["", f"simulate and write the log: {t_sim:.1f} s; process it{workers}: "
+    on_processes = f" on {jobs} processes" if jobs > 1 else ""
+    out_lines += ["", f"simulate and write the log: {t_sim:.1f} s; process it{on_processes}: "
                   f"{t_proc:.1f} s (detection {res.timings.get('detect_s', 0.0):.1f} s, guided pass "
                   f"{res.timings.get('detect_guided_s', 0.0):.1f} s, filters:)", *timings, "",
                   f"plots, trajectories and the report: {folder / 'out'}",

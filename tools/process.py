@@ -330,15 +330,17 @@ class FrameDetector:
                 self.skip -= 1
                 return None, "not searched (acquisition failed on a recent frame)", 0.0
             self.acquisitions += 1
-            det = (self.ahead(index, image) if self.ahead is not None and index is not None
-                   else acquire(image.gray(), self.camera, self.runway, self.config, self.prior))
+            det = (self.ahead.take(index) if self.ahead is not None and index is not None
+                   else None)
+            if det is None:  # none ran ahead for this frame
+                det = acquire(image.gray(), self.camera, self.runway, self.config, self.prior)
         except (LogError, VisionError) as exc:
             self._lose()
             return None, str(exc), 0.0
         pose = self._pose_of(det)
         if pose is None:
             self._lose()
-            self.skip = min(self.RETRY_EVERY << self.failures, self.MAX_RETRY_EVERY) - 1
+            self.skip = self._retry_interval(self.failures) - 1
             self.failures += 1
             return None, det.reason or "no pose", 0.0
         self.failures = 0
@@ -373,9 +375,14 @@ class FrameDetector:
         tries, at, failures = [], self.skip + 1, self.failures
         while len(tries) < n:
             tries.append(at)
-            at += min(self.RETRY_EVERY << failures, self.MAX_RETRY_EVERY)
+            at += self._retry_interval(failures)
             failures += 1
         return tries
+
+    def _retry_interval(self, failures: int) -> int:
+        """Calls from a failed acquisition to the next try after ``failures`` failures before
+        it (:attr:`RETRY_EVERY`, doubled up to :attr:`MAX_RETRY_EVERY`)."""
+        return min(self.RETRY_EVERY << failures, self.MAX_RETRY_EVERY)
 
     def track_back(self, images: list, stamps: NDArray, results: list) -> list:
         """``results`` (this detector's, frame by frame over ``images``) with the frames before
@@ -581,7 +588,7 @@ def first_pass_lines(images: list, stamps: NDArray, camera, runway: Runway,
     with DecodeAhead(images, DECODE_AHEAD, every) as frames, \
             ahead if ahead is not None else contextlib.nullcontext():
         if ahead is not None:  # the first frame is the first call
-            ahead.expect([(o - 1) * every for o in detector.upcoming_tries(ahead.depth)])
+            ahead.expect_after(detector, -every, every)
         for k, t in enumerate(stamps):
             step = every if detector.track is None else track_every
             if k % step:
@@ -591,7 +598,7 @@ def first_pass_lines(images: list, stamps: NDArray, camera, runway: Runway,
                 results.append(detector(frames.take(k, detector.passing_over * every, step),
                                         float(t), k))
                 if ahead is not None:
-                    ahead.expect([k + o * every for o in detector.upcoming_tries(ahead.depth)])
+                    ahead.expect_after(detector, k, every)
             if progress:
                 progress.update(len(results))
     return detector.track_back(images, stamps, results) if track_back else results
@@ -606,15 +613,20 @@ class AcquisitionsAhead:
     others (a function of its frame alone), and a detector that keeps failing knows which
     frames it will try next (:meth:`FrameDetector.upcoming_tries`): :meth:`expect` has the
     pool's workers (:func:`worker_pool`, which hold the same images) acquire those frames,
-    ``depth`` at a time, and drops the ones no longer expected. Called for a frame
-    (:meth:`__call__`), it takes the worker's detection, raising what the worker raised, or
-    acquires the frame here where none ran ahead: the same detection either way."""
+    ``depth`` at a time, and drops the ones no longer expected. :meth:`take` gives a frame's
+    detection from its worker, raising what the worker raised (the same detection as one made
+    here), or None where none ran ahead."""
 
     def __init__(self, workers: Workers, images: list, camera, runway: Runway,
                  config: DetectorConfig, prior: ApproachPrior | None) -> None:
         self.pool, self.depth, self.images = workers.pool, workers.jobs, images
         self.camera, self.runway, self.config, self.prior = camera, runway, config, prior
         self._pending: dict[int, Future] = {}
+
+    def expect_after(self, detector: FrameDetector, frame: int, every: int) -> None:
+        """Acquire ahead the frames ``detector`` will try after its call on log frame ``frame``
+        (-``every`` before its first call), its calls ``every`` frames apart while it acquires."""
+        self.expect([frame + o * every for o in detector.upcoming_tries(self.depth)])
 
     def expect(self, indices: list[int]) -> None:
         """Acquire the frames ``indices`` (the log's; the first ``depth`` of those it has an
@@ -629,11 +641,9 @@ class AcquisitionsAhead:
                 self._pending[k] = self.pool.submit(_acquire_in_worker, k, self.camera,
                                                     self.runway, self.config, self.prior)
 
-    def __call__(self, index: int, image) -> Detection:
+    def take(self, index: int) -> Detection | None:
         future = self._pending.pop(index, None)
-        if future is None or future.cancelled():
-            return acquire(image.gray(), self.camera, self.runway, self.config, self.prior)
-        return future.result()
+        return None if future is None else future.result()
 
     def close(self) -> None:
         for future in self._pending.values():
@@ -706,7 +716,7 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
                      config.detector) as workers:
         if workers is not None:  # detection's warm-up, then the forks
             timings["workers_s"] = time.perf_counter() - t_workers
-        frames = _lines(log, runway, config, progress,
+        frames = frame_lines(log, runway, config, progress,
                         None if mounting is None else mounting[0], workers)
         if progress is not None:
             progress.update(progress.total)
@@ -714,28 +724,8 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
         earth = earth_model(config.earth)
         result = free = None
         if rig is not None and any(line is not None for line in frames.lines):
-            t1 = time.perf_counter()
-            result = run_filter(log.imu, log.frame_stamps, frames.lines, rig, runway, earth,
-                                filter_config(config.filter, frames.source))
-            timings["filter_s"] = time.perf_counter() - t1
-            first = result
-            if frames.source == "detect" and config.guided_pass and result.smoothed is not None:
-                t2 = time.perf_counter()
-                guided = _guided(log, runway, config.detector, rig, result.smoothed, frames, jobs,
-                                 workers)
-                timings["detect_guided_s"] = time.perf_counter() - t2
-                t3 = time.perf_counter()
-                try:
-                    result = run_filter(log.imu, log.frame_stamps, guided.lines, rig, runway,
-                                        earth, filter_config(config.filter, guided.source))
-                    frames = guided
-                except FusionError as exc:  # the second pass must never cost the first
-                    notes.append(f"the guided second detection pass is not used: {exc}")
-                timings["filter_s"] += time.perf_counter() - t3
-            notes += _restart_notes(first, log, config.filter,
-                                    "the " if result is first else "the first detection pass's ")
-            if result is not first:
-                notes += _restart_notes(result, log, config.filter, "the ")
+            frames, result = _filtered(log, runway, config, rig, earth, frames, jobs, workers,
+                                       timings, notes)
         else:
             notes.append("no runway lines (or no camera model / mounting): nothing to filter; "
                          "the log's IMU is integrated alone from the truth's first pose"
@@ -745,6 +735,38 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
             free = _free_ins(log, earth)
     timings["total_s"] = time.perf_counter() - t0
     return ProcessResult(log, runway, rig, frames, result, free, timings, notes)
+
+
+def _filtered(log: LogData, runway: Runway, config: ProcessConfig, rig: CameraRig,
+              earth: EarthModel, frames: FrameLines, jobs: int, workers: Workers | None,
+              timings: dict[str, float], notes: list[str]) -> tuple[FrameLines, FilterResult]:
+    """The filter and its smoother on ``frames``; for detected lines with the guided pass, the
+    frames detected again from the smoother's poses (:func:`_guided`, in ``jobs`` processes or
+    ``workers``) and filtered again, the first pass's result kept if that fails. Returns the
+    lines used and their result; ``timings`` and ``notes`` gain theirs."""
+    t1 = time.perf_counter()
+    result = run_filter(log.imu, log.frame_stamps, frames.lines, rig, runway, earth,
+                        filter_config(config.filter, frames.source))
+    timings["filter_s"] = time.perf_counter() - t1
+    first = result
+    if frames.source == "detect" and config.guided_pass and result.smoothed is not None:
+        t2 = time.perf_counter()
+        guided = _guided(log, runway, config.detector, rig, result.smoothed, frames, jobs,
+                         workers)
+        timings["detect_guided_s"] = time.perf_counter() - t2
+        t3 = time.perf_counter()
+        try:
+            result = run_filter(log.imu, log.frame_stamps, guided.lines, rig, runway, earth,
+                                filter_config(config.filter, guided.source))
+            frames = guided
+        except FusionError as exc:  # the second pass must never cost the first
+            notes.append(f"the guided second detection pass is not used: {exc}")
+        timings["filter_s"] += time.perf_counter() - t3
+    notes += _restart_notes(first, log, config.filter,
+                            "the " if result is first else "the first detection pass's ")
+    if result is not first:
+        notes += _restart_notes(result, log, config.filter, "the ")
+    return frames, result
 
 
 def _restart_notes(result: FilterResult, log: LogData, config: FilterConfig, which: str
@@ -886,10 +908,12 @@ def camera_rotations(log: LogData, R_cb: NDArray | None) -> CameraRotations | No
     return CameraRotations(log.imu.t, log.imu.gyro, R_cb)
 
 
-def _lines(log: LogData, runway: Runway, config: ProcessConfig, progress: Progress | None,
-           R_cb: NDArray | None = None, workers: Workers | None = None) -> FrameLines:
-    """The frames' lines: the log's, or detected (gyro-aided through the mounting ``R_cb``,
-    acquiring ahead in ``workers``)."""
+def frame_lines(log: LogData, runway: Runway, config: ProcessConfig,
+                progress: Progress | None = None, R_cb: NDArray | None = None,
+                workers: Workers | None = None) -> FrameLines:
+    """The frames' lines, the first pass's where detected: the log's, or detected (gyro-aided
+    through the mounting ``R_cb``, acquiring ahead in ``workers`` where
+    :data:`ACQUIRE_AHEAD`)."""
     if _uses_log_lines(log, config):
         if log.log_lines is None:
             raise LogError(f"{log.path}: lines = 'log' but the log has no RunwayLines topic")
