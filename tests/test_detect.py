@@ -1,5 +1,7 @@
 """Runway line detection on rendered frames, against the renderer's truth."""
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -869,6 +871,30 @@ def test_an_edges_flank_is_the_one_it_was_fitted_from(render, flank, inward):
                                                                 ("left", "right")), strict=True):
         assert det.fits[side].flank == flank, side
         assert inward[0] < -outward < inward[1], (side, outward)
+
+
+def test_a_lone_inner_flank_modelled_puts_hazy_edges_on_the_true_edges():
+    """:attr:`DetectorConfig.lone_inner_flank_model`: 2 km out in haze, where both edges come
+    from the inner flank, an inner-flank peak with no outer flank to partner it is turned into
+    the stripe's outer side by the stripe model. The edges lie on the true ones (measured
+    +0.15 and +0.02 px; 0.56-0.64 px inward by default, the test above), and beyond 1 km the
+    hazy edges' offsets are as uncertain as their covariance says (normalized variance 0.68;
+    1.9 by default, ``test_a_fading_edge_states_its_bias_in_haze``)."""
+    from tools.bench_detect import _outward_offsets
+
+    config = DetectorConfig(lone_inner_flank_model=True)
+    sim, truth, image = _rendered_frame(0, 580, render=RENDER_PRESETS["haze"])
+    f = sim.frames[580]
+    det = LineTracker(sim.camera, sim.runway, config).track(
+        image, f.R_cw, f.position_w, np.diag([0.3e-3**2] * 3 + [0.5**2] * 3))
+    assert det.found
+    for side, outward in zip(("left", "right"), _outward_offsets(det.lines, truth,
+                                                                ("left", "right")), strict=True):
+        assert det.fits[side].flank == "inner", side
+        assert abs(outward) < 0.25, (side, outward)
+    offset, _ = _haze_line_z(dataclasses.replace(config, contrast_offset_px=(0.0, 0.0),
+                                                 contrast_end_px=(0.0, 0.0)))
+    assert 0.5 < offset < 1.2, offset
 
 
 def test_an_unresolved_threshold_bar_keeps_its_nominal_length():

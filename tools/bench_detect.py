@@ -1,6 +1,6 @@
 """Runway line detection on rendered approaches: accuracy, consistency and speed.
 
-    python -m tools.bench_detect accuracy [--seeds 2] [--every 8]
+    python -m tools.bench_detect accuracy [--seeds 2] [--every 8] [--config TOML]
     python -m tools.bench_detect speed [--frames 40]
     python -m tools.bench_detect bias [--seed 2]
     python -m tools.bench_detect edge-thirds [--seed 0] [--near 2100] [--far 2700]
@@ -155,13 +155,13 @@ def _filter_like_prior(f, d: float, rng: np.random.Generator):
     return R, p, cov
 
 
-def _tracked_frames(name: str, seeds: int, every: int):
+def _tracked_frames(name: str, seeds: int, every: int, config: DetectorConfig | None = None):
     """The ``accuracy`` command's frames of condition ``name``, each tracked from a filter-like
-    prior (:func:`_filter_like_prior`, seeded per seed): ``(simulation, frame, truth, metres
-    out, range band, image, detection)``."""
+    prior (:func:`_filter_like_prior`, seeded per seed) with ``config`` (None: the default):
+    ``(simulation, frame, truth, metres out, range band, image, detection)``."""
     for seed in range(seeds):
         sim = simulate(Scenario(seed=seed).replace(**CONDITIONS[name]))
-        tracker = LineTracker(sim.camera, sim.runway)
+        tracker = LineTracker(sim.camera, sim.runway, config)
         rng = np.random.default_rng([seed, 17])
         for f in sim.frames[::every]:
             truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
@@ -173,15 +173,16 @@ def _tracked_frames(name: str, seeds: int, every: int):
             yield sim, f, truth, d, band, img, tracker.track(img, *_filter_like_prior(f, d, rng))
 
 
-def run_condition(name: str, seeds: int, every: int) -> dict:
+def run_condition(name: str, seeds: int, every: int, config: DetectorConfig | None = None
+                  ) -> dict:
     tracked: dict[tuple[int, int], list] = {b: [] for b in BANDS}
     acq = {"right": 0, "wrong": 0, "none": 0}
     acq_bands = {b: {"right": 0, "wrong": 0, "none": 0} for b in BANDS[:3]}
-    for sim, f, truth, d, band, img, det in _tracked_frames(name, seeds, every):
+    for sim, f, truth, d, band, img, det in _tracked_frames(name, seeds, every, config):
         tracked[band].append(None if not det.found else
                              (_corner_errors(det.lines, truth), _normalized(det.lines, truth)))
         if _acquisition_frame(f, every, d):
-            key = _acquired(acquire(img, sim.camera, sim.runway), truth)
+            key = _acquired(acquire(img, sim.camera, sim.runway, config), truth)
             acq[key] += 1
             acq_bands[band][key] += 1
     return {"tracked": tracked, "acquisition": acq, "acquisition_bands": acq_bands}
@@ -514,13 +515,14 @@ def lock(seed: int, frames: int, contrast_offset: tuple[float, float] = (0.4, 0.
     return "\n".join(rows)
 
 
-def accuracy(seeds: int, every: int) -> str:
+def accuracy(seeds: int, every: int, config: DetectorConfig | None = None) -> str:
+    """The ``accuracy`` command's tables, detecting with ``config`` (None: the default)."""
     rows = ["| condition | range m | lines found | error median px | p95 px | var z offset | "
             "var z angle |", "|---|---|---|---|---|---|---|"]
     acq_rows = ["| condition | frames < 3 km | right | wrong | none |", "|---|---|---|---|---|"]
     band_rows = ["| condition | range m | frames | right | wrong | none |", "|---|---|---|---|---|---|"]
     for name in CONDITIONS:
-        res = run_condition(name, seeds, every)
+        res = run_condition(name, seeds, every, config)
         for band, items in res["tracked"].items():
             ok = [i for i in items if i is not None]
             if not items:
@@ -784,6 +786,15 @@ def speed(n_frames: int) -> str:
     return "\n".join(rows)
 
 
+def _detector_config(path: str | None) -> DetectorConfig | None:
+    """The ``[detector]`` keys of the process config file ``path`` (None: the default)."""
+    if path is None:
+        return None
+    from tools.process import load_config
+
+    return load_config(path).detector
+
+
 def _size(text: str) -> tuple[int, int]:
     """``WxH`` as (width, height)."""
     try:
@@ -800,6 +811,8 @@ def main() -> int:
     a = sub.add_parser("accuracy")
     a.add_argument("--seeds", type=int, default=2)
     a.add_argument("--every", type=int, default=8, help="every N-th frame")
+    a.add_argument("--config", default=None, metavar="TOML",
+                   help="detect with the [detector] keys of this `runway-nav process` config file")
     s = sub.add_parser("speed")
     s.add_argument("--frames", type=int, default=40)
     c = sub.add_parser("correlation")
@@ -862,7 +875,7 @@ def main() -> int:
     e.add_argument("--far", type=float, default=2700.0, help="metres out, to")
     args = parser.parse_args()
     if args.what == "accuracy":
-        print(accuracy(args.seeds, args.every))
+        print(accuracy(args.seeds, args.every, _detector_config(args.config)))
     elif args.what == "acquisition":
         print(acquisition(args.seeds, args.every, args.method, args.max_segments,
                           args.max_hypotheses, not args.no_early_stop, args.camera))

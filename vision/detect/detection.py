@@ -77,7 +77,8 @@ class DetectorConfig:
     #: 4.0, but the default approach's smoothed height RMSE from 0.49 to 0.74 m
     #: (docs/BENCHMARKS.md). The threshold's would let the tilted-threshold check keep
     #: thresholds caught on a neighbouring feature (haze, 2-3 km: p95 2.5 px without, 3.6 px
-    #: with 0.7 on its angle)
+    #: with 0.7 on its angle). With ``lone_inner_flank_model`` both terms make the tightly
+    #: coupled filter honest in haze (docs/BENCHMARKS.md, thirteenth session)
     contrast_offset_px: tuple[float, float] = (0.0, 0.0)
     contrast_end_px: tuple[float, float] = (0.0, 0.0)
     #: the search window's cap: this share of the runway's width (edges) or of 50 m along it
@@ -87,6 +88,13 @@ class DetectorConfig:
     #: where an edge's outer flank is too faint to count, fit the stripe from its inner flank
     #: (LineTracker._edge_points); acquisition, without a prior to hold such a fit to, does not
     inner_flank_stripes: bool = True
+    #: an inner flank with no outer flank to partner it turned into the stripe's outer side by
+    #: the stripe model (Profiles._lone_inner_flanks) instead of taken itself, 0.6-0.9 px
+    #: inward in haze 1-3 km out. Off by default: it makes the tightly coupled filter in haze
+    #: more accurate and honest, but the paper's design loses along-track and height there,
+    #: because the hazy edges keep a common outward bias from the noise (0.1-0.2 px 1.5-2.5
+    #: km out) that the inward flanks had offset (docs/BENCHMARKS.md, thirteenth session)
+    lone_inner_flank_model: bool = False
     #: a threshold fitted at an angle this many σ (its own and the prediction's, combined) from
     #: the predicted one is dropped and the frame keeps its edges: a straight line through the
     #: threshold on one side and a neighbouring feature on the other (a chevron, the bars' far

@@ -98,7 +98,9 @@ class Profiles:
         the derivative's zero crossing, moves it toward the brighter side of a step under the
         stripe) plus half the stripe's width ``stripe_px`` (from the markings' standard size and
         the predicted scale). A resolved stripe's outer flank is the boundary itself. A dark
-        band outside (a stopway, a shoulder) is never taken for the stripe."""
+        band outside (a stopway, a shoulder) is never taken for the stripe. A peak with no
+        flank of the other sign within reach is the boundary itself, but for an inner flank
+        with :attr:`DetectorConfig.lone_inner_flank_model` (:meth:`_lone_inner_flanks`)."""
         n = len(rows)
         offsets, centre = np.empty(n), np.empty(n)
         j, c = np.empty(n, np.int64), np.empty(n, np.int64)
@@ -110,6 +112,9 @@ class Profiles:
                 np.ascontiguousarray(rows, np.int64), np.ascontiguousarray(ks, np.int64),
                 polarity, self.reach, offsets, j, c, ridge, centre)
         flags = ridge
+        if polarity > 0 and stripe_px is not None and self.cfg.lone_inner_flank_model \
+                and not ridge.all():
+            self._lone_inner_flanks(rows, ks, np.asarray(stripe_px, float), ridge, offsets)
         if polarity == 0 or not ridge.any():
             return offsets, flags
         r, cc = rows[ridge], c[ridge]
@@ -129,6 +134,27 @@ class Profiles:
             # outer one is too faint to count is not (acquisition scores by it)
             flags = np.zeros(len(rows), bool)
         return offsets, flags
+
+    def _lone_inner_flanks(self, rows: NDArray, ks: NDArray, stripe_px: NDArray,
+                                 ridge: NDArray, offsets: NDArray) -> None:
+        """The stripe's outer side at inner-flank peaks ``ks`` that no outer flank partners
+        (``~ridge``; ``offsets`` updated in place; :attr:`DetectorConfig.lone_inner_flank_model`).
+        Where the shoulder is nearly as bright as the stripe (haze) its outer flank falls under
+        the peak floor, but the inner flank's peak is not the boundary: in 6 km visibility 1-3
+        km out such edges lay 0.6-0.9 px inward. A stripe the blur does not resolve has its
+        crest about the blur's σ beyond the inner flank's peak: the stripe model
+        (:meth:`_stripe_fit`) is fitted about there (the profile's own maximum would wander over
+        a shoulder as bright as the stripe). A resolved stripe's outer side is its width beyond
+        its inner flank."""
+        plain = np.flatnonzero(~ridge)
+        width = stripe_px[plain]
+        resolved = width >= 2.0 * self.sigma
+        offsets[plain[resolved]] += width[resolved]
+        idx = plain[~resolved]
+        if len(idx):
+            crests = np.minimum(ks[idx] + round(self.sigma / self.dt), self.profile.shape[1] - 1)
+            offsets[idx] = self._stripe_fit(rows[idx], crests, width[~resolved],
+                                            self.steps[crests] + width[~resolved] / 2.0)
 
     #: the stripe model's grids: blur σ (px) and the boundary's offset from the crest (px)
     _FIT_SIGMAS = (0.5, 0.75, 1.0, 1.3)
