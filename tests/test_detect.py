@@ -897,6 +897,34 @@ def test_a_lone_inner_flank_modelled_puts_hazy_edges_on_the_true_edges():
     assert 0.5 < offset < 1.2, offset
 
 
+def test_a_stripe_level_tolerance_takes_the_noise_out_of_hazy_edges():
+    """:attr:`DetectorConfig.stripe_level_tolerance_dn`: 1.5-2.5 km out in haze, with the lone
+    inner flanks modelled, a faint stripe's model keeps the candidates the noise lifted, and the
+    edges lie outward (measured +0.13 px on average); a tolerance of 6 DN below the pavement
+    halves that (+0.07 px). Tracked from the true pose, every 8th frame."""
+    from tools.bench_detect import _outward_offsets
+
+    sim = simulate(Scenario(seed=0).replace(render=RENDER_PRESETS["haze"],
+                                            approach={"start_distance_m": 2600.0}))
+    lone = DetectorConfig(lone_inner_flank_model=True)
+    bias = {}
+    for tolerance in (0.0, 6.0):
+        tracker = LineTracker(sim.camera, sim.runway,
+                              dataclasses.replace(lone, stripe_level_tolerance_dn=tolerance))
+        outward = []
+        for f in sim.frames[::8]:
+            truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+            if not (1500.0 <= f.position_w[1] - sim.runway.half_length < 2500.0
+                    and truth.in_view):
+                continue
+            det = tracker.track(sim.image(f), f.R_cw, f.position_w,
+                                np.diag([0.3e-3**2] * 3 + [0.5**2] * 3))
+            assert det.found, det.reason
+            outward += _outward_offsets(det.lines, truth, ("left", "right"))
+        bias[tolerance] = float(np.mean(outward))
+    assert bias[0.0] > 0.1 and -0.03 < bias[6.0] < 0.08, bias
+
+
 def test_an_unresolved_threshold_bar_keeps_its_nominal_length():
     """An unresolved bar shows its centre and its length times its brightness, not its length:
     searched freely, the length the least residual picks follows the noise and moves the

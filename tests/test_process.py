@@ -183,6 +183,17 @@ def test_print_config_round_trips(tmp_path, capsys):
     assert text == print_config()
 
 
+@pytest.mark.parametrize("text", ["stripe_level_tolerance_dn = -1.0",
+                                  "stripe_level_tolerance_dn = nan", "max_search_px = 0.0"])
+def test_a_bad_detector_value_is_refused_with_the_file(tmp_path, text):
+    """Refused when the file is read, not when a log without lines first needs the detector:
+    a log that carries its own lines would have run with it unread."""
+    path = tmp_path / "c.toml"
+    path.write_text(f"[detector]\n{text}\n")
+    with pytest.raises(ConfigError, match=f"{path}: detector.{text.split()[0]}"):
+        load_config(path)
+
+
 @pytest.mark.parametrize(("text", "expected"), [
     ("line_bias_sigma = 0.6", 0.6),
     ("line_bias_sigma = [0.75, 0.5, 0.75, 0.5, 0.4, 0.3]", (0.75, 0.5, 0.75, 0.5, 0.4, 0.3)),

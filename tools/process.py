@@ -200,6 +200,10 @@ class ProcessConfig:
                   f"must be an integer >= 1, got {value!r}")
         check(0.0 <= self.acquisition_min_match < 1.0, "acquisition_min_match",
               f"must be in [0, 1) (0 disables it), got {self.acquisition_min_match:g}")
+        try:  # also where the log's own lines leave the detector unused
+            self.detector.validate()
+        except VisionError as exc:
+            raise ConfigError(str(exc)) from exc
 
     @property
     def approach_prior(self) -> ApproachPrior:

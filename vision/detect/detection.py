@@ -3,6 +3,7 @@ and the detector's configuration."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -93,8 +94,18 @@ class DetectorConfig:
     #: inward in haze 1-3 km out. Off by default: it makes the tightly coupled filter in haze
     #: more accurate and honest, but the paper's design loses along-track and height there,
     #: because the hazy edges keep a common outward bias from the noise (0.1-0.2 px 1.5-2.5
-    #: km out) that the inward flanks had offset (docs/BENCHMARKS.md, thirteenth session)
+    #: km out) that the inward flanks had offset, and which stripe_level_tolerance_dn halves
+    #: (docs/BENCHMARKS.md, thirteenth session)
     lone_inner_flank_model: bool = False
+    #: an edge's stripe model (Profiles._stripe_fit) drops a candidate whose stripe level is
+    #: not above the pavement's, less this many DN of the samples' noise (times the level's σ
+    #: per unit noise). 0: paint is brighter, no tolerance. The level of a stripe the blur does
+    #: not resolve is poorly separated from the step beside it, and under noise the strict rule
+    #: keeps the placements the noise lifted: 0.1-0.2 px outward in haze 1.5-2.5 km out. Twice
+    #: the sensor's noise σ or so (6 for the simulated camera, ~3 DN) removes most of that
+    #: (docs/BENCHMARKS.md, thirteenth session); where the texture is what varies (clear air),
+    #: a tolerance that followed the profiles' gradient noise let far fits wander
+    stripe_level_tolerance_dn: float = 0.0
     #: a threshold fitted at an angle this many σ (its own and the prediction's, combined) from
     #: the predicted one is dropped and the frame keeps its edges: a straight line through the
     #: threshold on one side and a neighbouring feature on the other (a chevron, the bars' far
@@ -121,6 +132,8 @@ class DetectorConfig:
             raise InvalidInputError("detector max_search_px must be >= min_search_px")
         if not self.floor_noise_factor >= 0:
             raise InvalidInputError("detector floor_noise_factor must be >= 0")
+        if not 0 <= self.stripe_level_tolerance_dn < math.inf:
+            raise InvalidInputError("detector stripe_level_tolerance_dn must be a number >= 0")
         for name in ("offset_floor_px", "unresolved_bias", "contrast_offset_px", "contrast_end_px"):
             if len(getattr(self, name)) != 2 or not all(v >= 0 for v in getattr(self, name)):
                 raise InvalidInputError(f"detector {name} must be two numbers >= 0 "

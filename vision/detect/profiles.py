@@ -185,8 +185,9 @@ class Profiles:
         crest_t = self.steps[crests]
         win = np.ascontiguousarray(win, dtype=np.float64)
         margin = self.cfg.threshold_width_margin
-        if not width_free:
-            best_res, best_t0 = self._fit_widths(win, widths, (1.0,), half)
+        if not width_free:  # an edge's stripe
+            best_res, best_t0 = self._fit_widths(win, widths, (1.0,), half,
+                                                 self.cfg.stripe_level_tolerance_dn)
         elif margin >= 1.0:
             best_res, best_t0 = self._fit_widths(win, widths, (0.5, 0.75, 1.0, 1.5, 2.0), half)
         else:
@@ -199,8 +200,8 @@ class Profiles:
         out[good] = crest_t[fitted] + best_t0[fitted]
         return out
 
-    def _fit_widths(self, win: NDArray, widths: NDArray, factors: tuple[float, ...], half: int
-                    ) -> tuple[NDArray, NDArray]:
+    def _fit_widths(self, win: NDArray, widths: NDArray, factors: tuple[float, ...], half: int,
+                    level_tolerance: float = 0.0) -> tuple[NDArray, NDArray]:
         """Each profile's least residual over the stripe model of each width factor times
         ``widths`` (the first of equal residuals wins, in the factors' order), each on the
         model of its width to 0.1 px, and that candidate's ``t0``."""
@@ -210,7 +211,8 @@ class Profiles:
         bins = np.maximum(np.rint(np.outer(factors, widths) * 10.0), 0).astype(np.int64).ravel()
         rows_of = np.tile(np.arange(n, dtype=np.int64), len(factors))
         stripe_rows, basis = _basis_table(half, self.dt, 50 * (int(bins.max()) // 50 + 1))
-        _fit_candidates(win, rows_of, bins, basis, stripe_rows, offsets, best_res, best_t0)
+        _fit_candidates(win, rows_of, bins, basis, stripe_rows, offsets, best_res, best_t0,
+                        level_tolerance)
         return best_res, best_t0
 
     def band_contrast(self, r: NDArray, offsets: NDArray, band: float) -> float:
@@ -338,7 +340,8 @@ def _flanks(grad, profile, any_peak, steps, dt, rows, ks, polarity, reach,
 
 
 @njit(cache=True)
-def _fit_candidates(win, rows, bins, basis, stripe_rows, offsets, best_res, best_t0):
+def _fit_candidates(win, rows, bins, basis, stripe_rows, offsets, best_res, best_t0,
+                    level_tolerance):
     """For each job ``a``, profile ``win[rows[a]]`` (about its crest) on the stripe model of
     width ``bins[a]`` tenths of a pixel: the candidate ``(σ, t0)`` of least residual, where it
     beats ``best_res`` (``best_t0`` its ``t0``). The residual of the least-squares fit of
@@ -353,9 +356,12 @@ def _fit_candidates(win, rows, bins, basis, stripe_rows, offsets, best_res, best
             yy += win[r, t] * win[r, t]
         for k in range(basis.shape[1]):
             level = 0.0
+            spread = 0.0  # the level's σ per unit of the samples' noise, squared
             for t in range(n_t):
                 level += stripe_rows[w, k, t] * win[r, t]
-            if level <= 0.0:  # a stripe is brighter than the pavement inside
+                spread += stripe_rows[w, k, t] * stripe_rows[w, k, t]
+            # a stripe is brighter than the pavement inside (within the tolerance)
+            if level <= -level_tolerance * np.sqrt(spread):
                 continue
             c0 = c1 = c2 = c3 = 0.0
             for t in range(n_t):
