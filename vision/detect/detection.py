@@ -102,7 +102,7 @@ class DetectorConfig:
     #: per unit noise). 0: paint is brighter, no tolerance. The level of a stripe the blur does
     #: not resolve is poorly separated from the step beside it, and under noise the strict rule
     #: keeps the placements the noise lifted: 0.1-0.2 px outward in haze 1.5-2.5 km out. Twice
-    #: the sensor's noise σ or so (6 for the simulated camera, ~3 DN) removes most of that
+    #: the sensor's noise σ or so (6 for the simulated camera, ~3 DN) halves that
     #: (docs/BENCHMARKS.md, thirteenth session); where the texture is what varies (clear air),
     #: a tolerance that followed the profiles' gradient noise let far fits wander
     stripe_level_tolerance_dn: float = 0.0

@@ -136,7 +136,7 @@ class Profiles:
         return offsets, flags
 
     def _lone_inner_flanks(self, rows: NDArray, ks: NDArray, stripe_px: NDArray,
-                                 ridge: NDArray, offsets: NDArray) -> None:
+                           ridge: NDArray, offsets: NDArray) -> None:
         """The stripe's outer side at inner-flank peaks ``ks`` that no outer flank partners
         (``~ridge``; ``offsets`` updated in place; :attr:`DetectorConfig.lone_inner_flank_model`).
         Where the shoulder is nearly as bright as the stripe (haze) its outer flank falls under
@@ -346,8 +346,9 @@ def _fit_candidates(win, rows, bins, basis, stripe_rows, offsets, best_res, best
     width ``bins[a]`` tenths of a pixel: the candidate ``(σ, t0)`` of least residual, where it
     beats ``best_res`` (``best_t0`` its ``t0``). The residual of the least-squares fit of
     candidate k is ``|y|² - |Q_kᵀ y|²`` (``basis[w, k]`` = ``Q_kᵀ``, 4 x n), and a candidate whose
-    stripe level (``stripe_rows[w, k] · y``) is not above the pavement's is out. In numpy the
-    same was one matrix product per width and a dozen calls around each."""
+    stripe level (``stripe_rows[w, k] · y``) is not above the pavement's, less
+    ``level_tolerance`` times its σ per unit noise (``|stripe_rows[w, k]|``), is out. In numpy
+    the same was one matrix product per width and a dozen calls around each."""
     n_t = win.shape[1]
     for a in range(rows.shape[0]):
         r, w = rows[a], bins[a]
