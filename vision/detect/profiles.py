@@ -211,8 +211,10 @@ class Profiles:
         bins = np.maximum(np.rint(np.outer(factors, widths) * 10.0), 0).astype(np.int64).ravel()
         rows_of = np.tile(np.arange(n, dtype=np.int64), len(factors))
         stripe_rows, basis = _basis_table(half, self.dt, 50 * (int(bins.max()) // 50 + 1))
+        # a candidate is out where its level is below -tolerance x its σ per unit noise
+        level_floor = -level_tolerance * _level_sigmas(half, self.dt, len(stripe_rows))
         _fit_candidates(win, rows_of, bins, basis, stripe_rows, offsets, best_res, best_t0,
-                        level_tolerance)
+                        level_floor)
         return best_res, best_t0
 
     def band_contrast(self, r: NDArray, offsets: NDArray, band: float) -> float:
@@ -341,13 +343,12 @@ def _flanks(grad, profile, any_peak, steps, dt, rows, ks, polarity, reach,
 
 @njit(cache=True)
 def _fit_candidates(win, rows, bins, basis, stripe_rows, offsets, best_res, best_t0,
-                    level_tolerance):
+                    level_floor):
     """For each job ``a``, profile ``win[rows[a]]`` (about its crest) on the stripe model of
     width ``bins[a]`` tenths of a pixel: the candidate ``(σ, t0)`` of least residual, where it
     beats ``best_res`` (``best_t0`` its ``t0``). The residual of the least-squares fit of
     candidate k is ``|y|² - |Q_kᵀ y|²`` (``basis[w, k]`` = ``Q_kᵀ``, 4 x n), and a candidate whose
-    stripe level (``stripe_rows[w, k] · y``) is not above the pavement's, less
-    ``level_tolerance`` times its σ per unit noise (``|stripe_rows[w, k]|``), is out. In numpy
+    stripe level (``stripe_rows[w, k] · y``) is not above ``level_floor[w, k]`` is out. In numpy
     the same was one matrix product per width and a dozen calls around each."""
     n_t = win.shape[1]
     for a in range(rows.shape[0]):
@@ -357,12 +358,9 @@ def _fit_candidates(win, rows, bins, basis, stripe_rows, offsets, best_res, best
             yy += win[r, t] * win[r, t]
         for k in range(basis.shape[1]):
             level = 0.0
-            spread = 0.0  # the level's σ per unit of the samples' noise, squared
             for t in range(n_t):
                 level += stripe_rows[w, k, t] * win[r, t]
-                spread += stripe_rows[w, k, t] * stripe_rows[w, k, t]
-            # a stripe is brighter than the pavement inside (within the tolerance)
-            if level <= -level_tolerance * np.sqrt(spread):
+            if level <= level_floor[w, k]:  # a stripe is brighter than the pavement inside
                 continue
             c0 = c1 = c2 = c3 = 0.0
             for t in range(n_t):
@@ -384,6 +382,14 @@ def _basis_table(half: int, dt: float, n_widths: int) -> tuple[NDArray, NDArray]
     parts = [_stripe_basis(max(w / 10.0, 0.05), half, dt) for w in range(n_widths)]
     return (np.ascontiguousarray(np.stack([p[0] for p in parts])),
             np.ascontiguousarray(np.stack([p[1] for p in parts])))
+
+
+@functools.lru_cache(maxsize=8)
+def _level_sigmas(half: int, dt: float, n_widths: int) -> NDArray[np.float64]:
+    """The stripe level's σ per unit of the samples' noise, per width and candidate (w, k):
+    the norm of its row of the pseudo-inverse (:func:`_basis_table`)."""
+    stripe_rows, _ = _basis_table(half, dt, n_widths)
+    return np.ascontiguousarray(np.sqrt(np.sum(stripe_rows**2, axis=-1)))
 
 
 def _stripe_basis(width: float, half: int, dt: float) -> tuple[NDArray, NDArray]:
