@@ -104,7 +104,7 @@ def first_pass(path: Path, config: ProcessConfig, repeats: int) -> str:
     times; the workers forked once, warm (:func:`tools.process.worker_pool`)."""
     log = load_log(path, config.topics.as_request())
     runway = config.runway.build()
-    mounting = config.mounting.matrices() or log.mounting
+    mounting = process.camera_mounting(log, config)
     R_cb = None if mounting is None else mounting[0]
     seconds: dict[str, list[float]] = {"run ahead in the workers": [], "in order here": []}
     with process.worker_pool(log.images, 2, log.camera, runway, config.detector) as workers:

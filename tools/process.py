@@ -646,6 +646,7 @@ class AcquisitionsAhead:
                                                     self.runway, self.config, self.prior)
 
     def take(self, index: int) -> Detection | None:
+        """Frame ``index``'s detection from its worker (None: none ran ahead for it)."""
         future = self._pending.pop(index, None)
         return None if future is None else future.result()
 
@@ -711,7 +712,7 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
     timings = {"read_s": time.perf_counter() - t0}
     notes = list(log.warnings) + list(log.report.warnings)
     progress = Progress(len(log.images), log.path.name) if show_progress else None
-    mounting = config.mounting.matrices() or log.mounting
+    mounting = camera_mounting(log, config)
     rig = None
     if log.camera is not None and mounting is not None:
         rig = CameraRig(log.camera, mounting[0], mounting[1])
@@ -721,7 +722,7 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
         if workers is not None:  # detection's warm-up, then the forks
             timings["workers_s"] = time.perf_counter() - t_workers
         frames = frame_lines(log, runway, config, progress,
-                        None if mounting is None else mounting[0], workers)
+                             None if mounting is None else mounting[0], workers)
         if progress is not None:
             progress.update(progress.total)
         timings["detect_s"] = frames.detect_s
@@ -903,6 +904,12 @@ def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig
                       "detect (guided by the first pass's smoother)", first.detect_s)
 
 
+def camera_mounting(log: LogData, config: ProcessConfig) -> tuple[NDArray, NDArray] | None:
+    """``(C_b^c, lever arm)`` of the camera on the IMU: the config's, else the log's
+    ``/tf_static`` (None: neither says)."""
+    return config.mounting.matrices() or log.mounting
+
+
 def camera_rotations(log: LogData, R_cb: NDArray | None) -> CameraRotations | None:
     """The camera's rotations between frames from the log's gyro through the mounting
     ``R_cb`` (None without a mounting or with too few samples: the first pass then follows
@@ -939,7 +946,7 @@ def _uses_log_lines(log: LogData, config: ProcessConfig) -> bool:
 
 
 def _detects(log: LogData, config: ProcessConfig) -> bool:
-    """Whether :func:`_lines` detects the lines in the log's images."""
+    """Whether :func:`frame_lines` detects the lines in the log's images."""
     return (not _uses_log_lines(log, config) and log.camera is not None
             and any(i is not None for i in log.images))
 

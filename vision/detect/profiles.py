@@ -211,10 +211,8 @@ class Profiles:
         bins = np.maximum(np.rint(np.outer(factors, widths) * 10.0), 0).astype(np.int64).ravel()
         rows_of = np.tile(np.arange(n, dtype=np.int64), len(factors))
         stripe_rows, basis = _basis_table(half, self.dt, 50 * (int(bins.max()) // 50 + 1))
-        # a candidate is out where its level is below -tolerance x its σ per unit noise
-        level_floor = -level_tolerance * _level_sigmas(half, self.dt, len(stripe_rows))
         _fit_candidates(win, rows_of, bins, basis, stripe_rows, offsets, best_res, best_t0,
-                        level_floor)
+                        _level_sigmas(half, self.dt, len(stripe_rows)), level_tolerance)
         return best_res, best_t0
 
     def band_contrast(self, r: NDArray, offsets: NDArray, band: float) -> float:
@@ -343,12 +341,13 @@ def _flanks(grad, profile, any_peak, steps, dt, rows, ks, polarity, reach,
 
 @njit(cache=True)
 def _fit_candidates(win, rows, bins, basis, stripe_rows, offsets, best_res, best_t0,
-                    level_floor):
+                    level_sigmas, level_tolerance):
     """For each job ``a``, profile ``win[rows[a]]`` (about its crest) on the stripe model of
     width ``bins[a]`` tenths of a pixel: the candidate ``(σ, t0)`` of least residual, where it
     beats ``best_res`` (``best_t0`` its ``t0``). The residual of the least-squares fit of
     candidate k is ``|y|² - |Q_kᵀ y|²`` (``basis[w, k]`` = ``Q_kᵀ``, 4 x n), and a candidate whose
-    stripe level (``stripe_rows[w, k] · y``) is not above ``level_floor[w, k]`` is out. In numpy
+    stripe level (``stripe_rows[w, k] · y``) is not above the pavement's, less
+    ``level_tolerance`` times its σ per unit noise (``level_sigmas[w, k]``), is out. In numpy
     the same was one matrix product per width and a dozen calls around each."""
     n_t = win.shape[1]
     for a in range(rows.shape[0]):
@@ -360,7 +359,8 @@ def _fit_candidates(win, rows, bins, basis, stripe_rows, offsets, best_res, best
             level = 0.0
             for t in range(n_t):
                 level += stripe_rows[w, k, t] * win[r, t]
-            if level <= level_floor[w, k]:  # a stripe is brighter than the pavement inside
+            # a stripe is brighter than the pavement inside
+            if level <= -level_tolerance * level_sigmas[w, k]:
                 continue
             c0 = c1 = c2 = c3 = 0.0
             for t in range(n_t):
