@@ -16,11 +16,14 @@ from vision.detect import (
     OUT_OF_VIEW,
     TOO_SMALL,
     UNLIKE_ANNEX_14,
+    ApproachPrior,
     DetectorConfig,
     LineTracker,
     acquire,
     distort_ideal,
     find_segments,
+    hypothesis_tracker,
+    judge_hypothesis,
     predicted_corners,
 )
 from vision.errors import InvalidInputError
@@ -84,6 +87,50 @@ def test_tracked_lines_against_rendered_truth(approach):
     assert np.median(errors) < 0.25 and np.percentile(errors, 95) < 0.7
     z = np.array(z)
     assert 0.2 < np.var(z) < 2.0, np.var(z)
+
+
+def test_the_scatter_covariance_is_the_stated_one_without_its_floors(approach):
+    """LineTracker.scatter_line (what ``tools.bench_detect covariance`` compares the stated σ
+    with): with the floors at zero it is the stated covariance; with them, the stated offset
+    variance is the scatter's plus at least the offset floor's square, about the same point."""
+    f = approach.frames[200]
+    R, p, cov = _prior(f, np.random.default_rng(3), approach.runway)
+    bare = DetectorConfig(offset_floor_px=(0.0, 0.0), end_floor_px=0.0, unresolved_bias=(0.0, 0.0))
+    for config in (bare, DetectorConfig()):
+        tracker = LineTracker(approach.camera, approach.runway, config)
+        det = tracker.track(approach.image(f), R, p, cov)
+        assert det.found, det.reason
+        for name, fit in det.fits.items():
+            stated, scatter = getattr(det.lines, name), tracker.scatter_line(fit)
+            np.testing.assert_allclose(scatter.coeffs, stated.coeffs)
+            point, _, s_offset = stated.local_uncertainty()
+            point_scatter, _, s_scatter = scatter.local_uncertainty()
+            if config is bare:
+                np.testing.assert_allclose(scatter.cov, stated.cov, rtol=1e-12)
+            else:
+                floor = config.offset_floor_px[name == "threshold"]
+                assert s_offset**2 - s_scatter**2 >= floor**2 * (1 - 1e-9)
+                np.testing.assert_allclose(point, point_scatter, atol=1e-6)
+
+
+def test_a_hypothesis_is_judged_by_the_runway_it_shows(approach):
+    """judge_hypothesis, acquisition's judgement of each hypothesis it tracks: the true pose
+    800 m out shows the runway conclusively; moved 180 m to either side, one runway onto the
+    parallel taxiway, its lines are refused."""
+    f = next(f for f in approach.frames if f.position_w[1] - approach.runway.half_length < 800)
+    truth = frame_truth(approach.camera, approach.runway, f.R_cw, f.position_w)
+    tracker = hypothesis_tracker(approach.camera, approach.runway)
+    img = tracker.prepare(approach.image(f))
+    blurred = cv2.GaussianBlur(img, (3, 3), 0.7)
+    verdict = judge_hypothesis(f.R_cw, f.position_w, img, blurred, tracker, approach.camera,
+                               approach.runway, ApproachPrior())
+    assert verdict.rejected is None and verdict.conclusive and verdict.score > 0
+    assert np.max(_corner_errors(verdict.detection.lines, truth)) < 1.0
+    for side in (-180.0, 180.0):
+        moved = f.position_w + approach.runway.R_wr @ np.array([side, 0.0, 0.0])
+        other = judge_hypothesis(f.R_cw, moved, img, blurred, tracker, approach.camera,
+                                 approach.runway, ApproachPrior())
+        assert other.rejected is not None and not other.conclusive
 
 
 def test_distortion_is_handled_through_the_camera_model():

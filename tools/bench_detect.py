@@ -1,6 +1,7 @@
 """Runway line detection on rendered approaches: accuracy, consistency and speed.
 
     python -m tools.bench_detect accuracy [--seeds 2] [--every 8] [--config TOML]
+    python -m tools.bench_detect covariance [--seeds 2] [--every 8] [--config TOML]
     python -m tools.bench_detect speed [--frames 40]
     python -m tools.bench_detect bias [--seed 2]
     python -m tools.bench_detect edge-thirds [--seed 0] [--near 2100] [--far 2700]
@@ -8,6 +9,7 @@
     python -m tools.bench_detect acquisition [--seeds 2] [--every 8] [--method ridge]
                                              [--max-segments 60] [--max-hypotheses 5]
                                              [--no-early-stop] [--camera WxH]
+    python -m tools.bench_detect misses [--seeds 2] [--every 8]
     python -m tools.bench_detect ranking [--seeds 2] [--every 8]
     python -m tools.bench_detect stripes [--seeds 2] [--every 8]
     python -m tools.bench_detect first-pass [--seed 0] [--track-back] [--acquisition-range M]
@@ -25,6 +27,12 @@ crosswind, the nose crabbed 8°), all with the parallel taxiway and road as dist
   normalized offset and angle errors (1 when the covariance tells the truth);
 * acquisition with no prior, frames closer than 3 km: right (all corner errors < 2 px), wrong
   (a false detection) or none.
+
+``covariance``: the accuracy command's tracked lines by condition, range band, line (edges,
+threshold) and the flank the points came from (``vision.detect.LineFit.flank``): the RMS offset
+and angle errors against their stated σ and the σ of the points' scatter alone (the floors
+left out), and the mean square of the errors normalized by each: where the stated covariance is
+cautious or overconfident, and whether it is the floors or the scatter that makes it so.
 
 ``bias``: the mean signed error of each line, outward positive (away from the runway across
 an edge, toward the approach across the threshold), tracked from the true pose on a 1.5 km
@@ -44,6 +52,13 @@ filter's model of them (``vision.detect.CORRELATED_ERRORS``, ``fusion.line_bias`
 and the number of segments and tracked hypotheses of :func:`vision.detect.acquire` chosen
 (``--no-early-stop``: every one tracked, none ending the search as conclusive): right, wrong
 and none by condition and range, and ms per frame.
+
+``misses``: the acquisition frames acquisition misses, one row each: the true pose judged as a
+hypothesis would be (:func:`vision.detect.judge_hypothesis`: does the runway pass the checks at
+all?) and, at each ridge level (:data:`vision.detect.RIDGE_LEVELS`), the segments (both true
+edges among them? among the longest, which are paired?), the first hypothesis within
+:data:`NEAR_TRUTH_PX` of the truth, where it stands in the order acquisition tracks them
+(:func:`vision.detect.tracked_hypotheses`) and how it is judged.
 
 ``ranking``: on the same frames, the rank of the first right hypothesis of the twenty that
 :func:`vision.detect.rank_hypotheses` ranks first, with its weights and with the previous ones;
@@ -91,6 +106,8 @@ from tools.sim.scenario import RENDER_PRESETS, Scenario
 from tools.sim.simulator import Simulation, simulate
 from vision.detect import (
     MAX_SEGMENTS,
+    RIDGE_LEVELS,
+    RIDGE_MIN_SEGMENTS,
     ApproachPrior,
     CameraRotations,
     DetectorConfig,
@@ -99,7 +116,10 @@ from vision.detect import (
     find_segments,
     hypothesis_covariance,
     hypothesis_tracker,
+    judge_hypothesis,
+    predicted_corners,
     rank_hypotheses,
+    tracked_hypotheses,
 )
 from vision.lines import ImageLine
 from vision.uncertainty import apply_pose_error
@@ -227,6 +247,89 @@ def acquisition(seeds: int, every: int, method: str, max_segments: int, max_hypo
         rows.append(f"| {name} | {band[0]}–{band[1]} | {sum(a.values())} | {a['right']} | "
                     f"{a['wrong']} | {a['none']} |")
     rows += ["", f"{1e3 * elapsed / max(count, 1):.1f} ms a frame (mean of {count})"]
+    return "\n".join(rows)
+
+
+#: a hypothesis whose corners all lie this close to the true ones (px) is the runway's own
+NEAR_TRUTH_PX = 4.0
+
+
+def _near_truth(ranked, camera, runway, corners: np.ndarray) -> int | None:
+    """The rank of ``ranked``'s first hypothesis within :data:`NEAR_TRUTH_PX` of the true
+    undistorted ``corners`` (None: none is)."""
+    for k in range(len(ranked)):
+        c, _ = predicted_corners(camera, runway, ranked.R_cw[k], ranked.position_w[k], None)
+        if np.max(np.abs(c - corners)) < NEAR_TRUTH_PX:
+            return k
+    return None
+
+
+def _verdict_text(verdict, conclusive_only: bool) -> str:
+    if verdict.rejected is not None:
+        return verdict.rejected
+    if verdict.conclusive:
+        return "conclusive"
+    return "not conclusive" + (" (only a conclusive one counts here)" if conclusive_only else "")
+
+
+def _level_story(sim, truth, img, judged, level: int, searched: bool, max_hypotheses: int
+                 ) -> tuple[str, int]:
+    """What ridge ``level`` (:data:`vision.detect.RIDGE_LEVELS`) has of the runway on a missed
+    frame: its segments, whether both true edges are among them (and among the longest, which
+    are paired), the first hypothesis near the truth, where it stands in the order acquisition
+    tracks them and how it is judged (``judged``: the frame prepared, blurred and its tracker).
+    Returns the text and the level's segment count."""
+    lvl, prior = RIDGE_LEVELS[level], ApproachPrior()
+    corners = truth.corners_ideal
+    segments = find_segments(img, sim.camera, "ridge", sigmas=lvl.sigmas, along_px=lvl.along_px,
+                             angle_step=lvl.angle_step)
+    longest = sorted(segments, key=lambda seg: -seg.length)[:MAX_SEGMENTS]
+    edges = ("among the longest" if _edges_among(longest, corners) else
+             "among them" if _edges_among(segments, corners) else "not among them")
+    text = f"{len(segments)} segments, edges {edges}" + ("" if searched else " (not searched)")
+    ranked = rank_hypotheses(img, sim.camera, sim.runway, prior, level=lvl)
+    k = None if ranked.reason is not None else _near_truth(ranked, sim.camera, sim.runway,
+                                                           corners)
+    if k is None:
+        return text + "; no hypothesis near the truth", len(segments)
+    order = list(tracked_hypotheses(ranked, max_hypotheses, conclusive_only=level > 0))
+    where = (f"tracked as no. {order.index(k) + 1}" if k in order else "not worth a track")
+    verdict = judge_hypothesis(ranked.R_cw[k], ranked.position_w[k], *judged, sim.camera,
+                               sim.runway, prior)
+    return (text + f"; rank {k + 1} near the truth, {where}: {_verdict_text(verdict, level > 0)}",
+            len(segments))
+
+
+def misses(seeds: int, every: int, max_hypotheses: int = 5) -> str:
+    """The ``misses`` command: acquisition's frames closer than 3 km that it misses (none or
+    wrong), and why, level by level (:func:`_level_story`), with the true pose judged as a
+    hypothesis would be."""
+    import cv2
+
+    rows = ["| condition | seed | frame | m out | acquired | the true pose judged | "
+            + " | ".join(f"level {k + 1}" for k in range(len(RIDGE_LEVELS))) + " |",
+            "|---" * (6 + len(RIDGE_LEVELS)) + "|"]
+    truth_passes = missed = 0
+    for name, sim, f, truth, d in _acquisition_frames(seeds, every):
+        img = sim.image(f)
+        found = _acquired(acquire(img, sim.camera, sim.runway), truth)
+        if found == "right":
+            continue
+        missed += 1
+        tracker = hypothesis_tracker(sim.camera, sim.runway)
+        prepared = tracker.prepare(img)
+        judged = (prepared, cv2.GaussianBlur(prepared, (3, 3), 0.7), tracker)
+        oracle = judge_hypothesis(f.R_cw, f.position_w, *judged, sim.camera, sim.runway,
+                                  ApproachPrior())
+        truth_passes += oracle.rejected is None
+        cells, count = [], None
+        for level in range(len(RIDGE_LEVELS)):
+            searched = level < 2 or count < RIDGE_MIN_SEGMENTS[level - 1]
+            text, count = _level_story(sim, truth, img, judged, level, searched, max_hypotheses)
+            cells.append(text)
+        rows.append(f"| {name} | {sim.scenario.seed} | {f.index} | {d:.0f} | {found} | "
+                    f"{_verdict_text(oracle, False)} | " + " | ".join(cells) + " |")
+    rows += ["", f"{missed} frames missed; the true pose passes every check on {truth_passes}"]
     return "\n".join(rows)
 
 
@@ -477,7 +580,6 @@ def lock(seed: int, frames: int, contrast_offset: tuple[float, float] = (0.4, 0.
     import cv2
 
     from tools import process
-    from vision.detect import predicted_corners
 
     sim = simulate(Scenario(seed=seed))
     quality = [cv2.IMWRITE_JPEG_QUALITY, sim.scenario.render.jpeg_quality]
@@ -545,6 +647,52 @@ def accuracy(seeds: int, every: int, config: DetectorConfig | None = None) -> st
     return "\n".join(["Tracking from a filter-like prediction", "", *rows, "",
                       "Acquisition with no prior", "", *acq_rows, "", "Acquisition by range", "",
                       *band_rows])
+
+
+def _line_errors(tracker: LineTracker, fit, line: ImageLine, true: ImageLine) -> tuple:
+    """One fitted line against the truth: the offset (px) and angle (rad) errors at the point
+    where they decouple, their stated σ, and their σ from the points' scatter alone
+    (:meth:`vision.detect.LineTracker.scatter_line`; the floors add to it at the same point)."""
+    point, sa_scatter, so_scatter = tracker.scatter_line(fit).local_uncertainty()
+    _, sa, so = line.local_uncertainty()
+    angle = (line.theta - true.theta + np.pi / 2) % np.pi - np.pi / 2
+    return float(true.distance(point[None])[0]), float(angle), so, sa, so_scatter, sa_scatter
+
+
+def covariance(seeds: int, every: int, config: DetectorConfig | None = None) -> str:
+    """The ``covariance`` command: the accuracy command's tracked lines by condition, range
+    band, line kind and the flank its points came from: RMS error against the stated σ and the
+    σ of the points' scatter alone, and E[z²] of each."""
+    cells: dict[tuple, list] = {}
+    for name in CONDITIONS:
+        tracker, owner = None, None
+        for sim, _f, truth, _d, band, _img, det in _tracked_frames(name, seeds, every, config):
+            if not det.found:
+                continue
+            if owner is not sim:
+                tracker, owner = LineTracker(sim.camera, sim.runway, config), sim
+            for line_name, fit in det.fits.items():
+                line = getattr(det.lines, line_name)
+                if line is None:
+                    continue
+                kind = "threshold" if line_name == "threshold" else "edges"
+                cells.setdefault((name, band, kind, fit.flank), []).append(
+                    _line_errors(tracker, fit, line, getattr(truth.lines, line_name)))
+    rows = ["| condition | range m | lines | flank | n | offset: RMS error px | stated σ | "
+            "scatter σ | E[z²] stated / scatter | angle: RMS error mrad | stated σ | scatter σ | "
+            "E[z²] stated / scatter |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    order = list(CONDITIONS)
+    for (name, band, kind, flank), records in sorted(
+            cells.items(), key=lambda c: (order.index(c[0][0]), *c[0][1:])):
+        e_off, e_ang, so, sa, so_s, sa_s = np.array(records).T
+        rows.append(
+            f"| {name} | {band[0]}–{band[1]} | {kind} | {flank} | {len(records)} | "
+            f"{np.sqrt(np.mean(e_off**2)):.3f} | {np.median(so):.3f} | {np.median(so_s):.3f} | "
+            f"{np.mean((e_off / so) ** 2):.2f} / {np.mean((e_off / so_s) ** 2):.2f} | "
+            f"{1e3 * np.sqrt(np.mean(e_ang**2)):.1f} | {1e3 * np.median(sa):.1f} | "
+            f"{1e3 * np.median(sa_s):.1f} | {np.mean((e_ang / sa) ** 2):.2f} / "
+            f"{np.mean((e_ang / sa_s) ** 2):.2f} |")
+    return "\n".join(rows)
 
 
 def bias(seed: int) -> str:
@@ -813,6 +961,14 @@ def main() -> int:
     a.add_argument("--every", type=int, default=8, help="every N-th frame")
     a.add_argument("--config", default=None, metavar="TOML",
                    help="detect with the [detector] keys of this `runway-nav process` config file")
+    v = sub.add_parser("covariance")
+    v.add_argument("--seeds", type=int, default=2)
+    v.add_argument("--every", type=int, default=8, help="every N-th frame")
+    v.add_argument("--config", default=None, metavar="TOML",
+                   help="detect with the [detector] keys of this `runway-nav process` config file")
+    m = sub.add_parser("misses")
+    m.add_argument("--seeds", type=int, default=2)
+    m.add_argument("--every", type=int, default=8, help="every N-th frame")
     s = sub.add_parser("speed")
     s.add_argument("--frames", type=int, default=40)
     c = sub.add_parser("correlation")
@@ -876,6 +1032,10 @@ def main() -> int:
     args = parser.parse_args()
     if args.what == "accuracy":
         print(accuracy(args.seeds, args.every, _detector_config(args.config)))
+    elif args.what == "covariance":
+        print(covariance(args.seeds, args.every, _detector_config(args.config)))
+    elif args.what == "misses":
+        print(misses(args.seeds, args.every))
     elif args.what == "acquisition":
         print(acquisition(args.seeds, args.every, args.method, args.max_segments,
                           args.max_hypotheses, not args.no_early_stop, args.camera))

@@ -39,14 +39,20 @@ is 6x6 over ``[δθ_w, δp_w]`` (:mod:`vision.uncertainty`).
 
 from vision.detect.acquisition import (
     MAX_SEGMENTS,
+    REFUTED,
+    RIDGE_LEVELS,
+    RIDGE_MIN_SEGMENTS,
     ApproachPrior,
     Hypotheses,
     Segment,
+    Verdict,
     acquire,
     find_segments,
     hypothesis_covariance,
     hypothesis_tracker,
+    judge_hypothesis,
     rank_hypotheses,
+    tracked_hypotheses,
 )
 from vision.detect.detection import (
     CORRELATED_ERRORS,
@@ -64,8 +70,8 @@ from vision.detect.motion import CameraRotations, MotionModel, PoseTrack
 from vision.detect.tracker import LineTracker, distort_ideal, predicted_corners
 
 __all__ = ["CORRELATED_ERRORS", "INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "MAX_SEGMENTS",
-           "OUT_OF_VIEW", "TOO_SMALL", "UNLIKE_ANNEX_14", "ApproachPrior", "CameraRotations",
-           "Detection", "DetectorConfig",
-           "Hypotheses", "LineFit", "LineTracker", "MotionModel", "PoseTrack", "Segment",
+           "OUT_OF_VIEW", "REFUTED", "RIDGE_LEVELS", "RIDGE_MIN_SEGMENTS", "TOO_SMALL",
+           "UNLIKE_ANNEX_14", "ApproachPrior", "CameraRotations", "Detection", "DetectorConfig",
+           "Hypotheses", "LineFit", "LineTracker", "MotionModel", "PoseTrack", "Segment", "Verdict",
            "acquire", "distort_ideal", "find_segments", "hypothesis_covariance", "hypothesis_tracker",
-           "predicted_corners", "rank_hypotheses"]
+           "judge_hypothesis", "predicted_corners", "rank_hypotheses", "tracked_hypotheses"]

@@ -266,16 +266,17 @@ def rank_hypotheses(image: ArrayLike, camera: Camera, runway: Runway,
                     prior: ApproachPrior | None = None, method: str = "ridge",
                     max_segments: int = MAX_SEGMENTS, max_gap_px: int = RIDGE_GAP_PX,
                     centreline_dn: float = RANK_CENTRELINE_DN,
-                    overhang_floor: float = RANK_OVERHANG_FLOOR) -> Hypotheses:
+                    overhang_floor: float = RANK_OVERHANG_FLOOR,
+                    level: RidgeLevel = RIDGE_LEVELS[0]) -> Hypotheses:
     """The runway hypotheses of a raw grey image, ranked as :func:`acquire` ranks them before
-    tracking any: each pair of the ``max_segments`` longest segments (:func:`find_segments`)
-    with the threshold across their lower ends, solved for a pose and kept inside ``prior``'s
-    envelope, ordered by :func:`_likeness` with these weights."""
+    tracking any: each pair of the ``max_segments`` longest segments (:func:`find_segments`, at
+    the ridge ``level``) with the threshold across their lower ends, solved for a pose and kept
+    inside ``prior``'s envelope, ordered by :func:`_likeness` with these weights."""
     img = LineTracker(camera, runway).prepare(image)
     raw = np.asarray(image)
     return _ranked(raw if raw.ndim == 2 else img, cv2.GaussianBlur(img, (3, 3), 0.7), camera,
                    runway, prior if prior is not None else ApproachPrior(), method, max_segments,
-                   max_gap_px, centreline_dn, overhang_floor)
+                   max_gap_px, centreline_dn, overhang_floor, level)
 
 
 def _ranked(grey: NDArray, blurred: NDArray, camera: Camera, runway: Runway, prior: ApproachPrior,
@@ -389,13 +390,79 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     return det
 
 
-def _best_hypothesis(ranked: Hypotheses, img: NDArray, blurred: NDArray, tracker: LineTracker,
-                     camera: Camera, runway: Runway, prior: ApproachPrior, max_hypotheses: int,
-                     conclusive_only: bool = False) -> Detection:
-    """:func:`acquire`'s choice among a frame's ranked hypotheses (``img`` prepared by
-    ``tracker``, ``blurred`` its light blur); with ``conclusive_only`` only a conclusive one."""
-    if ranked.reason is not None:
-        return not_found(ranked.reason)
+#: :attr:`Verdict.rejected` of a hypothesis whose threshold stripes refute it (it does not
+#: count against :func:`acquire`'s ``max_hypotheses``)
+REFUTED = "its threshold stripes unlike Annex 14"
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """One hypothesis tracked and judged as :func:`acquire` judges it
+    (:func:`judge_hypothesis`): its detection (None where tracking raised), its score, whether
+    it shows the runway conclusively (:func:`_conclusive`), and why it cannot be the runway
+    (None: it can)."""
+
+    detection: Detection | None
+    score: float = 0.0
+    conclusive: bool = False
+    rejected: str | None = None
+
+
+def judge_hypothesis(R_cw: NDArray, position_w: NDArray, img: NDArray, blurred: NDArray,
+                     tracker: LineTracker, camera: Camera, runway: Runway, prior: ApproachPrior
+                     ) -> Verdict:
+    """A hypothesis's pose ``(R_cw = C_w^c, camera centre position_w in w)`` tracked with its
+    prior stated in the image (:func:`hypothesis_covariance`) on ``img`` (prepared by
+    ``tracker``, :func:`hypothesis_tracker`; ``blurred`` its light blur) and judged: its score
+    is the geometric mean over its lines of support x contrast x (0.25 + stripe share), raised
+    by its centreline and the likeness of its edges, lowered by its threshold's overhang,
+    weighed by its stripes' Annex 14 match where they are wide enough; it is rejected where it
+    is not tracked, gives no pose, lies outside ``prior``'s envelope, lacks the markings its
+    size would show, has threshold bars before its threshold or stripes unlike Annex 14
+    (:data:`REFUTED`)."""
+    try:
+        det = tracker.track(img, R_cw, position_w,
+                            hypothesis_covariance(camera, runway, R_cw, position_w), prepared=img)
+    except VisionError as exc:
+        return Verdict(None, rejected=f"not tracked ({exc})")
+    if not det.found:
+        return Verdict(det, rejected=f"not tracked ({det.reason})")
+    # every line must be supported: the geometric mean, not the sum
+    score = float(np.exp(np.mean([np.log(f.support * f.contrast * (0.25 + f.stripe_share) + 1e-9)
+                                  for f in det.fits.values()])))
+    try:
+        pose = solve_pose(det.lines, camera.ideal, runway)
+    except VisionError as exc:
+        return Verdict(det, rejected=f"no pose ({exc})")
+    if not _pose_plausible(pose.R_cw, pose.position_w, runway, prior):
+        return Verdict(det, rejected="outside the approach envelope")
+    centre = _centreline_contrast(blurred, camera, runway, pose)
+    if not _marked(det, centre, prior):
+        return Verdict(det, rejected="no markings where its size would show them")
+    if _stripes_before_threshold(blurred, camera, runway, pose):
+        return Verdict(det, rejected="threshold bars before its threshold")
+    overhang = _threshold_overhang(blurred, camera, runway, pose)
+    alike = float(_edge_symmetries(blurred, camera, runway, pose.R_cw[None],
+                                   pose.position_w[None])[0])
+    match = _threshold_pattern_match(blurred, camera, runway, pose)
+    if prior.min_match > 0 and match < prior.min_match:  # NaN (too narrow to match) passes
+        return Verdict(det, rejected=REFUTED)
+    score *= (1.0 + max(centre, 0.0) / 5.0) * max(1.0 - overhang, 0.0) * alike
+    if math.isfinite(match):
+        score *= 0.5 + max(match, 0.0)
+    edge_gradient = float(np.mean([det.fits[side].contrast for side in ("left", "right")]))
+    return Verdict(det, score,
+                   score > 0 and _conclusive(centre, overhang, alike, match, edge_gradient, prior))
+
+
+def tracked_hypotheses(ranked: Hypotheses, max_hypotheses: int, conclusive_only: bool = False,
+                       prior: ApproachPrior | None = None) -> NDArray[np.intp]:
+    """The indices of ``ranked``'s hypotheses :func:`acquire` may track, in order, up to twice
+    ``max_hypotheses`` (the refuted ones do not count against it): those whose edge segments
+    are long enough for the threshold they imply (:data:`MIN_EDGE_SHARE`) and, with
+    ``conclusive_only`` (the lower ridge levels), whose centreline stands out enough before
+    tracking (:data:`PRESCREEN_CENTRELINE`)."""
+    prior = prior if prior is not None else ApproachPrior()
     # a hypothesis its stripes refute does not count against max_hypotheses (up to twice as
     # many are tracked): near the runway its few thresholds' variants fill the first places.
     # Nor does one not worth a track: far out they filled the first places, and the runway
@@ -406,50 +473,34 @@ def _best_hypothesis(ranked: Hypotheses, img: NDArray, blurred: NDArray, tracker
         # conclusive_centreline_dn above the pavement once tracked: one with less before
         # tracking is not worth a track (PRESCREEN_CENTRELINE)
         worth &= ranked.centreline_dn >= PRESCREEN_CENTRELINE * prior.conclusive_centreline_dn
-    worth = np.flatnonzero(worth)[:2 * max_hypotheses]
+    return np.flatnonzero(worth)[:2 * max_hypotheses]
+
+
+def _best_hypothesis(ranked: Hypotheses, img: NDArray, blurred: NDArray, tracker: LineTracker,
+                     camera: Camera, runway: Runway, prior: ApproachPrior, max_hypotheses: int,
+                     conclusive_only: bool = False) -> Detection:
+    """:func:`acquire`'s choice among a frame's ranked hypotheses (``img`` prepared by
+    ``tracker``, ``blurred`` its light blur; :func:`judge_hypothesis`): the first conclusive
+    one, else the best scored; with ``conclusive_only`` only a conclusive one."""
+    if ranked.reason is not None:
+        return not_found(ranked.reason)
     best: Detection | None = None
     best_score = 0.0
     refuted = 0
-    for tracked, (R_cw, p) in enumerate(zip(ranked.R_cw[worth], ranked.position_w[worth],
-                                            strict=True)):
+    for tracked, k in enumerate(tracked_hypotheses(ranked, max_hypotheses, conclusive_only,
+                                                   prior)):
         if tracked - refuted >= max_hypotheses:
             break
-        try:
-            det = tracker.track(img, R_cw, p, hypothesis_covariance(camera, runway, R_cw, p),
-                                prepared=img)
-        except VisionError:
-            continue
-        if not det.found:
-            continue
-        # every line must be supported: the geometric mean, not the sum
-        score = float(np.exp(np.mean([np.log(f.support * f.contrast * (0.25 + f.stripe_share) + 1e-9)
-                                      for f in det.fits.values()])))
-        try:
-            pose = solve_pose(det.lines, camera.ideal, runway)
-        except VisionError:
-            continue
-        if not _pose_plausible(pose.R_cw, pose.position_w, runway, prior):
-            continue
-        centre = _centreline_contrast(blurred, camera, runway, pose)
-        if not _marked(det, centre, prior) or _stripes_before_threshold(blurred, camera, runway, pose):
-            continue
-        overhang = _threshold_overhang(blurred, camera, runway, pose)
-        alike = float(_edge_symmetries(blurred, camera, runway, pose.R_cw[None],
-                                       pose.position_w[None])[0])
-        match = _threshold_pattern_match(blurred, camera, runway, pose)
-        if prior.min_match > 0 and match < prior.min_match:  # NaN (too narrow to match) passes
+        verdict = judge_hypothesis(ranked.R_cw[k], ranked.position_w[k], img, blurred, tracker,
+                                   camera, runway, prior)
+        if verdict.rejected == REFUTED:
             refuted += 1
+        if verdict.rejected is not None:
             continue
-        score *= (1.0 + max(centre, 0.0) / 5.0) * max(1.0 - overhang, 0.0) * alike
-        if math.isfinite(match):
-            score *= 0.5 + max(match, 0.0)
-        edge_gradient = float(np.mean([det.fits[side].contrast for side in ("left", "right")]))
-        if score > 0 and _conclusive(centre, overhang, alike, match, edge_gradient, prior):
-            return det
-        if conclusive_only:
-            continue
-        if score > best_score:
-            best, best_score = det, score
+        if verdict.conclusive:
+            return verdict.detection
+        if not conclusive_only and verdict.score > best_score:
+            best, best_score = verdict.detection, verdict.score
     if best is None:
         return not_found(UNLIKE_ANNEX_14 if refuted else INCONSISTENT)
     return best

@@ -436,6 +436,13 @@ class LineTracker:
         var = (1 - s) ** 2 * var_i + 2.0 * s * (1 - s) * cov_ij + s**2 * var_j
         return np.sqrt(np.maximum(var, 0.0))
 
+    def scatter_line(self, fit: LineFit) -> ImageLine:
+        """``fit``'s line with the covariance its inlier points' scatter alone gives (the
+        robust spread inflated for their correlation, :meth:`_fit_with_covariance` without the
+        floors): the part of the stated covariance the points themselves show."""
+        points = fit.points[fit.inliers]
+        return self._fit_with_covariance(points, fit_line(points, 1.0), 0.0, 0.0)
+
     def _point_sigma(self, points: NDArray, line: ImageLine) -> float:
         r = line.distance(points)
         return 1.4826 * median(np.abs(r - median(r)))
