@@ -204,7 +204,23 @@ def inspect_log(path: str | os.PathLike) -> LogSummary:
     Uses the MCAP summary when present and valid; otherwise scans the file (salvaging what is
     readable) and counts, with a warning that says why.
     """
-    return _inspect(log_files(path), Path(path))[0]
+    return inspect_files(path).summary
+
+
+@dataclass(frozen=True)
+class Inspection:
+    """What :func:`inspect_files` found of a log: its topics, and each file's summary section
+    (None where there is none to use), whose chunk index the read resumes by past damage."""
+
+    summary: LogSummary
+    sections: dict[Path, Any | None]
+
+
+def inspect_files(path: str | os.PathLike) -> Inspection:
+    """:func:`inspect_log` with each file's summary section, for a caller that chooses its
+    topics from the summary before it reads: :class:`LogReader` takes it instead of inspecting
+    the log again (a scan, where a file has no summary to use)."""
+    return Inspection(*_inspect(log_files(path), Path(path)))
 
 
 def _inspect(files: tuple[Path, ...], path: Path) -> tuple[LogSummary, dict[Path, Any | None]]:
@@ -773,16 +789,23 @@ class LogReader:
         the file; later arrivals are dropped and counted as late.
     validate_crcs
         Check chunk and data-section CRCs.
+    inspection
+        The log's :func:`inspect_files`, where the caller has it already (None: the log is
+        inspected here).
     """
 
     def __init__(self, path: str | os.PathLike, topics: Mapping[str, str | None] | None = None,
                  required: Iterable[str] = ("imu",), reorder_window: float = 1.0,
-                 validate_crcs: bool = True) -> None:
+                 validate_crcs: bool = True, inspection: Inspection | None = None) -> None:
         self.path = Path(path)
         self.files = log_files(path)
         if not reorder_window >= 0:
             raise ValueError("reorder_window must be >= 0")
-        self.summary, self._sections = _inspect(self.files, self.path)
+        if inspection is None:
+            inspection = Inspection(*_inspect(self.files, self.path))
+        elif set(inspection.sections) != set(self.files):
+            raise ValueError(f"the inspection given is not of {self.path}'s files")
+        self.summary, self._sections = inspection.summary, inspection.sections
         self.selection = select_topics(self.summary, topics, tuple(required))
         self.tf_topics = ({topics["transform"]} if topics and topics.get("transform") else
                           {t.topic for t in self.summary.of_kind("transform")})

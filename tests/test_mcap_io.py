@@ -342,6 +342,30 @@ def test_file_without_summary(tmp_path):
     assert not any("lost" in str(w.message) or "stopped" in str(w.message) for w in record)
 
 
+def test_a_log_without_a_summary_is_scanned_once_to_load_it(tmp_path, monkeypatch):
+    """load_log chooses its truth topic from the log's summary and reads the log with it: one
+    inspection (a scan of the whole file where the summary is gone), with its one warning. A
+    LogReader refuses an inspection of another log's files."""
+    from data import mcap_reader
+    from tools.logdata import load_log
+
+    path = tmp_path / "full.mcap"
+    _chunked_log(path, 500)
+    nosum = tmp_path / "nosummary.mcap"
+    nosum.write_bytes(path.read_bytes()[:-4096])
+    scans = []
+    inspect = mcap_reader._inspect
+    monkeypatch.setattr(mcap_reader, "_inspect", lambda *a: scans.append(a) or inspect(*a))
+    with pytest.warns(LogWarning, match="no summary to use") as record:
+        log = load_log(nosum)
+    assert len(scans) == 1 and len(log.imu.t) > 0
+    assert sum("no summary to use" in str(w.message) for w in record) == 1
+    with pytest.warns(LogWarning, match="no summary to use"):
+        other = mcap_reader.inspect_files(nosum)
+    with pytest.raises(ValueError, match="not of"):
+        LogReader(path, inspection=other)
+
+
 def test_corrupt_chunk_is_skipped_with_a_warning(tmp_path):
     path = tmp_path / "full.mcap"
     _chunked_log(path)

@@ -20,7 +20,14 @@ from numpy.typing import NDArray
 
 from data.errors import LogError
 from data.events import CameraInfoEvent, ImageEvent, ImuEvent, PoseEvent, RunwayLinesEvent
-from data.mcap_reader import GROUND_TRUTH_PREFIX, LogReader, LogWarning, ReadReport, inspect_log
+from data.mcap_reader import (
+    GROUND_TRUTH_PREFIX,
+    LogReader,
+    LogSummary,
+    LogWarning,
+    ReadReport,
+    inspect_files,
+)
 from data.transforms import TransformTree
 from fusion.ins import ImuSamples, Trajectory
 from vision.camera import Camera
@@ -50,12 +57,11 @@ class LogData:
         return float(self.imu.t[-1] - self.imu.t[0]) if self.imu is not None and len(self.imu) else 0.0
 
 
-def _truth_topic(path: Path, requested: dict[str, str]) -> dict[str, str]:
+def _truth_topic(summary: LogSummary, requested: dict[str, str]) -> dict[str, str]:
     """Ground truth: the requested pose topic, else the log's one ``/ground_truth/`` pose topic
     (odometry preferred: it has the same stamps at a higher rate in our logs)."""
     if "pose" in requested:
         return requested
-    summary = inspect_log(path)
     truth = sorted((t.topic for t in summary.of_kind("pose")
                     if t.topic.startswith(GROUND_TRUTH_PREFIX)),
                    key=lambda name: ("odometry" not in name, name))
@@ -68,10 +74,11 @@ def load_log(path: str | Path, topics: dict[str, str] | None = None) -> LogData:
     from data.mcap_reader import resolve_log_path
 
     path = resolve_log_path(path)
-    requested = _truth_topic(path, dict(topics or {}))
+    inspection = inspect_files(path)  # its warning, if it has to scan, reaches the caller
+    requested = _truth_topic(inspection.summary, dict(topics or {}))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LogWarning)  # collected in the report
-        reader = LogReader(path, topics=requested, required=("imu",))
+        reader = LogReader(path, topics=requested, required=("imu",), inspection=inspection)
         collected = _collect(reader)
     return _assemble(path, reader, collected)
 
