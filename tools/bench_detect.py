@@ -322,9 +322,10 @@ def misses(seeds: int, every: int, max_hypotheses: int = 5) -> str:
         oracle = judge_hypothesis(f.R_cw, f.position_w, *judged, sim.camera, sim.runway,
                                   ApproachPrior())
         truth_passes += oracle.rejected is None
-        cells, count = [], None
+        cells, count, searched = [], None, True
         for level in range(len(RIDGE_LEVELS)):
-            searched = level < 2 or count < RIDGE_MIN_SEGMENTS[level - 1]
+            # acquire's rule: a level is searched after one that gave too few segments
+            searched = searched and (level == 0 or count < RIDGE_MIN_SEGMENTS[level - 1])
             text, count = _level_story(sim, truth, img, judged, level, searched, max_hypotheses)
             cells.append(text)
         rows.append(f"| {name} | {sim.scenario.seed} | {f.index} | {d:.0f} | {found} | "
