@@ -325,7 +325,7 @@ def solve_position(lines: RunwayLines, camera: Camera, runway: Runway, R_cw: Arr
     p, status = _position(*_intrinsics(camera), tuple(R_cr.ravel().tolist()), ll, lr, ls,
                           runway.half_length, runway.half_width, anchor == "paper")
     raise_for_status(status)
-    return np.array(p) @ runway.R_wr.T + runway.origin_w
+    return runway.points_to_w(p)
 
 
 def solve_pose(lines: RunwayLines, camera: Camera, runway: Runway,
@@ -398,7 +398,7 @@ def position_batch(lines: ArrayLike, camera: Camera, runway: Runway, R_cw: Array
     frame's row is NaN and ``status`` says why."""
     R_cw = np.asarray(R_cw, float)
     p_r, status = _position_batch_r(lines, camera, runway, R_cw @ runway.R_wr, anchor)
-    p_w = p_r @ runway.R_wr.T + runway.origin_w
+    p_w = runway.points_to_w(p_r)
     p_w[status != Status.OK] = np.nan
     return p_w, status
 

@@ -133,8 +133,11 @@ class Runway:
     @property
     def rectangle_corners_w(self) -> NDArray[np.float64]:
         """Corners of the best-fit rectangle in ``w``."""
-        rect = rectangle_corners(self.half_length, self.half_width)
-        return rect @ self.R_wr.T + self.origin_w
+        return self.points_to_w(rectangle_corners(self.half_length, self.half_width))
+
+    def points_to_w(self, points_r: ArrayLike) -> NDArray[np.float64]:
+        """Points (..., 3) given in the rectangle frame ``r`` expressed in ``w``."""
+        return np.asarray(points_r, float) @ self.R_wr.T + self.origin_w
 
     def line_endpoints(self, name: str) -> NDArray[np.float64]:
         """The surveyed endpoints (2x3, in ``w``) of line ``name`` in :data:`LINE_CORNERS`."""
@@ -151,6 +154,4 @@ class Runway:
     def from_rectangle_frame(self, R_cr: ArrayLike, position_r: ArrayLike) -> tuple[NDArray, NDArray]:
         """Inverse of :meth:`to_rectangle_frame`: ``(C_r^c, centre in r)`` to ``(C_w^c, centre
         in w)``, for single poses or stacks."""
-        R_cw = np.asarray(R_cr, float) @ self.R_wr.T
-        p_w = np.asarray(position_r, float) @ self.R_wr.T + self.origin_w
-        return R_cw, p_w
+        return np.asarray(R_cr, float) @ self.R_wr.T, self.points_to_w(position_r)

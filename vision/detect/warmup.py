@@ -70,7 +70,7 @@ def drawn_frame(camera: Camera, runway: Runway, R_cw: NDArray, position_w: NDArr
                    for y in np.arange(L - 100.0, -L, -50.0)]
     for (x0, x1), (y0, y1), level in rectangles:
         corners_r = np.array([[x0, y1, 0.0], [x1, y1, 0.0], [x1, y0, 0.0], [x0, y0, 0.0]])
-        corners_w = corners_r @ runway.R_wr.T + runway.origin_w
+        corners_w = runway.points_to_w(corners_r)
         raw = camera.project(corners_w, R_cw, position_w)
         if np.all(np.isfinite(raw)):
             cv2.fillPoly(image, [np.round(raw * 16).astype(np.int32)], level, cv2.LINE_AA,
