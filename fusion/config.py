@@ -49,6 +49,11 @@ class FilterConfig:
         Multiplier of the initial pose covariance from the lines (1: their first-order
         covariance). The whole 6x6 is scaled: scaling only its attitude block would change the
         attitude-position regression it encodes.
+    init_inflate_by_scatter
+        Widen the vision start's attitude by the window fit's a posteriori variance factor (its
+        attitude residuals' χ² over their degrees of freedom) where the χ² is significant at
+        99 %: fixes whose attitudes scatter more than their covariance says (hazy edges) do not
+        make a start more confident than they are (:func:`fusion.initialisation._inflated`).
     smooth
         Run the RTS smoother after the filter.
     gap_s, gap_rate_sigma, gap_accel_sigma
@@ -94,6 +99,7 @@ class FilterConfig:
     latency_s: float = 0.0
     init_window_s: float = 1.0
     init_covariance_scale: float = 1.0
+    init_inflate_by_scatter: bool = True
     smooth: bool = True
     gap_s: float = 0.05
     gap_rate_sigma: float = 0.1
@@ -124,7 +130,8 @@ class FilterConfig:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise FusionError(f"{name}: must be a positive number, got {value!r}")
-        for name in ("estimate_time_offset", "init_with_attitude", "smooth"):
+        for name in ("estimate_time_offset", "init_with_attitude", "init_inflate_by_scatter",
+                     "smooth"):
             if not isinstance(getattr(self, name), bool):
                 raise FusionError(f"{name}: must be true or false, got {getattr(self, name)!r}")
         bias = self.line_bias_sigma

@@ -13,12 +13,14 @@ model's σ.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation, Slerp
+from scipy.stats import chi2
 
 from fusion.earth import EarthModel
 from fusion.error_state import (
@@ -93,12 +95,15 @@ def imu_fix(lines: RunwayLines, rig: CameraRig, runway: Runway
 
 def initialise_from_lines(times: NDArray, lines: Sequence[RunwayLines | None], imu: ImuSamples,
                           rig: CameraRig, runway: Runway, earth: EarthModel, noise: ImuNoise,
-                          window_s: float = 1.0, covariance_scale: float = 1.0) -> Initialisation:
+                          window_s: float = 1.0, covariance_scale: float = 1.0,
+                          inflate_by_scatter: bool = True) -> Initialisation:
     """Initial state from the first frames' full solves (module docstring).
 
     ``times`` are the frames' exposure times on the IMU clock. The window is the first stretch
     of at least three solvable frames spanning ``window_s`` within ``2 window_s``. Raises
-    :class:`FusionError` when there is none within the IMU's span.
+    :class:`FusionError` when there is none within the IMU's span. The start's covariance is
+    the window fit's times ``covariance_scale``, its attitude widened where the fixes'
+    attitudes scatter more than it says (``inflate_by_scatter``: :func:`_inflated`).
     """
     fixes: list[tuple[int, float, NDArray, NDArray, NDArray]] = []
     for k, (t, obs) in enumerate(zip(times, lines, strict=True)):
@@ -118,7 +123,9 @@ def initialise_from_lines(times: NDArray, lines: Sequence[RunwayLines | None], i
         raise FusionError(
             f"vision initialisation needs at least 3 solvable frames spanning {window_s:g} s "
             f"within {2 * window_s:g} s, inside the IMU data; there are none")
-    C_bw, position, velocity, cov9 = _window_fit(fixes, imu, earth)
+    C_bw, position, velocity, cov9, scatter = _window_fit(fixes, imu, earth)
+    if inflate_by_scatter:
+        cov9 = _inflated(cov9, scatter)
     k_last, t_last = fixes[-1][0], fixes[-1][1]
     state = NominalState(t_last, position, velocity, Rotation.from_matrix(C_bw).as_quat(),
                          np.zeros(3), np.zeros(3))
@@ -250,7 +257,43 @@ def _window_fit(fixes: list, imu: ImuSamples, earth: EarthModel, iterations: int
         except np.linalg.LinAlgError as exc:
             raise FusionError("vision initialisation: the window fit is singular") from exc
         u = cov @ rhs
+        scatter = _attitude_scatter(fixes, C_ins, C_e, cov6, u)
         C_e = Rotation.from_rotvec(u[0:3]).as_matrix() @ C_e
         # the attitude at the window's start, for the next pass's integration from rest
         C_start = C_e @ C_ins[-1].T @ C_ins[0]
-    return C_e, u[3:6], u[6:9], cov
+    return C_e, u[3:6], u[6:9], cov, scatter
+
+
+#: the window fit's attitude residuals must exceed this χ² quantile before the start's attitude
+#: is widened by them (:func:`_inflated`): fixes that scatter as their covariance says leave it
+#: alone, but for one start in a hundred
+SCATTER_PROBABILITY = 0.99
+
+
+def _inflated(cov9: NDArray, scatter: tuple[float, int]) -> NDArray[np.float64]:
+    """The window fit's 9x9 ``[δθ, δp, δv]`` covariance with its attitude rows and columns
+    widened by the attitude residuals' a posteriori variance factor (``χ² / dof``, ``scatter``)
+    where their χ² exceeds :data:`SCATTER_PROBABILITY`'s quantile. Fixes whose attitudes
+    scatter more than their covariance says (hazy edges' angles, overconfident) widen the
+    start's attitude by as much; fixes that scatter less never narrow it (the lines' errors
+    shared by the window's frames do not show in their scatter). The position's residuals are
+    left to the restarts: a window that spans a jump (a false runway, then the real one) fits
+    the IMU's motion badly, and a start widened by it would follow the jump instead of being
+    refused (``tests/test_filter.py::test_a_start_on_a_false_runway_is_abandoned``)."""
+    chi, dof = scatter
+    factor = chi / dof if chi > chi2.ppf(SCATTER_PROBABILITY, dof) else 1.0
+    d = np.ones(9)
+    d[0:3] = math.sqrt(factor)
+    return cov9 * np.outer(d, d)
+
+
+def _attitude_scatter(fixes: list, C_ins: NDArray, C_e: NDArray, cov6: NDArray, u: NDArray
+                      ) -> tuple[float, int]:
+    """The window fit's attitude residuals' χ² and degrees of freedom (3n - 3 for n fixes):
+    χ² / dof is about 1 when the fixes' attitudes scatter as their covariance says."""
+    W = np.linalg.inv(cov6[0:3, 0:3])
+    chi = 0.0
+    for i, (_frame, _t, C_i, _p, _cov) in enumerate(fixes):
+        r = Rotation.from_matrix(C_i @ (C_e @ C_ins[-1].T @ C_ins[i]).T).as_rotvec() - u[0:3]
+        chi += float(r @ W @ r)
+    return chi, 3 * len(fixes) - 3

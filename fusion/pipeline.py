@@ -145,7 +145,8 @@ def _vision_start(config: FilterConfig, exposure: NDArray, lines: Sequence[Runwa
     the ``ins-attitude`` mode where one covers it)."""
     usable = [obs if k >= since else None for k, obs in enumerate(lines)]
     initial = initialise_from_lines(exposure, usable, imu, rig, runway, earth, noise,
-                                    config.init_window_s, config.init_covariance_scale)
+                                    config.init_window_s, config.init_covariance_scale,
+                                    config.init_inflate_by_scatter)
     if config.mode == "ins-attitude" and config.init_with_attitude and attitude is not None:
         # where no external attitude covers the start, the vision start stands
         initial = with_external_attitude(initial, attitude.times, attitude.quaternions,

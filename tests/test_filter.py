@@ -11,7 +11,7 @@ import pytest
 from scipy.stats import chi2
 
 from fusion.config import FilterConfig
-from fusion.error_state import difference
+from fusion.error_state import ATT, difference
 from fusion.errors import FusionError
 from fusion.initialisation import initialise_from_lines, with_external_attitude
 from fusion.ins import ImuSamples
@@ -426,6 +426,45 @@ def _start_errors(seed):
         e = difference(truth, start.state.vector())[:9]
         out.append((e, start.covariance[:9, :9]))
     return out
+
+
+def _start_attitude(sim, rig, stamps, lines, inflate=True):
+    """The vision start's attitude NEES (3 dof) and its full covariance."""
+    start = initialise_from_lines(stamps, lines, sim.imu, rig, sim.runway, sim.earth,
+                                  FilterConfig().noise(), inflate_by_scatter=inflate)
+    p, v, C = truth_at(sim.truth, np.array([start.state.time]))
+    truth = np.concatenate([p[0], v[0], C[0].as_quat(), np.zeros(6)])
+    e = difference(truth, start.state.vector())[ATT]
+    return float(e @ np.linalg.solve(start.covariance[ATT, ATT], e)), start.covariance
+
+
+def test_a_start_from_overconfident_lines_is_widened_by_their_scatter():
+    """The window fit's attitude residuals tell how far the fixes' attitudes scatter against
+    their covariance. 4 seeds at 3.5 km: with the simulated lines' own (true) covariance the
+    start is not widened (χ² / dof 0.9-1.0, inside the 99 % quantile); the same lines stating
+    a ninth of it widen the start's attitude by about 9, back to the honest start's: its
+    3-dof NEES summed over the seeds is the honest start's (measured 27.2 against 24.8; 223
+    without the widening). The position is left as stated: the restarts judge a window whose
+    positions do not fit the IMU's motion."""
+    honest, widened, narrow = [], [], []
+    for seed in range(4):
+        sim = simulate(Scenario(seed=seed).replace(approach={"start_distance_m": 3500.0,
+                                                             "duration_s": 3.0}))
+        rig, stamps, lines = _inputs(sim)
+        told = [None if obs is None else RunwayLines(
+            *(None if line is None else type(line)(line.coeffs, line.cov / 9.0)
+              for line in (obs.left, obs.right, obs.threshold))) for obs in lines]
+        nees, P = _start_attitude(sim, rig, stamps, lines)
+        honest.append(nees)
+        _, P_plain = _start_attitude(sim, rig, stamps, lines, inflate=False)
+        np.testing.assert_allclose(P, P_plain)  # honest fixes: not widened
+        nees_told, P_told = _start_attitude(sim, rig, stamps, told)
+        ratio = np.diag(P_told[ATT, ATT]) / np.diag(P[ATT, ATT])
+        assert np.all((0.6 < ratio) & (ratio < 1.6)), ratio
+        widened.append(nees_told)
+        narrow.append(_start_attitude(sim, rig, stamps, told, inflate=False)[0])
+    assert sum(widened) <= 1.25 * sum(honest), (widened, honest)
+    assert sum(narrow) > 5 * sum(honest), (narrow, honest)
 
 
 def test_a_start_fused_with_the_external_attitude_is_honest_and_pins_the_attitude():
