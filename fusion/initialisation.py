@@ -231,6 +231,7 @@ def _window_fit(fixes: list, imu: ImuSamples, earth: EarthModel, iterations: int
         D, Dv = track.position_w[at], track.velocity_w[at]
         info = np.zeros((9, 9))
         rhs = np.zeros(9)
+        z_att = []
         # one weight for all: each fix's covariance is evaluated at its own noisy solution, and a
         # fix that noise makes look nearer looks more certain, so weighing by it biases the mean
         # (pitch, at 4 km); over the window the geometry barely changes
@@ -244,6 +245,7 @@ def _window_fit(fixes: list, imu: ImuSamples, earth: EarthModel, iterations: int
             A[3:6, 6:9] = -tau * np.eye(3)
             z = np.concatenate([Rotation.from_matrix(C_i @ (C_e @ delta).T).as_rotvec(),
                                 p_i - (Dv[-1] * tau - D[-1] + D[i])])
+            z_att.append(z[0:3])
             # attitude and position weighed apart: at long range a fix's pitch and along-track
             # errors correlate near -1 in the first-order covariance while the true relation is
             # already curved at the errors' size, and a joint fit amplifies that (docs/paper-notes.md)
@@ -257,7 +259,7 @@ def _window_fit(fixes: list, imu: ImuSamples, earth: EarthModel, iterations: int
         except np.linalg.LinAlgError as exc:
             raise FusionError("vision initialisation: the window fit is singular") from exc
         u = cov @ rhs
-        scatter = _attitude_scatter(fixes, C_ins, C_e, cov6, u)
+        scatter = _attitude_scatter(np.array(z_att) - u[0:3], cov6[0:3, 0:3])
         C_e = Rotation.from_rotvec(u[0:3]).as_matrix() @ C_e
         # the attitude at the window's start, for the next pass's integration from rest
         C_start = C_e @ C_ins[-1].T @ C_ins[0]
@@ -287,13 +289,9 @@ def _inflated(cov9: NDArray, scatter: tuple[float, int]) -> NDArray[np.float64]:
     return cov9 * np.outer(d, d)
 
 
-def _attitude_scatter(fixes: list, C_ins: NDArray, C_e: NDArray, cov6: NDArray, u: NDArray
-                      ) -> tuple[float, int]:
-    """The window fit's attitude residuals' χ² and degrees of freedom (3n - 3 for n fixes):
-    χ² / dof is about 1 when the fixes' attitudes scatter as their covariance says."""
-    W = np.linalg.inv(cov6[0:3, 0:3])
-    chi = 0.0
-    for i, (_frame, _t, C_i, _p, _cov) in enumerate(fixes):
-        r = Rotation.from_matrix(C_i @ (C_e @ C_ins[-1].T @ C_ins[i]).T).as_rotvec() - u[0:3]
-        chi += float(r @ W @ r)
-    return chi, 3 * len(fixes) - 3
+def _attitude_scatter(residuals: NDArray, cov_att: NDArray) -> tuple[float, int]:
+    """The window fit's attitude residuals' (n, 3) χ² against the fixes' attitude covariance
+    and its degrees of freedom (3n - 3): χ² / dof is about 1 when the fixes' attitudes scatter
+    as their covariance says."""
+    chi = float(np.einsum("ni,ij,nj->", residuals, np.linalg.inv(cov_att), residuals))
+    return chi, 3 * len(residuals) - 3

@@ -22,9 +22,9 @@ from vision.detect import (
     acquire,
     distort_ideal,
     find_segments,
-    hypothesis_tracker,
     judge_hypothesis,
     predicted_corners,
+    prepare_frame,
 )
 from vision.errors import InvalidInputError
 from vision.uncertainty import apply_pose_error
@@ -119,17 +119,15 @@ def test_a_hypothesis_is_judged_by_the_runway_it_shows(approach):
     parallel taxiway, its lines are refused."""
     f = next(f for f in approach.frames if f.position_w[1] - approach.runway.half_length < 800)
     truth = frame_truth(approach.camera, approach.runway, f.R_cw, f.position_w)
-    tracker = hypothesis_tracker(approach.camera, approach.runway)
-    img = tracker.prepare(approach.image(f))
-    blurred = cv2.GaussianBlur(img, (3, 3), 0.7)
-    verdict = judge_hypothesis(f.R_cw, f.position_w, img, blurred, tracker, approach.camera,
-                               approach.runway, ApproachPrior())
+    frame = prepare_frame(approach.image(f), approach.camera, approach.runway)
+    verdict = judge_hypothesis(f.R_cw, f.position_w, frame, approach.camera, approach.runway,
+                               ApproachPrior())
     assert verdict.rejected is None and verdict.conclusive and verdict.score > 0
     assert np.max(_corner_errors(verdict.detection.lines, truth)) < 1.0
     for side in (-180.0, 180.0):
         moved = f.position_w + approach.runway.R_wr @ np.array([side, 0.0, 0.0])
-        other = judge_hypothesis(f.R_cw, moved, img, blurred, tracker, approach.camera,
-                                 approach.runway, ApproachPrior())
+        other = judge_hypothesis(f.R_cw, moved, frame, approach.camera, approach.runway,
+                                 ApproachPrior())
         assert other.rejected is not None and not other.conclusive
 
 

@@ -107,7 +107,6 @@ from tools.sim.simulator import Simulation, simulate
 from vision.detect import (
     MAX_SEGMENTS,
     RIDGE_LEVELS,
-    RIDGE_MIN_SEGMENTS,
     ApproachPrior,
     CameraRotations,
     DetectorConfig,
@@ -118,7 +117,9 @@ from vision.detect import (
     hypothesis_tracker,
     judge_hypothesis,
     predicted_corners,
+    prepare_frame,
     rank_hypotheses,
+    searches_next_level,
     tracked_hypotheses,
 )
 from vision.lines import ImageLine
@@ -272,12 +273,12 @@ def _verdict_text(verdict, conclusive_only: bool) -> str:
     return "not conclusive" + (" (only a conclusive one counts here)" if conclusive_only else "")
 
 
-def _level_story(sim, truth, img, judged, level: int, searched: bool, max_hypotheses: int
+def _level_story(sim, truth, img, frame, level: int, searched: bool, max_hypotheses: int
                  ) -> tuple[str, int]:
     """What ridge ``level`` (:data:`vision.detect.RIDGE_LEVELS`) has of the runway on a missed
     frame: its segments, whether both true edges are among them (and among the longest, which
     are paired), the first hypothesis near the truth, where it stands in the order acquisition
-    tracks them and how it is judged (``judged``: the frame prepared, blurred and its tracker).
+    tracks them and how it is judged (``frame``: :func:`vision.detect.prepare_frame`'s).
     Returns the text and the level's segment count."""
     lvl, prior = RIDGE_LEVELS[level], ApproachPrior()
     corners = truth.corners_ideal
@@ -294,7 +295,7 @@ def _level_story(sim, truth, img, judged, level: int, searched: bool, max_hypoth
         return text + "; no hypothesis near the truth", len(segments)
     order = list(tracked_hypotheses(ranked, max_hypotheses, conclusive_only=level > 0))
     where = (f"tracked as no. {order.index(k) + 1}" if k in order else "not worth a track")
-    verdict = judge_hypothesis(ranked.R_cw[k], ranked.position_w[k], *judged, sim.camera,
+    verdict = judge_hypothesis(ranked.R_cw[k], ranked.position_w[k], frame, sim.camera,
                                sim.runway, prior)
     return (text + f"; rank {k + 1} near the truth, {where}: {_verdict_text(verdict, level > 0)}",
             len(segments))
@@ -304,8 +305,6 @@ def misses(seeds: int, every: int, max_hypotheses: int = 5) -> str:
     """The ``misses`` command: acquisition's frames closer than 3 km that it misses (none or
     wrong), and why, level by level (:func:`_level_story`), with the true pose judged as a
     hypothesis would be."""
-    import cv2
-
     rows = ["| condition | seed | frame | m out | acquired | the true pose judged | "
             + " | ".join(f"level {k + 1}" for k in range(len(RIDGE_LEVELS))) + " |",
             "|---" * (6 + len(RIDGE_LEVELS)) + "|"]
@@ -316,18 +315,15 @@ def misses(seeds: int, every: int, max_hypotheses: int = 5) -> str:
         if found == "right":
             continue
         missed += 1
-        tracker = hypothesis_tracker(sim.camera, sim.runway)
-        prepared = tracker.prepare(img)
-        judged = (prepared, cv2.GaussianBlur(prepared, (3, 3), 0.7), tracker)
-        oracle = judge_hypothesis(f.R_cw, f.position_w, *judged, sim.camera, sim.runway,
+        frame = prepare_frame(img, sim.camera, sim.runway)
+        oracle = judge_hypothesis(f.R_cw, f.position_w, frame, sim.camera, sim.runway,
                                   ApproachPrior())
         truth_passes += oracle.rejected is None
-        cells, count, searched = [], None, True
+        cells, searched = [], True
         for level in range(len(RIDGE_LEVELS)):
-            # acquire's rule: a level is searched after one that gave too few segments
-            searched = searched and (level == 0 or count < RIDGE_MIN_SEGMENTS[level - 1])
-            text, count = _level_story(sim, truth, img, judged, level, searched, max_hypotheses)
+            text, count = _level_story(sim, truth, img, frame, level, searched, max_hypotheses)
             cells.append(text)
+            searched = searched and searches_next_level(level, count)
         rows.append(f"| {name} | {sim.scenario.seed} | {f.index} | {d:.0f} | {found} | "
                     f"{_verdict_text(oracle, False)} | " + " | ".join(cells) + " |")
     rows += ["", f"{missed} frames missed; the true pose passes every check on {truth_passes}"]
@@ -398,20 +394,14 @@ def stripes(seeds: int, every: int, depth: int = 10) -> str:
     frame tracked as acquisition tracks them, those with edges too short skipped): the right
     ones' against the others', where the stripes are wide enough to match, and how many of
     each :attr:`ApproachPrior.min_match` refuses (``vision.detect.acquisition``)."""
-    import cv2
-
     from vision.detect import ApproachPrior
     from vision.detect.acquisition import MIN_EDGE_SHARE, _threshold_pattern_match
     from vision.errors import VisionError
     from vision.pose import solve_pose
 
     matches = {"right": [], "other": []}
-    tracker = None
     for _, sim, f, truth, _ in _acquisition_frames(seeds, every):
-        if tracker is None or tracker.camera is not sim.camera:
-            tracker = hypothesis_tracker(sim.camera, sim.runway)
-        img = tracker.prepare(sim.image(f))
-        blurred = cv2.GaussianBlur(img, (3, 3), 0.7)
+        img, blurred, tracker = prepare_frame(sim.image(f), sim.camera, sim.runway)
         ranked = rank_hypotheses(img, sim.camera, sim.runway)
         for k in range(min(depth, len(ranked))):
             if ranked.edge_share[k] < MIN_EDGE_SHARE:

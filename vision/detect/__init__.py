@@ -44,6 +44,7 @@ from vision.detect.acquisition import (
     RIDGE_MIN_SEGMENTS,
     ApproachPrior,
     Hypotheses,
+    PreparedFrame,
     Segment,
     Verdict,
     acquire,
@@ -51,7 +52,9 @@ from vision.detect.acquisition import (
     hypothesis_covariance,
     hypothesis_tracker,
     judge_hypothesis,
+    prepare_frame,
     rank_hypotheses,
+    searches_next_level,
     tracked_hypotheses,
 )
 from vision.detect.detection import (
@@ -72,6 +75,8 @@ from vision.detect.tracker import LineTracker, distort_ideal, predicted_corners
 __all__ = ["CORRELATED_ERRORS", "INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "MAX_SEGMENTS",
            "OUT_OF_VIEW", "REFUTED", "RIDGE_LEVELS", "RIDGE_MIN_SEGMENTS", "TOO_SMALL",
            "UNLIKE_ANNEX_14", "ApproachPrior", "CameraRotations", "Detection", "DetectorConfig",
-           "Hypotheses", "LineFit", "LineTracker", "MotionModel", "PoseTrack", "Segment", "Verdict",
+           "Hypotheses", "LineFit", "LineTracker", "MotionModel", "PoseTrack", "PreparedFrame",
+           "Segment", "Verdict",
            "acquire", "distort_ideal", "find_segments", "hypothesis_covariance", "hypothesis_tracker",
-           "judge_hypothesis", "predicted_corners", "rank_hypotheses", "tracked_hypotheses"]
+           "judge_hypothesis", "predicted_corners", "prepare_frame", "rank_hypotheses",
+           "searches_next_level", "tracked_hypotheses"]

@@ -272,11 +272,42 @@ def rank_hypotheses(image: ArrayLike, camera: Camera, runway: Runway,
     tracking any: each pair of the ``max_segments`` longest segments (:func:`find_segments`, at
     the ridge ``level``) with the threshold across their lower ends, solved for a pose and kept
     inside ``prior``'s envelope, ordered by :func:`_likeness` with these weights."""
-    img = LineTracker(camera, runway).prepare(image)
-    raw = np.asarray(image)
-    return _ranked(raw if raw.ndim == 2 else img, cv2.GaussianBlur(img, (3, 3), 0.7), camera,
-                   runway, prior if prior is not None else ApproachPrior(), method, max_segments,
+    frame = prepare_frame(image, camera, runway)
+    return _ranked(_grey(image, frame), frame.blurred, camera, runway,
+                   prior if prior is not None else ApproachPrior(), method, max_segments,
                    max_gap_px, centreline_dn, overhang_floor, level)
+
+
+class PreparedFrame(NamedTuple):
+    """A frame as acquisition works on it (:func:`prepare_frame`): grey in float32, its light
+    blur (the markings, centreline and edges' likeness are sampled on it) and the tracker the
+    hypotheses are fitted with (:func:`hypothesis_tracker`)."""
+
+    img: NDArray[np.float32]
+    blurred: NDArray[np.float32]
+    tracker: LineTracker
+
+
+def prepare_frame(image: ArrayLike, camera: Camera, runway: Runway,
+                  config: DetectorConfig | None = None) -> PreparedFrame:
+    """``image`` (raw pixels) prepared for :func:`judge_hypothesis` and :func:`acquire`."""
+    tracker = hypothesis_tracker(camera, runway, config)
+    img = tracker.prepare(image)
+    return PreparedFrame(img, cv2.GaussianBlur(img, (3, 3), 0.7), tracker)
+
+
+def _grey(image: ArrayLike, frame: PreparedFrame) -> NDArray:
+    """The frame the segments are found on: the raw image where it is grey (its own dtype),
+    else the prepared one."""
+    raw = np.asarray(image)
+    return raw if raw.ndim == 2 else frame.img
+
+
+def searches_next_level(level: int, segment_count: int) -> bool:
+    """Whether acquisition, having found no runway at ridge level ``level`` (an index of
+    :data:`RIDGE_LEVELS`) from ``segment_count`` segments, searches the next level: there is
+    one, and this level gave fewer than its :data:`RIDGE_MIN_SEGMENTS`."""
+    return level + 1 < len(RIDGE_LEVELS) and segment_count < RIDGE_MIN_SEGMENTS[level]
 
 
 def _ranked(grey: NDArray, blurred: NDArray, camera: Camera, runway: Runway, prior: ApproachPrior,
@@ -368,23 +399,21 @@ def acquire(image: ArrayLike, camera: Camera, runway: Runway, config: DetectorCo
     again at the second ridge level, and at the third if the second gave few segments; there
     only a conclusive runway counts, and only hypotheses with a centreline are tracked
     (:data:`RIDGE_LEVELS`, :data:`RIDGE_MIN_SEGMENTS`, :data:`PRESCREEN_CENTRELINE`)."""
-    tracker = hypothesis_tracker(camera, runway, config)
     prior = prior if prior is not None else ApproachPrior()
-    img = tracker.prepare(image)
-    raw = np.asarray(image)
-    blurred = cv2.GaussianBlur(img, (3, 3), 0.7)
-    grey = raw if raw.ndim == 2 else img
-    ranked = _ranked(grey, blurred, camera, runway, prior, method, max_segments, RIDGE_GAP_PX)
-    det = _best_hypothesis(ranked, img, blurred, tracker, camera, runway, prior, max_hypotheses)
+    frame = prepare_frame(image, camera, runway, config)
+    grey = _grey(image, frame)
+    ranked = _ranked(grey, frame.blurred, camera, runway, prior, method, max_segments,
+                     RIDGE_GAP_PX)
+    det = _best_hypothesis(ranked, frame, camera, runway, prior, max_hypotheses)
     if det.found or method != "ridge":
         return det
-    for level, enough in zip(RIDGE_LEVELS[1:], RIDGE_MIN_SEGMENTS, strict=False):
-        if ranked.segment_count >= enough:
-            break
-        ranked = _ranked(grey, blurred, camera, runway, prior, method, max_segments,
-                         RIDGE_GAP_PX, level=level)
-        again = _best_hypothesis(ranked, img, blurred, tracker, camera, runway, prior,
-                                 max_hypotheses, conclusive_only=True)
+    level = 0
+    while searches_next_level(level, ranked.segment_count):
+        level += 1
+        ranked = _ranked(grey, frame.blurred, camera, runway, prior, method, max_segments,
+                         RIDGE_GAP_PX, level=RIDGE_LEVELS[level])
+        again = _best_hypothesis(ranked, frame, camera, runway, prior, max_hypotheses,
+                                 conclusive_only=True)
         if again.found:
             return again
     return det
@@ -408,18 +437,18 @@ class Verdict:
     rejected: str | None = None
 
 
-def judge_hypothesis(R_cw: NDArray, position_w: NDArray, img: NDArray, blurred: NDArray,
-                     tracker: LineTracker, camera: Camera, runway: Runway, prior: ApproachPrior
-                     ) -> Verdict:
+def judge_hypothesis(R_cw: NDArray, position_w: NDArray, frame: PreparedFrame, camera: Camera,
+                     runway: Runway, prior: ApproachPrior) -> Verdict:
     """A hypothesis's pose ``(R_cw = C_w^c, camera centre position_w in w)`` tracked with its
-    prior stated in the image (:func:`hypothesis_covariance`) on ``img`` (prepared by
-    ``tracker``, :func:`hypothesis_tracker`; ``blurred`` its light blur) and judged: its score
+    prior stated in the image (:func:`hypothesis_covariance`) on ``frame``
+    (:func:`prepare_frame`) and judged: its score
     is the geometric mean over its lines of support x contrast x (0.25 + stripe share), raised
     by its centreline and the likeness of its edges, lowered by its threshold's overhang,
     weighed by its stripes' Annex 14 match where they are wide enough; it is rejected where it
     is not tracked, gives no pose, lies outside ``prior``'s envelope, lacks the markings its
     size would show, has threshold bars before its threshold or stripes unlike Annex 14
     (:data:`REFUTED`)."""
+    img, blurred, tracker = frame
     try:
         det = tracker.track(img, R_cw, position_w,
                             hypothesis_covariance(camera, runway, R_cw, position_w), prepared=img)
@@ -476,12 +505,12 @@ def tracked_hypotheses(ranked: Hypotheses, max_hypotheses: int, conclusive_only:
     return np.flatnonzero(worth)[:2 * max_hypotheses]
 
 
-def _best_hypothesis(ranked: Hypotheses, img: NDArray, blurred: NDArray, tracker: LineTracker,
-                     camera: Camera, runway: Runway, prior: ApproachPrior, max_hypotheses: int,
-                     conclusive_only: bool = False) -> Detection:
-    """:func:`acquire`'s choice among a frame's ranked hypotheses (``img`` prepared by
-    ``tracker``, ``blurred`` its light blur; :func:`judge_hypothesis`): the first conclusive
-    one, else the best scored; with ``conclusive_only`` only a conclusive one."""
+def _best_hypothesis(ranked: Hypotheses, frame: PreparedFrame, camera: Camera, runway: Runway,
+                     prior: ApproachPrior, max_hypotheses: int, conclusive_only: bool = False
+                     ) -> Detection:
+    """:func:`acquire`'s choice among a frame's ranked hypotheses (:func:`judge_hypothesis`):
+    the first conclusive one, else the best scored; with ``conclusive_only`` only a
+    conclusive one."""
     if ranked.reason is not None:
         return not_found(ranked.reason)
     best: Detection | None = None
@@ -491,8 +520,8 @@ def _best_hypothesis(ranked: Hypotheses, img: NDArray, blurred: NDArray, tracker
                                                    prior)):
         if tracked - refuted >= max_hypotheses:
             break
-        verdict = judge_hypothesis(ranked.R_cw[k], ranked.position_w[k], img, blurred, tracker,
-                                   camera, runway, prior)
+        verdict = judge_hypothesis(ranked.R_cw[k], ranked.position_w[k], frame, camera, runway,
+                                   prior)
         if verdict.rejected == REFUTED:
             refuted += 1
         if verdict.rejected is not None:
