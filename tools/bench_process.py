@@ -1,6 +1,6 @@
 """``runway-nav process`` end to end: speed and accuracy of variants, run alternately in one run.
 
-    python -m tools.bench_process [--repeats 3] [--first-pass]
+    python -m tools.bench_process [--repeats 3] [--first-pass | --guided]
                                   [--log LOG.mcap --runway-length M --runway-width M]
 
 Without ``--log`` the default approach (seed 0) is simulated with rendered JPEG images and no
@@ -11,7 +11,8 @@ time (s), the whole run's (``total``: the command's own ``timings_s.total_s``, w
 ``+ outputs``: with the outputs written), the log's duration over each, and the smoother's RMSE
 over the last 30 s against the log's truth. The machine is shared and noisy: compare variants within a run.
 ``--first-pass`` times the first pass alone, its acquisitions run ahead in two workers or in
-order (:func:`first_pass`).
+order (:func:`first_pass`); ``--guided`` the guided pass alone, in two workers or in one process
+(:func:`guided_pass`).
 """
 
 from __future__ import annotations
@@ -119,6 +120,35 @@ def first_pass(path: Path, config: ProcessConfig, repeats: int) -> str:
     return "\n".join(rows)
 
 
+def guided_pass(path: Path, config: ProcessConfig, repeats: int) -> str:
+    """The guided pass alone (:func:`tools.process._guided`) from the first pass's smoother,
+    in two forked workers and in one process (which decodes ahead on a thread), taking turns
+    ``repeats`` times: how far two processes are from twice one's throughput."""
+    from fusion.measurements import CameraRig
+    from fusion.pipeline import run_filter
+
+    log = load_log(path, config.topics.as_request())
+    runway = config.runway.build()
+    mounting = process.camera_mounting(log, config)
+    rig = CameraRig(log.camera, *mounting)
+    first = process.frame_lines(log, runway, config, R_cb=mounting[0])
+    smoothed = run_filter(log.imu, log.frame_stamps, first.lines, rig, runway,
+                          process.earth_model(config.earth),
+                          process.filter_config(config.filter, first.source)).smoothed
+    seconds: dict[str, list[float]] = {"two workers": [], "one process": []}
+    with process.worker_pool(log.images, 2, log.camera, runway, config.detector) as workers:
+        for _ in range(repeats):
+            for name, jobs in zip(seconds, (2, 1), strict=True):
+                started = time.perf_counter()
+                process._guided(log, runway, config.detector, rig, smoothed, first, jobs,
+                                workers if jobs > 1 else None)
+                seconds[name].append(time.perf_counter() - started)
+    rows = ["| the guided pass | s, each run | fastest | median |", "|---|---|---|---|"]
+    rows += [f"| {name} | {' '.join(f'{v:.2f}' for v in runs)} | {min(runs):.2f} | "
+             f"{float(np.median(runs)):.2f} |" for name, runs in seconds.items()]
+    return "\n".join(rows)
+
+
 def _default_log(folder: Path) -> tuple[Path, RunwaySpec]:
     from tools.sim.log import write_simulation
     from tools.sim.scenario import Scenario
@@ -140,6 +170,8 @@ def main() -> int:
     parser.add_argument("--runway-width", type=float, default=45.0, metavar="M")
     parser.add_argument("--first-pass", action="store_true",
                         help="time the first pass alone, its acquisitions run ahead or in order")
+    parser.add_argument("--guided", action="store_true",
+                        help="time the guided pass alone, in two workers and in one process")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as folder:
         if args.log is None:
@@ -147,8 +179,12 @@ def main() -> int:
         else:
             path, runway = args.log, RunwaySpec(args.runway_length, args.runway_width)
         config = dataclasses.replace(ProcessConfig(), runway=runway)
-        print(first_pass(path, config, args.repeats) if args.first_pass
-              else bench(path, config, args.repeats))
+        if args.first_pass:
+            print(first_pass(path, config, args.repeats))
+        elif args.guided:
+            print(guided_pass(path, config, args.repeats))
+        else:
+            print(bench(path, config, args.repeats))
     return 0
 
 
