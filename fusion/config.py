@@ -71,8 +71,9 @@ class FilterConfig:
     line_bias_sigma, line_bias_time_s
         The lines' errors correlated from frame to frame, as six Gauss-Markov error states
         (angle and offset of each line) of stationary σ ``line_bias_sigma`` in units of each
-        line's own σ (one number, or six: left angle, left offset, right angle, right offset,
-        threshold angle, threshold offset) and correlation time ``line_bias_time_s``
+        line's σ for a filter (``ImageLine.for_filter``; one number, or six: left angle, left
+        offset, right angle, right offset, threshold angle, threshold offset) and correlation
+        time ``line_bias_time_s``
         (:mod:`fusion.line_bias`), in every mode; 0 takes the lines' errors as white, which
         the simulator's line observer makes them, and so does None (the default: not set) here.
         Detected lines are not white: :data:`vision.detect.CORRELATED_ERRORS` is what the

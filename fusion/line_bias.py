@@ -11,7 +11,8 @@ tightly coupled mode's NEES was 35 / 16 / 15 (position, velocity, attitude) wher
 The standard cure for coloured measurement noise is to estimate it (Bryson & Henrikson 1968;
 Gelb 1974 §4.5): each of the six line components a frame measures (angle and offset of the left
 edge, the right edge and the threshold, in that order) gets an error state ``b``, a first-order
-Gauss-Markov process in units of the frame's own stated σ of that component,
+Gauss-Markov process in units of the σ of that component the filter takes for the frame (the
+line's ``filter_cov`` where it has one: :meth:`vision.lines.ImageLine.for_filter`),
 
     e_k = s_k (b_k + n_k),   b_(k+1) = φ b_k + w_k,   φ = exp(-Δt/τ),   Var w = σ_b² (1 - φ²),
 

@@ -87,7 +87,9 @@ def run_filter(imu: ImuSamples, frame_stamps: ArrayLike, lines: Sequence[RunwayL
 
     ``frame_stamps`` are the frames' stamps on the IMU clock (the exposure is
     ``config.latency_s`` earlier); ``lines[k]`` are frame ``k``'s runway lines in undistorted
-    pixels with covariances, or None where nothing was detected. ``initial`` defaults to the
+    pixels with covariances, or None where nothing was detected; where a line carries the
+    covariance a filter is to use (``filter_cov``: it covers the error the frames around it
+    repeat), the filter uses that one. ``initial`` defaults to the
     vision initialisation over the first frames. Poses follow ``docs/conventions.md``: the IMU's
     position and velocity in ``w``, its attitude ``C_b^w``.
     """
@@ -98,6 +100,9 @@ def run_filter(imu: ImuSamples, frame_stamps: ArrayLike, lines: Sequence[RunwayL
         raise FusionError(f"{len(stamps)} frame stamps for {len(lines)} line observations")
     exposure = stamps - config.latency_s
     noise = config.noise()
+    # frames are taken as independent here: each line with the covariance that covers the
+    # error it shares with its neighbours (vision.lines.ImageLine.for_filter)
+    lines = [None if obs is None else obs.for_filter() for obs in lines]
     measurements = build_measurements(config, exposure, lines, rig, runway, attitude)
     timings = {"initialisation_s": 0.0, "filter_s": 0.0}
     restarts: list[float] = []

@@ -22,6 +22,7 @@ from vision.detect import (
     acquire,
     distort_ideal,
     find_segments,
+    frame_error_variances,
     judge_hypothesis,
     predicted_corners,
     prepare_frame,
@@ -64,9 +65,10 @@ def _prior(frame, rng, runway):
 
 def test_tracked_lines_against_rendered_truth(approach):
     """Every frame found; lines within 0.5 px of the true corners (median 0.2); offsets and
-    angles normalized by their own covariance have a variance near 1 (not 10, not 0.1): 0.25,
-    cautious, since the edges taken from a stripe's inner flank, 5 % of them a pixel inward,
-    are fitted by the stripe model (0.5 before); the floors stay (docs/BENCHMARKS.md)."""
+    angles normalized by their own covariance (the frame's) have a variance near 1 (not 10,
+    not 0.1): 2.0 at this 640x360 camera, where the model fitted at 1280x720 and 640x360 is
+    overconfident by about 1.4 in σ (the edges' offsets 1-2 km out: ``python -m
+    tools.line_calibration``); at 1280x720 the next test holds it within 50 % of 1."""
     tracker = LineTracker(approach.camera, approach.runway)
     rng = np.random.default_rng(5)
     errors, z = [], []
@@ -86,13 +88,45 @@ def test_tracked_lines_against_rendered_truth(approach):
     # 0.13 and 0.62 px (0.68 with the inner flanks taken as the edge)
     assert np.median(errors) < 0.25 and np.percentile(errors, 95) < 0.7
     z = np.array(z)
-    assert 0.2 < np.var(z) < 2.0, np.var(z)
+    assert 0.5 < np.var(z) < 2.5, np.var(z)
 
 
-def test_the_scatter_covariance_is_the_stated_one_without_its_floors(approach):
+def test_a_lines_stated_covariance_is_its_error_in_the_frame():
+    """At 1280x720, over a clear approach from 2.6 km to 300 m of a seed the frame model was
+    not fitted on (seed 4; fitted on 0-1 at 1280x720 and 640x360), the offsets' and angles'
+    errors normalized by the lines' own covariance have variances 1.01 and 1.25 (measured),
+    none beyond 5 (4.6). With the filter's covariance instead (the floors: cautious in clear
+    air) 0.08 and 0.20; with the points' scatter alone the offsets' is 9.9. Broken, the model
+    fails it: without its contrast terms 1.6 and 1.9, without its constant offset and tilt 15
+    and 1.7, with the scatter unscaled 0.82 and 0.61."""
+    sim = simulate(Scenario(seed=4).replace(approach={"start_distance_m": 2600.0,
+                                                      "end_distance_m": 300.0}))
+    tracker = LineTracker(sim.camera, sim.runway)
+    rng = np.random.default_rng(5)
+    z = {"frame": [], "filter": [], "scatter": []}
+    for f in sim.frames[::16]:
+        truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+        det = tracker.track(sim.image(f), *_prior(f, rng, sim.runway))
+        assert det.found, det.reason
+        for name, line in det.lines.items():
+            true = getattr(truth.lines, name)
+            for key, stated in (("frame", line), ("filter", line.for_filter()),
+                                ("scatter", tracker.scatter_line(det.fits[name]))):
+                point, s_angle, s_offset = stated.local_uncertainty()
+                z[key].append((true.distance(point[None])[0] / s_offset,
+                               ((line.theta - true.theta + np.pi / 2) % np.pi - np.pi / 2)
+                               / s_angle))
+    offset, angle = np.var(z["frame"], axis=0)
+    assert 0.7 < offset < 1.5 and 0.7 < angle < 1.5 and np.abs(z["frame"]).max() < 5.0, (offset, angle)
+    assert np.all(np.var(z["filter"], axis=0) < 0.3), np.var(z["filter"], axis=0)
+    assert np.all(np.var(z["scatter"], axis=0)[0] > 4.0), np.var(z["scatter"], axis=0)
+
+
+def test_the_scatter_covariance_is_the_filter_covariance_without_its_floors(approach):
     """LineTracker.scatter_line (what ``tools.bench_detect covariance`` compares the stated σ
-    with): with the floors at zero it is the stated covariance; with them, the stated offset
-    variance is the scatter's plus at least the offset floor's square, about the same point."""
+    with): with the floors at zero it is the covariance for a filter (``filter_cov``); with them,
+    the filter's offset variance is the scatter's plus at least the offset floor's square, about
+    the same point."""
     f = approach.frames[200]
     R, p, cov = _prior(f, np.random.default_rng(3), approach.runway)
     bare = DetectorConfig(offset_floor_px=(0.0, 0.0), end_floor_px=0.0, unresolved_bias=(0.0, 0.0))
@@ -101,7 +135,7 @@ def test_the_scatter_covariance_is_the_stated_one_without_its_floors(approach):
         det = tracker.track(approach.image(f), R, p, cov)
         assert det.found, det.reason
         for name, fit in det.fits.items():
-            stated, scatter = getattr(det.lines, name), tracker.scatter_line(fit)
+            stated, scatter = getattr(det.lines, name).for_filter(), tracker.scatter_line(fit)
             np.testing.assert_allclose(scatter.coeffs, stated.coeffs)
             point, _, s_offset = stated.local_uncertainty()
             point_scatter, _, s_scatter = scatter.local_uncertainty()
@@ -111,6 +145,22 @@ def test_the_scatter_covariance_is_the_stated_one_without_its_floors(approach):
                 floor = config.offset_floor_px[name == "threshold"]
                 assert s_offset**2 - s_scatter**2 >= floor**2 * (1 - 1e-9)
                 np.testing.assert_allclose(point, point_scatter, atol=1e-6)
+
+
+def test_the_calibration_models_the_covariance_the_tracker_states(approach):
+    """``tools.line_calibration`` fits the frame model through :func:`frame_error_variances`
+    on what it reads off a detection (``line_terms``): on a tracked frame those give each
+    line's stated σ of offset and angle."""
+    from tools.line_calibration import line_terms
+
+    f = approach.frames[200]
+    tracker = LineTracker(approach.camera, approach.runway)
+    det = tracker.track(approach.image(f), *_prior(f, np.random.default_rng(3), approach.runway))
+    assert det.found, det.reason
+    for name, line in det.lines.items():
+        var_offset, var_angle = frame_error_variances(tracker.config, *line_terms(tracker, det, name))
+        _, s_angle, s_offset = line.local_uncertainty()
+        np.testing.assert_allclose([var_offset, var_angle], [s_offset**2, s_angle**2], rtol=1e-9)
 
 
 def test_a_hypothesis_is_judged_by_the_runway_it_shows(approach):
@@ -750,7 +800,7 @@ def _threshold_angle_errors(seed, config):
         frames += 1
         if det.found and det.lines.threshold is not None:
             line, true = det.lines.threshold, truth.lines.threshold
-            _, s_angle, _ = line.local_uncertainty()
+            _, s_angle, _ = line.for_filter().local_uncertainty()  # the σ the check is made with
             z.append(((line.theta - true.theta + np.pi / 2) % np.pi - np.pi / 2) / s_angle)
     return frames, np.array(z)
 
@@ -859,9 +909,10 @@ def test_edges_in_haze_at_low_resolution_are_not_taken_inward():
     assert outward.mean() > -0.35 and np.all(outward > -0.6), outward
 
 
-def _haze_line_z(config: DetectorConfig) -> tuple[float, float]:
-    """Variance of the tracked edges' offset and angle errors in their own σ, 1.2-2.4 km out in
-    6 km visibility, from a filter-like prior (1280 px camera, every 8th frame, JPEG)."""
+def _haze_line_z(config: DetectorConfig, for_filter: bool = True) -> tuple[float, float]:
+    """Variance of the tracked edges' offset and angle errors in their own σ (the covariance
+    for a filter, ``filter_cov``, or the frame's own), 1.2-2.4 km out in 6 km visibility, from a
+    filter-like prior (1280 px camera, every 8th frame, JPEG)."""
     sim = simulate(Scenario(seed=4).replace(render=RENDER_PRESETS["haze"],
                                             approach={"start_distance_m": 2450.0,
                                                       "end_distance_m": 1200.0}))
@@ -879,7 +930,7 @@ def _haze_line_z(config: DetectorConfig) -> tuple[float, float]:
         assert det.found, det.reason
         for name in ("left", "right"):
             line, true = getattr(det.lines, name), getattr(truth.lines, name)
-            point, s_angle, s_offset = line.local_uncertainty()
+            point, s_angle, s_offset = (line.for_filter() if for_filter else line).local_uncertainty()
             offsets.append(true.distance(point[None])[0] / s_offset)
             angles.append(((line.theta - true.theta + np.pi / 2) % np.pi - np.pi / 2) / s_angle)
     return float(np.var(offsets)), float(np.var(angles))
@@ -887,15 +938,27 @@ def _haze_line_z(config: DetectorConfig) -> tuple[float, float]:
 
 def test_a_fading_edge_states_its_bias_in_haze():
     """Beyond 1 km in haze the edges fade toward the peak floor, and their points move together
-    (neighbouring peaks pull them), which their scatter does not show: without the contrast
-    term (the default) their normalized errors' variance is 1.9 (offset) and 5.0 (angle) here;
-    with the fitted one 1.2 and 2.4 (measured)."""
+    (neighbouring peaks pull them), which their scatter does not show. In the covariance for a
+    filter, without the contrast term (the default) their normalized errors' variance is 1.9
+    (offset) and 5.0 (angle) here; with the fitted one 1.2 and 2.4 (measured)."""
     offset, angle = _haze_line_z(DetectorConfig(contrast_offset_px=(0.0, 0.0),
                                                 contrast_end_px=(0.0, 0.0)))
     assert offset > 1.5 and angle > 4.0, (offset, angle)
     offset, angle = _haze_line_z(DetectorConfig(contrast_offset_px=(0.4, 0.0),
                                                 contrast_end_px=(0.55, 0.0)))
     assert offset < 1.5 and angle < 3.0, (offset, angle)
+
+
+def test_a_fading_edges_own_covariance_states_its_bias_in_haze():
+    """The frame's own covariance has its contrast terms fitted (``frame_contrast_*``): on the
+    same hazy edges its normalized errors' variance is 1.5 (offset) and 3.6 (angle: a few fits
+    on a neighbouring feature, which a gate catches; measured), and 81 and 45 without them."""
+    offset, angle = _haze_line_z(DetectorConfig(), for_filter=False)
+    assert offset < 2.0 and angle < 4.5, (offset, angle)
+    offset, angle = _haze_line_z(DetectorConfig(frame_contrast_offset_px=(0.0, 0.0, 0.0),
+                                                frame_contrast_end_px=(0.0, 0.0, 0.0)),
+                                 for_filter=False)
+    assert offset > 40.0 and angle > 20.0, (offset, angle)
 
 
 @pytest.mark.parametrize("render, flank, inward", [("haze", "inner", (0.3, 0.9)),

@@ -22,7 +22,7 @@ from tools.sim.monte_carlo import stratified_scenarios
 from tools.sim.observer import with_correlated_errors
 from tools.sim.scenario import Scenario
 from tools.sim.simulator import attitude_fixes, simulate
-from vision.lines import RunwayLines
+from vision.lines import ImageLine, RunwayLines
 
 
 def _inputs(sim):
@@ -136,6 +136,36 @@ def test_a_start_on_a_false_runway_is_abandoned(approach, runs, mode):
                        config.replace(restart_after_s=0.0, smooth=False))
     assert not stuck.restarts
     assert np.max(summarize(stuck.epochs, sim.truth, window=_final(sim)).rmse_position) > 100.0
+
+
+def _relabelled(lines, own: float, for_filter: float | None):
+    """Each line with its covariance times ``own`` as its frame's and times ``for_filter`` as
+    the filter's (None: none)."""
+    def line(v):
+        if v is None:
+            return None
+        return ImageLine(v.coeffs, v.cov * own, None if for_filter is None else v.cov * for_filter)
+    return [None if obs is None else RunwayLines(line(obs.left), line(obs.right),
+                                                 line(obs.threshold), line(obs.far_end))
+            for obs in lines]
+
+
+def test_the_filter_takes_the_covariance_meant_for_a_filter(approach, runs):
+    """A detected line states its frame's error (``cov``) and the covariance a filter taking
+    frames as independent is to use (``filter_cov``): ``run_filter`` takes the latter. The
+    simulated lines with a tenth of their covariance as the frame's and the whole as the
+    filter's give the filter of the lines as they are, to the bit; with the tenth alone the
+    filter is another, and refuses most frames."""
+    sim, rig, stamps, lines = approach
+    relabelled = run_filter(sim.imu, stamps, _relabelled(lines, 0.1, 1.0), rig, sim.runway,
+                            sim.earth, FilterConfig(mode="lines"))
+    np.testing.assert_array_equal(relabelled.filtered.position_w, runs["lines"].filtered.position_w)
+    np.testing.assert_array_equal(relabelled.filtered.std, runs["lines"].filtered.std)
+    narrow = run_filter(sim.imu, stamps, _relabelled(lines, 0.1, None), rig, sim.runway,
+                        sim.earth, FilterConfig(mode="lines"))
+    # the lines' σ a third of theirs: the gate refuses most frames (measured: 1,122 accepted;
+    # 4, and 850 gated, with the tenth)
+    assert narrow.updates.status.count("accepted") < 0.5 * relabelled.updates.status.count("accepted")
 
 
 @pytest.mark.parametrize("config", [FilterConfig(smooth=False),

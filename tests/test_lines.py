@@ -110,3 +110,45 @@ def test_many_lines_are_oriented_as_one_is(rng):
                         [0.0, -1.0, 40.0], [2.0, 0.0, -7.0]]])
     expected = np.array([ImageLine(line).coeffs for line in lines])
     np.testing.assert_allclose(canonical_coefficients(lines), expected, rtol=1e-15, atol=1e-15)
+
+
+def test_a_lines_filter_covariance_is_oriented_with_it_and_taken_by_a_filter(rng):
+    """``filter_cov`` describes the same (theta, rho) as ``cov``: written with the opposite
+    normal it flips with it; ``for_filter`` puts it in ``cov``'s place; a line without one is
+    its own filter line."""
+    s = np.linspace(0, 40, 41)
+    pts = np.column_stack([551 + 0.1 * s, 330 + 1.0 * s]) + rng.normal(0, 0.2, (41, 2))
+    fit = fit_line(pts, 0.2)
+    wider = fit.cov + np.array([[4e-6, 1e-4], [1e-4, 0.05]])
+    line = ImageLine(fit.coeffs, fit.cov, wider)
+    flip = np.array([[1, -1], [-1, 1]])
+    flipped = ImageLine(-fit.coeffs, fit.cov * flip, wider * flip)
+    np.testing.assert_allclose(flipped.filter_cov, line.filter_cov)
+    np.testing.assert_allclose(flipped.cov, line.cov)
+    np.testing.assert_allclose(line.for_filter().cov, wider)
+    assert line.for_filter().filter_cov is None
+    assert fit.for_filter() is fit
+    _, _, s_frame = line.local_uncertainty()
+    _, _, s_filter = line.for_filter().local_uncertainty()
+    assert s_filter > s_frame
+    with pytest.raises(InvalidInputError, match="filter covariance needs"):
+        ImageLine(fit.coeffs, None, wider)
+    with pytest.raises(InvalidInputError, match="finite 2x2"):
+        ImageLine(fit.coeffs, fit.cov, np.full((2, 2), np.nan))
+
+
+def test_runway_lines_for_a_filter_carry_each_lines_filter_covariance(rng):
+    from vision.lines import RunwayLines
+
+    def line(u0):
+        pts = np.column_stack([u0 + 0.2 * np.arange(30.0), 300 + np.arange(30.0)])
+        return fit_line(pts + rng.normal(0, 0.2, pts.shape), 0.2)
+
+    left, right = line(500.0), line(700.0)
+    wider = left.cov + np.diag([1e-6, 0.04])
+    lines = RunwayLines(ImageLine(left.coeffs, left.cov, wider), right, None)
+    filtered = lines.for_filter()
+    np.testing.assert_allclose(filtered.left.cov, wider)
+    assert filtered.right is right and filtered.threshold is None
+    plain = RunwayLines(left, right, None)
+    assert plain.for_filter() is plain

@@ -197,3 +197,12 @@ def test_opencv_antialiased_fill_grows_polygons_as_the_renderer_assumes():
         cv2.fillPoly(img, [pts], 200, cv2.LINE_AA, 4)
         growth.append((img.astype(float).sum() / 200 - 6000) / 320)
     assert abs(np.mean(growth) - _AA_GROWTH) < 0.05 and np.ptp(growth) < 0.3, growth
+
+
+def test_a_far_frame_whose_ground_texture_starts_below_the_image_renders():
+    """At 640x360 the haze's coarse grid (8 px) has a row below the image's last; 5.3 km out
+    (seed 1, frame 48) the ground's texture shows first in that row, and the texture's warp was
+    asked for no rows at all (an OpenCV assertion). Such a frame renders, without texture."""
+    sim = simulate(Scenario(seed=1).replace(camera=_SMALL), observe_frames=False)
+    img = sim.image(sim.frames[48])
+    assert img.shape == (360, 640) and np.all(np.isfinite(img.astype(float)))

@@ -24,15 +24,18 @@ crosswind, the nose crabbed 8°), all with the parallel taxiway and road as dist
 * tracking from a filter-like prediction (the true pose moved by a draw from 0.3 mrad, 0.3 m +
   0.05 % of the range): share of in-view frames with lines, line error (distance of the true
   threshold corners from each detected line, px) by range band, and the variance of the
-  normalized offset and angle errors (1 when the covariance tells the truth);
+  normalized offset and angle errors (1 when the covariance tells the truth; the stated
+  covariance is the frame's own, ``vision.lines.ImageLine.cov``), that of their bulk (the
+  squared normalized MAD) and the share beyond 5 (gross errors: a line on another feature);
 * acquisition with no prior, frames closer than 3 km: right (all corner errors < 2 px), wrong
   (a false detection) or none.
 
 ``covariance``: the accuracy command's tracked lines by condition, range band, line (edges,
 threshold) and the flank the points came from (``vision.detect.LineFit.flank``): the RMS offset
-and angle errors against their stated σ and the σ of the points' scatter alone (the floors
-left out), and the mean square of the errors normalized by each: where the stated covariance is
-cautious or overconfident, and whether it is the floors or the scatter that makes it so.
+and angle errors against their stated σ (the frame's own, ``ImageLine.cov``) and the σ of the
+points' scatter alone, and the mean square of the errors normalized by each: where the stated
+covariance is cautious or overconfident. ``python -m tools.line_calibration`` fits the stated
+covariance's model to the same kind of frames.
 
 ``bias``: the mean signed error of each line, outward positive (away from the runway across
 an edge, toward the approach across the threshold), tracked from the true pose on a 1.5 km
@@ -151,6 +154,12 @@ def _normalized(lines, truth) -> list[float]:
     return out
 
 
+def robust_variance(z: np.ndarray) -> float:
+    """The square of the normalized MAD: the variance of the bulk, which a few gross errors (a
+    line on the wrong feature) do not set."""
+    return float((1.4826 * np.median(np.abs(z - np.median(z)))) ** 2)
+
+
 def _distance(sim: Simulation, frame) -> float:
     return float(frame.position_w[1] - sim.runway.half_length)
 
@@ -176,12 +185,16 @@ def _filter_like_prior(f, d: float, rng: np.random.Generator):
     return R, p, cov
 
 
-def _tracked_frames(name: str, seeds: int, every: int, config: DetectorConfig | None = None):
+def tracked_frames(name: str, seeds: int | range, every: int, config: DetectorConfig | None = None,
+                   camera: tuple[int, int] | None = None):
     """The ``accuracy`` command's frames of condition ``name``, each tracked from a filter-like
-    prior (:func:`_filter_like_prior`, seeded per seed) with ``config`` (None: the default):
-    ``(simulation, frame, truth, metres out, range band, image, detection)``."""
-    for seed in range(seeds):
-        sim = simulate(Scenario(seed=seed).replace(**CONDITIONS[name]))
+    prior (:func:`_filter_like_prior`, seeded per seed) with ``config`` (None: the default), of
+    seeds ``0 .. seeds - 1`` (or those of a range), at the default camera's resolution or
+    ``camera`` (width, height): ``(simulation, frame, truth, metres out, range band, image,
+    detection)``."""
+    size = {} if camera is None else {"camera": {"width": camera[0], "height": camera[1]}}
+    for seed in (range(seeds) if isinstance(seeds, int) else seeds):
+        sim = simulate(Scenario(seed=seed).replace(**CONDITIONS[name], **size))
         tracker = LineTracker(sim.camera, sim.runway, config)
         rng = np.random.default_rng([seed, 17])
         for f in sim.frames[::every]:
@@ -194,12 +207,28 @@ def _tracked_frames(name: str, seeds: int, every: int, config: DetectorConfig | 
             yield sim, f, truth, d, band, img, tracker.track(img, *_filter_like_prior(f, d, rng))
 
 
+def found_detections(seeds: int | range, every: int, config: DetectorConfig | None = None,
+                     camera: tuple[int, int] | None = None):
+    """:func:`tracked_frames` of every condition where lines were found: ``(condition, range
+    band, a tracker of the simulation with ``config`` (for its ``scatter_line``), truth,
+    detection)``."""
+    for name in CONDITIONS:
+        tracker, owner = None, None
+        for sim, _f, truth, _d, band, _img, det in tracked_frames(name, seeds, every, config,
+                                                                  camera):
+            if not det.found:
+                continue
+            if owner is not sim:
+                tracker, owner = LineTracker(sim.camera, sim.runway, config), sim
+            yield name, band, tracker, truth, det
+
+
 def run_condition(name: str, seeds: int, every: int, config: DetectorConfig | None = None
                   ) -> dict:
     tracked: dict[tuple[int, int], list] = {b: [] for b in BANDS}
     acq = {"right": 0, "wrong": 0, "none": 0}
     acq_bands = {b: {"right": 0, "wrong": 0, "none": 0} for b in BANDS[:3]}
-    for sim, f, truth, d, band, img, det in _tracked_frames(name, seeds, every, config):
+    for sim, f, truth, d, band, img, det in tracked_frames(name, seeds, every, config):
         tracked[band].append(None if not det.found else
                              (_corner_errors(det.lines, truth), _normalized(det.lines, truth)))
         if _acquisition_frame(f, every, d):
@@ -611,7 +640,8 @@ def lock(seed: int, frames: int, contrast_offset: tuple[float, float] = (0.4, 0.
 def accuracy(seeds: int, every: int, config: DetectorConfig | None = None) -> str:
     """The ``accuracy`` command's tables, detecting with ``config`` (None: the default)."""
     rows = ["| condition | range m | lines found | error median px | p95 px | var z offset | "
-            "var z angle |", "|---|---|---|---|---|---|---|"]
+            "var z angle | robust var z offset / angle | % beyond 5 σ offset / angle |",
+            "|---|---|---|---|---|---|---|---|---|"]
     acq_rows = ["| condition | frames < 3 km | right | wrong | none |", "|---|---|---|---|---|"]
     band_rows = ["| condition | range m | frames | right | wrong | none |", "|---|---|---|---|---|---|"]
     for name in CONDITIONS:
@@ -623,10 +653,13 @@ def accuracy(seeds: int, every: int, config: DetectorConfig | None = None) -> st
             if ok:
                 e = np.concatenate([i[0] for i in ok])
                 z = np.concatenate([i[1] for i in ok])
-                cells = (f"{np.median(e):.2f} | {np.percentile(e, 95):.2f} | {np.var(z[0::2]):.2f} | "
-                         f"{np.var(z[1::2]):.2f}")
+                z_offset, z_angle = z[0::2], z[1::2]
+                cells = (f"{np.median(e):.2f} | {np.percentile(e, 95):.2f} | {np.var(z_offset):.2f} | "
+                         f"{np.var(z_angle):.2f} | {robust_variance(z_offset):.2f} / "
+                         f"{robust_variance(z_angle):.2f} | {100 * np.mean(np.abs(z_offset) > 5):.1f} / "
+                         f"{100 * np.mean(np.abs(z_angle) > 5):.1f}")
             else:
-                cells = "— | — | — | —"
+                cells = "— | — | — | — | — | —"
             rows.append(f"| {name} | {band[0]}–{band[1]} | {len(ok)}/{len(items)} | {cells} |")
         a = res["acquisition"]
         n = sum(a.values())
@@ -655,20 +688,14 @@ def covariance(seeds: int, every: int, config: DetectorConfig | None = None) -> 
     band, line kind and the flank its points came from: RMS error against the stated σ and the
     σ of the points' scatter alone, and E[z²] of each."""
     cells: dict[tuple, list] = {}
-    for name in CONDITIONS:
-        tracker, owner = None, None
-        for sim, _f, truth, _d, band, _img, det in _tracked_frames(name, seeds, every, config):
-            if not det.found:
+    for name, band, tracker, truth, det in found_detections(seeds, every, config):
+        for line_name, fit in det.fits.items():
+            line = getattr(det.lines, line_name)
+            if line is None:
                 continue
-            if owner is not sim:
-                tracker, owner = LineTracker(sim.camera, sim.runway, config), sim
-            for line_name, fit in det.fits.items():
-                line = getattr(det.lines, line_name)
-                if line is None:
-                    continue
-                kind = "threshold" if line_name == "threshold" else "edges"
-                cells.setdefault((name, band, kind, fit.flank), []).append(
-                    _line_errors(tracker, fit, line, getattr(truth.lines, line_name)))
+            kind = "threshold" if line_name == "threshold" else "edges"
+            cells.setdefault((name, band, kind, fit.flank), []).append(
+                _line_errors(tracker, fit, line, getattr(truth.lines, line_name)))
     rows = ["| condition | range m | lines | flank | n | offset: RMS error px | stated σ | "
             "scatter σ | E[z²] stated / scatter | angle: RMS error mrad | stated σ | scatter σ | "
             "E[z²] stated / scatter |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -776,7 +803,7 @@ def edge_flanks(seeds: int, every: int, conditions: tuple[str, ...] = ("clear", 
             "mean ± sd px |", "|---|---|---|---|---|"]
     for name in conditions:
         found: dict[tuple[int, int], list] = {b: [] for b in BANDS[:3]}
-        for _, _, truth, _, band, _, det in _tracked_frames(name, seeds, every):
+        for _, _, truth, _, band, _, det in tracked_frames(name, seeds, every):
             if det.found and band in found:
                 outward = _outward_offsets(det.lines, truth, ("left", "right"))
                 found[band] += [(det.fits[side].flank, e, det.fits[side].contrast)
@@ -925,7 +952,7 @@ def speed(n_frames: int) -> str:
     return "\n".join(rows)
 
 
-def _detector_config(path: str | None) -> DetectorConfig | None:
+def detector_config(path: str | None) -> DetectorConfig | None:
     """The ``[detector]`` keys of the process config file ``path`` (None: the default)."""
     if path is None:
         return None
@@ -934,7 +961,7 @@ def _detector_config(path: str | None) -> DetectorConfig | None:
     return load_config(path).detector
 
 
-def _size(text: str) -> tuple[int, int]:
+def image_size(text: str) -> tuple[int, int]:
     """``WxH`` as (width, height)."""
     try:
         width, height = (int(v) for v in text.lower().split("x"))
@@ -974,7 +1001,7 @@ def main() -> int:
     q.add_argument("--max-hypotheses", type=int, default=5)
     q.add_argument("--no-early-stop", action="store_true",
                    help="track every ranked hypothesis (no conclusive runway ends the search)")
-    q.add_argument("--camera", type=_size, default=None, metavar="WxH",
+    q.add_argument("--camera", type=image_size, default=None, metavar="WxH",
                    help="render at this resolution (default: the default camera's)")
     t = sub.add_parser("stripes")
     t.add_argument("--seeds", type=int, default=2)
@@ -1022,9 +1049,9 @@ def main() -> int:
     e.add_argument("--far", type=float, default=2700.0, help="metres out, to")
     args = parser.parse_args()
     if args.what == "accuracy":
-        print(accuracy(args.seeds, args.every, _detector_config(args.config)))
+        print(accuracy(args.seeds, args.every, detector_config(args.config)))
     elif args.what == "covariance":
-        print(covariance(args.seeds, args.every, _detector_config(args.config)))
+        print(covariance(args.seeds, args.every, detector_config(args.config)))
     elif args.what == "misses":
         print(misses(args.seeds, args.every))
     elif args.what == "acquisition":

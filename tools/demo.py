@@ -21,10 +21,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from fusion.imu_model import preset
 from fusion.metrics import summarize, truth_at
-from fusion.pipeline import run_filter, vision_fixes
+from fusion.pipeline import VisionFixes, run_filter, vision_fixes
 from tools.process import (
     ProcessConfig,
     RunwaySpec,
@@ -41,10 +42,25 @@ MODES = (("line-position", "INS attitude + line position (paper's design)"),
          ("lines", "tightly coupled lines"))
 
 
-def _row(name: str, rmse: np.ndarray, nees: tuple[float, float, float] | None) -> str:
+def _row(name: str, rmse: np.ndarray, nees: tuple[float | None, ...] | None) -> str:
     cells = " ".join(f"{v:9.3f}" for v in rmse)
-    tail = "" if nees is None else " ".join(f"{v:6.2f}" for v in nees)
-    return f"{name:<52} {cells}   {tail}"
+    tail = "" if nees is None else " ".join(" " * 6 if v is None else f"{v:6.2f}" for v in nees)
+    return f"{name:<52} {cells}   {tail}".rstrip()
+
+
+def _fix_nees(fixes: VisionFixes, truth) -> tuple[float | None, None, float | None]:
+    """Mean NEES of the vision fixes' position and attitude (their covariance ``[δθ_w, δp_w]``,
+    the attitude error global: ``C = exp([δθ_w]×) Ĉ``) against the truth, over the run."""
+    inside = (fixes.times >= truth.t[0]) & (fixes.times <= truth.t[-1])
+    if not inside.any():
+        return None, None, None
+    p_true, _, rot_true = truth_at(truth, fixes.times[inside])
+    cov = fixes.covariance[inside]
+    e_p = fixes.position_w[inside] - p_true
+    e_att = (Rotation.from_quat(fixes.quaternion[inside]) * rot_true.inv()).as_rotvec()
+    nees_p = np.einsum("ni,nij,nj->n", e_p, np.linalg.inv(cov[:, 3:, 3:]), e_p)
+    nees_att = np.einsum("ni,nij,nj->n", e_att, np.linalg.inv(cov[:, :3, :3]), e_att)
+    return float(np.mean(nees_p)), None, float(np.mean(nees_att))
 
 
 def _nees_note(sim, scenario: Scenario) -> list[str]:
@@ -100,7 +116,8 @@ def run(scenario: Scenario | None = None, out: Path | None = None, jobs: int = 1
     if sel.any():
         p_true, _, _ = truth_at(truth, fixes.times[sel])
         out_lines.append(_row("vision only (each frame solved alone)",
-                              np.sqrt(np.mean((p_true - fixes.position_w[sel]) ** 2, axis=0)), None))
+                              np.sqrt(np.mean((p_true - fixes.position_w[sel]) ** 2, axis=0)),
+                              _fix_nees(fixes, truth)))
     timings = []
     for mode, title in MODES:
         t2 = time.perf_counter()

@@ -9,6 +9,12 @@ like from the centreline at zero roll. :class:`ImageLine` therefore stores the h
 with ``u`` the column and ``v`` the row (OpenCV order) and the normal pointing from the image
 origin toward the line (Hough's convention), and converts to and from the paper's form,
 ``k = a / b`` and ``q = c / b``, where that exists. The 2x2 covariance is that of ``(theta, rho)``.
+
+A line's covariance describes the error of the one image it was fitted in. A detector fitting the
+same paint in consecutive frames repeats part of its error, and a filter that takes frames as
+independent would average that part away: such a line also carries ``filter_cov``, the
+covariance a filter is to use for it, which :meth:`ImageLine.for_filter` puts in its place
+(``fusion.pipeline.run_filter`` does).
 """
 
 from __future__ import annotations
@@ -24,10 +30,15 @@ from vision.errors import InvalidInputError, VerticalLineError
 
 @dataclass(frozen=True)
 class ImageLine:
-    """An image line ``a u + b v + c = 0`` with ``a^2 + b^2 = 1`` and optional (theta, rho) covariance."""
+    """An image line ``a u + b v + c = 0`` with ``a^2 + b^2 = 1`` and optional (theta, rho) covariance.
+
+    ``cov`` is the covariance of this image's line error; ``filter_cov`` (optional, with
+    ``cov`` only) the covariance a filter taking consecutive frames as independent is to use:
+    it covers the error the frames around it repeat too (module docstring)."""
 
     coeffs: NDArray[np.float64]
     cov: NDArray[np.float64] | None = None
+    filter_cov: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         l = np.asarray(self.coeffs, float).reshape(-1)
@@ -44,13 +55,18 @@ class ImageLine:
         l = l / n
         flip = l[2] > 0 or (l[2] == 0 and (l[0] < 0 or (l[0] == 0 and l[1] < 0)))
         object.__setattr__(self, "coeffs", -l if flip else l)
-        if self.cov is not None:
-            cov = np.array(self.cov, float)
-            if cov.shape != (2, 2) or not all(map(math.isfinite, cov.flat)):
-                raise InvalidInputError("a line covariance must be a finite 2x2 matrix of (theta, rho)")
-            if flip:  # (theta, rho) -> (theta + pi, -rho)
-                cov[0, 1] = cov[1, 0] = -cov[0, 1]
-            object.__setattr__(self, "cov", cov)
+        for name in ("cov", "filter_cov"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, _canonical_cov(getattr(self, name), flip))
+        if self.filter_cov is not None and self.cov is None:
+            raise InvalidInputError("a line's filter covariance needs its own covariance too")
+
+    def for_filter(self) -> ImageLine:
+        """This line with the covariance a filter taking frames as independent uses,
+        ``filter_cov`` (the line itself where it has none)."""
+        if self.filter_cov is None:
+            return self
+        return ImageLine(self.coeffs, self.filter_cov)
 
     @classmethod
     def from_paper(cls, k: float, q: float, cov_kq: ArrayLike | None = None) -> ImageLine:
@@ -122,6 +138,15 @@ class ImageLine:
     def intersect(self, other: ImageLine) -> NDArray[np.float64]:
         """Homogeneous intersection point (third component 0 for parallel lines)."""
         return _cross(self.coeffs, other.coeffs)
+
+
+def _canonical_cov(value: ArrayLike, flip: bool) -> NDArray[np.float64]:
+    cov = np.array(value, float)
+    if cov.shape != (2, 2) or not all(map(math.isfinite, cov.flat)):
+        raise InvalidInputError("a line covariance must be a finite 2x2 matrix of (theta, rho)")
+    if flip:  # (theta, rho) -> (theta + pi, -rho)
+        cov[0, 1] = cov[1, 0] = -cov[0, 1]
+    return cov
 
 
 def canonical_coefficients(lines: ArrayLike) -> NDArray[np.float64]:
@@ -232,6 +257,17 @@ class RunwayLines:
         if self.far_end is not None:
             named.append(("far_end", self.far_end))
         return named
+
+    def for_filter(self) -> RunwayLines:
+        """These lines with the covariance a filter taking frames as independent uses
+        (:meth:`ImageLine.for_filter`)."""
+        if all(line.filter_cov is None for _, line in self.items()):
+            return self
+
+        def line(v: ImageLine | None) -> ImageLine | None:
+            return None if v is None else v.for_filter()
+        return RunwayLines(line(self.left), line(self.right), line(self.threshold),
+                           line(self.far_end))
 
     @property
     def has_covariance(self) -> bool:

@@ -497,10 +497,10 @@ class Renderer:
         img = self._buffer("image", (h, w))
         np.copyto(img, base)
         rows = np.flatnonzero(detail.max(axis=1) > 0)
-        if cfg.textures and len(rows):
-            # only the rows where the texture shows, warped at half resolution: its finest
-            # octave is 2 texels (1 m) anyway
-            top = max(int(rows[0] - 1) * _LOW_RES, 0) // 2 * 2
+        # only the rows where the texture shows, warped at half resolution: its finest octave
+        # is 2 texels (1 m) anyway; the coarse grid's last row may lie wholly below the image
+        top = max(int(rows[0] - 1) * _LOW_RES, 0) // 2 * 2 if len(rows) else h
+        if cfg.textures and top < h:
             half = (w + 1) // 2, (h - top + 1) // 2
             K_half = np.diag([0.5, 0.5, 1.0]) @ K
             K_half[1, 2] -= top / 2

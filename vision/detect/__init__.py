@@ -12,9 +12,13 @@ of the inliers gives the line with its covariance.
 * Threshold: searched across the runway between the edges; the outermost peak toward the approach
   is the start of the threshold markings where there are markings (a stopway's far end has the
   other polarity and falls out with the polarity vote), else the end of the pavement.
-* Covariance: point scatter from the inliers' robust spread, inflated for the correlation of
-  neighbouring profiles (the image blur spans several samples) and floored for the sub-pixel
-  bias of edge location; ``docs/BENCHMARKS.md`` checks it against rendered truth.
+* Covariance: the line's error in this frame (``ImageLine.cov``), from the inliers' robust
+  spread (inflated for the correlation of neighbouring profiles: the image blur spans several
+  samples) and a model of the errors the points share (edge location, a fading line's pull
+  toward its neighbours), fitted to rendered truth (:func:`frame_error_variances`,
+  ``python -m tools.line_calibration``); and the covariance a filter taking frames as
+  independent uses (``ImageLine.filter_cov``: the scatter floored for the sub-pixel bias of edge
+  location, which the frames around it repeat). ``docs/BENCHMARKS.md`` checks both.
 
 Acquisition (:func:`acquire`) finds line segments (bright thin lines through a top-hat and the
 probabilistic Hough transform by default, a frame with few of them and no runway searched again
@@ -70,13 +74,14 @@ from vision.detect.detection import (
     LineFit,
 )
 from vision.detect.motion import CameraRotations, MotionModel, PoseTrack
-from vision.detect.tracker import LineTracker, distort_ideal, predicted_corners
+from vision.detect.tracker import LineTracker, distort_ideal, frame_error_variances, predicted_corners
 
 __all__ = ["CORRELATED_ERRORS", "INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "MAX_SEGMENTS",
            "OUT_OF_VIEW", "REFUTED", "RIDGE_LEVELS", "RIDGE_MIN_SEGMENTS", "TOO_SMALL",
            "UNLIKE_ANNEX_14", "ApproachPrior", "CameraRotations", "Detection", "DetectorConfig",
            "Hypotheses", "LineFit", "LineTracker", "MotionModel", "PoseTrack", "PreparedFrame",
            "Segment", "Verdict",
-           "acquire", "distort_ideal", "find_segments", "hypothesis_covariance", "hypothesis_tracker",
+           "acquire", "distort_ideal", "find_segments", "frame_error_variances",
+           "hypothesis_covariance", "hypothesis_tracker",
            "judge_hypothesis", "predicted_corners", "prepare_frame", "rank_hypotheses",
            "searches_next_level", "tracked_hypotheses"]

@@ -20,10 +20,11 @@ UNLIKE_ANNEX_14 = ("threshold stripes unlike the Annex 14 pattern (a runway with
 LINE_NAMES = ("left", "right", "threshold")
 
 #: The detector's errors correlated from frame to frame, as a first-order Gauss-Markov process per
-#: angle and offset of each line: (stationary σ in units of the line's own σ for the left angle,
-#: left offset, right angle, right offset, threshold angle, threshold offset; correlation time s).
-#: A line's stated covariance describes one frame; consecutive frames fit the same paint, texture
-#: and blur. Measured on the default approach (``python -m tools.bench_detect correlation``,
+#: angle and offset of each line: (stationary σ in units of the line's σ for a filter, its
+#: ``filter_cov``, for the left angle, left offset, right angle, right offset, threshold angle,
+#: threshold offset; correlation time s). A line's stated covariance describes one frame;
+#: consecutive frames fit the same paint, texture and blur. Measured on the default approach
+#: (``python -m tools.bench_detect correlation``,
 #: seeds 0 and 1): the edges' offsets keep a correlation of ~0.9 over 1 s and ~0.5 over 4 s
 #: inside 1 km (mean square 0.25 of their σ²: σ 0.5), the edges' angles ~0.5 over 1 s inside 1 km
 #: and ~0.7 over 8 s beyond 2 km (mean square ~1: σ 0.75); the threshold's angle is nearly white
@@ -59,8 +60,33 @@ class DetectorConfig:
     min_inlier_fraction: float = 0.5
     min_threshold_width_px: float = 16.0  # narrower: bars and digits merge, "too small"
     correlation_px: float = 3.0  # along-line correlation length of the point errors
-    #: σ of a line's offset bias (edge location) for the edges and for the threshold, whose
-    #: boundary is broken by the bars' gaps (measured: tools/bench_detect bias)
+    #: A line's stated covariance (``ImageLine.cov``) is its error in this frame: its inlier
+    #: points' scatter (the robust spread, inflated by ``correlation_px``) scaled by
+    #: ``frame_scatter_scale`` (offset and angle of the edges, then of the threshold), plus
+    #: ``frame_offset_px`` at the point where offset and angle decouple, ``frame_end_px`` at the
+    #: segment's ends and ``frame_angle_rad`` to the angle, ``frame_unresolved_px / a²`` to the
+    #: offset and at the ends, ``a`` the pixels per 100 m along the runway at the threshold
+    #: (markings the blur does not resolve; edges, threshold), plus for a fading
+    #: line ``frame_contrast_offset_px · (g / C)²`` and ``frame_contrast_end_px · (g / C)²`` at
+    #: the ends (an edge fitted from its stripe's outer flank, from an inner flank or either
+    #: polarity, the threshold; g the ``min_gradient``, C the inliers' median gradient). Fitted
+    #: to the errors of lines tracked on rendered frames at 1280x720 and 640x360, with frames of
+    #: other seeds to check it (``python -m tools.line_calibration``; docs/BENCHMARKS.md,
+    #: fifteenth session)
+    frame_scatter_scale: tuple[float, float, float, float] = (0.182, 0.393, 1.04, 0.49)
+    frame_offset_px: tuple[float, float] = (0.0283, 0.126)
+    frame_end_px: tuple[float, float] = (0.0221, 0.0419)
+    frame_angle_rad: tuple[float, float] = (0.000817, 0.00164)
+    frame_unresolved_px: tuple[float, float] = (0.00229, 0.00683)
+    frame_contrast_offset_px: tuple[float, float, float] = (0.222, 1.16, 0.0923)
+    frame_contrast_end_px: tuple[float, float, float] = (0.298, 0.92, 0.073)
+    #: A filter taking frames as independent needs another covariance: the same paint, texture
+    #: and blur are fitted frame after frame, and part of the error repeats. The line's
+    #: ``ImageLine.filter_cov`` is the scatter as above, unscaled, plus the floors that follow,
+    #: with which the filters and their model of the lines' correlated errors
+    #: (:data:`CORRELATED_ERRORS`) were tuned (docs/BENCHMARKS.md: lower floors make both filter
+    #: modes overconfident). σ of a line's offset bias (edge location) for the edges and for the
+    #: threshold, whose boundary is broken by the bars' gaps (measured: tools/bench_detect bias)
     offset_floor_px: tuple[float, float] = (0.2, 0.4)
     end_floor_px: float = 0.1  # σ of the bias at a segment's ends (the angle's)
     #: offset bias of unresolved markings, px × (px per 100 m along the runway)²: edges, threshold
@@ -134,10 +160,21 @@ class DetectorConfig:
             raise InvalidInputError("detector floor_noise_factor must be >= 0")
         if not 0 <= self.stripe_level_tolerance_dn < math.inf:
             raise InvalidInputError("detector stripe_level_tolerance_dn must be a number >= 0")
-        for name in ("offset_floor_px", "unresolved_bias", "contrast_offset_px", "contrast_end_px"):
+        for name in ("offset_floor_px", "unresolved_bias", "contrast_offset_px", "contrast_end_px",
+                     "frame_offset_px", "frame_end_px", "frame_angle_rad", "frame_unresolved_px"):
             if len(getattr(self, name)) != 2 or not all(v >= 0 for v in getattr(self, name)):
                 raise InvalidInputError(f"detector {name} must be two numbers >= 0 "
                                         "(edges, threshold)")
+        for name, what in (("frame_scatter_scale", "four numbers >= 0 (the edges' offset and "
+                            "angle, the threshold's)"),
+                           ("frame_contrast_offset_px", "three numbers >= 0 (an edge's outer "
+                            "flank, its inner flank or either, the threshold)"),
+                           ("frame_contrast_end_px", "three numbers >= 0 (an edge's outer "
+                            "flank, its inner flank or either, the threshold)")):
+            value = getattr(self, name)
+            count = 4 if name == "frame_scatter_scale" else 3
+            if len(value) != count or not all(v >= 0 for v in value):
+                raise InvalidInputError(f"detector {name} must be {what}")
         if not 0 < self.threshold_width_margin <= 1:
             raise InvalidInputError("detector threshold_width_margin must be in (0, 1]")
         if not self.threshold_angle_sigmas >= 0:

@@ -134,7 +134,7 @@ class LineTracker:
             return not_found(OUT_OF_VIEW, pose=pose)
         if not edges_only and np.linalg.norm(corners[1] - corners[0]) < cfg.min_threshold_width_px:
             return not_found(TOO_SMALL, pose=pose)
-        pred = _Prediction(R_cw, p, corners, corner_cov, depth, self._along_px(R_cw, p),
+        pred = _Prediction(R_cw, p, corners, corner_cov, depth, self.along_px(R_cw, p),
                            edges_only)
         fits: dict[str, LineFit] = {}
         for name in LINE_NAMES[:2] if edges_only else LINE_NAMES:
@@ -169,7 +169,7 @@ class LineTracker:
         n = np.array([-d[1], d[0]]) / length
         J = np.concatenate([-n, n]) / length
         var_pred = float(J @ pred.corner_cov[:4, :4] @ J)
-        _, s_angle, _ = threshold.local_uncertainty()
+        _, s_angle, _ = threshold.for_filter().local_uncertainty()  # what the check was tuned on
         predicted = math.atan2(d[1], d[0])
         direction = math.atan2(threshold.coeffs[0], -threshold.coeffs[1])
         delta = (direction - predicted + math.pi / 2) % math.pi - math.pi / 2
@@ -291,9 +291,11 @@ class LineTracker:
             first = fit_line(points[inliers], 1.0)
         contrast = median(np.abs(values[inliers]))
         faded = (cfg.min_gradient / max(contrast, 1e-3)) ** 2
-        line = self._fit_with_covariance(points[inliers], first,
-                                         math.hypot(floor, cfg.contrast_offset_px[kind] * faded),
-                                         math.hypot(end_floor, cfg.contrast_end_px[kind] * faded))
+        frame = self._frame_covariance(points[inliers], first, name, flank, faded, pred.along_px)
+        for_filter = self._fit_with_covariance(
+            points[inliers], first, math.hypot(floor, cfg.contrast_offset_px[kind] * faded),
+            math.hypot(end_floor, cfg.contrast_end_px[kind] * faded)).cov
+        line = ImageLine(first.coeffs, frame, for_filter)
         return LineFit(line, points, inliers, n, contrast, float(np.mean(stripes[inliers])),
                        flank)
 
@@ -380,7 +382,7 @@ class LineTracker:
                         stripes[mask], "outer")
         return self._edge_points(prof, centres, normal, need, bars_px)
 
-    def _along_px(self, R_cw: NDArray, position_w: NDArray) -> float:
+    def along_px(self, R_cw: NDArray, position_w: NDArray) -> float:
         """Pixels per 100 m along the runway at the threshold's centre (0 if not in front)."""
         c = self.runway.corners_w
         mid = (c[0] + c[1]) / 2
@@ -453,21 +455,69 @@ class LineTracker:
         spread, inflated by sqrt(correlation length / spacing); then, about the decoupling point,
         ``offset_floor`` px added to the offset and ``end_floor`` px at the segment's ends to the
         angle (edge-location biases the scatter does not show)."""
-        cfg = self.config
-        # ``unit``: the points' TLS fit for unit point noise; its covariance scales with σ²
+        scale, half_length, J = self._scatter_terms(points, unit)
+        extra = np.diag([(end_floor / half_length) ** 2, offset_floor**2])
+        return ImageLine(unit.coeffs, unit.cov * scale**2 + J @ extra @ J.T)
+
+    def _frame_covariance(self, points: NDArray, unit: ImageLine, name: str, flank: str,
+                          faded: float, along_px: float) -> NDArray[np.float64]:
+        """The (theta, rho) covariance of the line's error in this frame
+        (:attr:`DetectorConfig.frame_scatter_scale` and the ``frame_*`` terms after it):
+        ``faded`` is ``(min_gradient / contrast)²``, ``along_px`` the predicted pixels per 100 m
+        along the runway at the threshold."""
+        scale, half_length, J = self._scatter_terms(points, unit)
+        _, s_angle, s_offset = unit.local_uncertainty()
+        var_offset, var_angle = frame_error_variances(
+            self.config, name == "threshold", flank == "outer", scale * s_offset,
+            scale * s_angle, half_length, faded, along_px)
+        return J @ np.diag([float(var_angle), float(var_offset)]) @ J.T
+
+    def _scatter_terms(self, points: NDArray, unit: ImageLine
+                       ) -> tuple[float, float, NDArray[np.float64]]:
+        """For the TLS fit ``unit`` of ``points`` (its covariance for unit point noise): the
+        scale of its covariance (the points' robust σ, inflated by sqrt(correlation length /
+        spacing)), the points' half-length about the point where angle and offset decouple, and
+        the Jacobian of (theta, rho) in (angle, offset at that point)."""
         sigma = max(self._point_sigma(points, unit), 0.05)
         spacing = (median(np.hypot(*np.diff(points, axis=0).T))
                    if len(points) > 1 else 1.0)
-        inflation = math.sqrt(max(1.0, cfg.correlation_px / max(spacing, 1e-6)))
+        inflation = math.sqrt(max(1.0, self.config.correlation_px / max(spacing, 1e-6)))
         # the decoupling point does not move with the covariance's scale: the unit fit's
         point, _, _ = unit.local_uncertainty()
         tangent = np.array([-unit.coeffs[1], unit.coeffs[0]])
         half_length = max(float(np.max(np.abs((points - point) @ tangent))), 1.0)
         t = float(point @ tangent)
         J = np.array([[1.0, 0.0], [t, 1.0]])  # (angle, offset at point) -> (theta, rho)
-        extra = np.diag([(end_floor / half_length) ** 2, offset_floor**2])
-        return ImageLine(unit.coeffs, unit.cov * (sigma * inflation) ** 2 + J @ extra @ J.T)
+        return sigma * inflation, half_length, J
 
+
+
+def frame_error_variances(config: DetectorConfig, threshold: ArrayLike, outer: ArrayLike,
+                          scatter_offset_px: ArrayLike, scatter_angle: ArrayLike,
+                          half_length_px: ArrayLike, faded: ArrayLike, along_px: ArrayLike
+                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The variances of a line's offset (px², at the point where it decouples from the angle)
+    and angle (rad²) in one frame, by :attr:`DetectorConfig.frame_scatter_scale` and the
+    ``frame_*`` terms after it; element-wise over lines: ``threshold`` (the threshold, else an
+    edge), ``outer`` (an edge fitted from its stripe's outer flank), the scatter's σ of offset
+    and angle (inflated for the points' correlation), the points' half-length about the
+    decoupling point, ``faded`` = ``(min_gradient / contrast)²`` and the pixels per 100 m along
+    the runway at the threshold."""
+    kind = np.asarray(threshold, bool).astype(int)
+    fading = np.where(kind == 1, 2, np.where(np.asarray(outer, bool), 0, 1))
+    scale = np.asarray(config.frame_scatter_scale, float).reshape(2, 2)[kind]
+    faded = np.asarray(faded, float)
+    unresolved = (np.asarray(config.frame_unresolved_px, float)[kind]
+                  / np.maximum(np.asarray(along_px, float), 0.1) ** 2)
+    var_offset = ((scale[..., 0] * np.asarray(scatter_offset_px, float)) ** 2
+                  + np.asarray(config.frame_offset_px, float)[kind] ** 2 + unresolved**2
+                  + (np.asarray(config.frame_contrast_offset_px, float)[fading] * faded) ** 2)
+    var_angle = ((scale[..., 1] * np.asarray(scatter_angle, float)) ** 2
+                 + np.asarray(config.frame_angle_rad, float)[kind] ** 2
+                 + (np.asarray(config.frame_end_px, float)[kind] ** 2 + unresolved**2
+                    + (np.asarray(config.frame_contrast_end_px, float)[fading] * faded) ** 2)
+                 / np.asarray(half_length_px, float) ** 2)
+    return var_offset, var_angle
 
 
 def _edges_problem(lines: RunwayLines, corners: NDArray, height: int) -> str | None:
