@@ -147,6 +147,23 @@ def test_the_scatter_covariance_is_the_filter_covariance_without_its_floors(appr
                 np.testing.assert_allclose(point, point_scatter, atol=1e-6)
 
 
+def test_a_filter_can_be_given_the_frames_own_covariance_scaled(approach):
+    """``filter_covariance = "frame"``: a line's ``filter_cov`` is its frame covariance times
+    ``filter_frame_scale``²; by default it is the floored one, wider in clear air."""
+    f = approach.frames[200]
+    prior = _prior(f, np.random.default_rng(3), approach.runway)
+    frame = LineTracker(approach.camera, approach.runway,
+                        DetectorConfig(filter_covariance="frame", filter_frame_scale=3.0)
+                        ).track(approach.image(f), *prior)
+    floors = LineTracker(approach.camera, approach.runway).track(approach.image(f), *prior)
+    assert frame.found and floors.found
+    for name, line in frame.lines.items():
+        np.testing.assert_allclose(line.filter_cov, 9.0 * line.cov, rtol=1e-12)
+        default = getattr(floors.lines, name)
+        np.testing.assert_allclose(default.cov, line.cov, rtol=1e-12)
+        assert default.for_filter().local_uncertainty()[2] > default.local_uncertainty()[2]
+
+
 def test_the_calibration_models_the_covariance_the_tracker_states(approach):
     """``tools.line_calibration`` fits the frame model through :func:`frame_error_variances`
     on what it reads off a detection (``line_terms``): on a tracked frame those give each

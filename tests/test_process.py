@@ -184,7 +184,11 @@ def test_print_config_round_trips(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("text", ["stripe_level_tolerance_dn = -1.0",
-                                  "stripe_level_tolerance_dn = nan", "max_search_px = 0.0"])
+                                  "stripe_level_tolerance_dn = nan", "max_search_px = 0.0",
+                                  "frame_scatter_scale = [0.2, 0.4]",
+                                  "frame_contrast_end_px = [0.3, -0.1, 0.0]",
+                                  "frame_offset_px = [0.03, nan]",
+                                  'filter_covariance = "both"', "filter_frame_scale = 0.0"])
 def test_a_bad_detector_value_is_refused_with_the_file(tmp_path, text):
     """Refused when the file is read, not when a log without lines first needs the detector:
     a log that carries its own lines would have run with it unread."""

@@ -80,6 +80,12 @@ class DetectorConfig:
     frame_unresolved_px: tuple[float, float] = (0.00229, 0.00683)
     frame_contrast_offset_px: tuple[float, float, float] = (0.222, 1.16, 0.0923)
     frame_contrast_end_px: tuple[float, float, float] = (0.298, 0.92, 0.073)
+    #: The covariance for a filter (``ImageLine.filter_cov``): "floors", as follows, or "frame":
+    #: the frame's own times ``filter_frame_scale``². On 8 clear seeds the frame's own makes both
+    #: filter modes overconfident (NEES 7-12), three times it honest but 0.1-0.2 m less accurate
+    #: along the track than the floors (docs/BENCHMARKS.md, fifteenth session)
+    filter_covariance: str = "floors"
+    filter_frame_scale: float = 1.0
     #: A filter taking frames as independent needs another covariance: the same paint, texture
     #: and blur are fitted frame after frame, and part of the error repeats. The line's
     #: ``ImageLine.filter_cov`` is the scatter as above, unscaled, plus the floors that follow,
@@ -175,6 +181,11 @@ class DetectorConfig:
             count = 4 if name == "frame_scatter_scale" else 3
             if len(value) != count or not all(v >= 0 for v in value):
                 raise InvalidInputError(f"detector {name} must be {what}")
+        if self.filter_covariance not in ("floors", "frame"):
+            raise InvalidInputError(f"detector filter_covariance must be 'floors' or 'frame', "
+                                    f"not {self.filter_covariance!r}")
+        if not 0 < self.filter_frame_scale < math.inf:
+            raise InvalidInputError("detector filter_frame_scale must be a positive number")
         if not 0 < self.threshold_width_margin <= 1:
             raise InvalidInputError("detector threshold_width_margin must be in (0, 1]")
         if not self.threshold_angle_sigmas >= 0:

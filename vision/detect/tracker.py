@@ -292,9 +292,12 @@ class LineTracker:
         contrast = median(np.abs(values[inliers]))
         faded = (cfg.min_gradient / max(contrast, 1e-3)) ** 2
         frame = self._frame_covariance(points[inliers], first, name, flank, faded, pred.along_px)
-        for_filter = self._fit_with_covariance(
-            points[inliers], first, math.hypot(floor, cfg.contrast_offset_px[kind] * faded),
-            math.hypot(end_floor, cfg.contrast_end_px[kind] * faded)).cov
+        if cfg.filter_covariance == "frame":
+            for_filter = frame * cfg.filter_frame_scale**2
+        else:
+            for_filter = self._fit_with_covariance(
+                points[inliers], first, math.hypot(floor, cfg.contrast_offset_px[kind] * faded),
+                math.hypot(end_floor, cfg.contrast_end_px[kind] * faded)).cov
         line = ImageLine(first.coeffs, frame, for_filter)
         return LineFit(line, points, inliers, n, contrast, float(np.mean(stripes[inliers])),
                        flank)
