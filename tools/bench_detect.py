@@ -5,7 +5,7 @@
     python -m tools.bench_detect speed [--frames 40]
     python -m tools.bench_detect bias [--seed 2]
     python -m tools.bench_detect edge-thirds [--seed 0] [--near 2100] [--far 2700]
-    python -m tools.bench_detect correlation [--seed 0]
+    python -m tools.bench_detect correlation [--seed 0] [--render CONDITION] [--pipeline]
     python -m tools.bench_detect acquisition [--seeds 2] [--every 8] [--method ridge]
                                              [--max-segments 60] [--max-hypotheses 5]
                                              [--no-early-stop] [--camera WxH]
@@ -46,10 +46,13 @@ between two ranges: their inlier points' mean outward offset over the near, midd
 of each edge (a tilt of the fitted edges, which moves the vanishing point, shows as thirds of
 different size).
 
-``correlation``: every frame of a default approach tracked from a filter-like prediction; per
-range band and line component (angle, offset), the normalized error's mean square and its
-autocorrelation over 1, 4 and 8 s: how far from white the detector's errors are, which the
-filter's model of them (``vision.detect.CORRELATED_ERRORS``, ``fusion.line_bias``) must cover.
+``correlation``: every frame of a default approach tracked from a filter-like prediction drawn
+afresh for each frame, or with ``--pipeline`` the lines ``runway-nav process`` finds in it (the
+filter's prior, smooth from frame to frame, guiding them); per range band and line component
+(angle, offset), the error normalized by the frame's own covariance: its mean square, its mean
+and its autocorrelation over 1, 4 and 8 s: how far from white the detector's errors are, which
+the filter's model of them (``vision.detect.CORRELATED_ERRORS``, ``fusion.line_bias``) must
+cover.
 
 ``acquisition``: acquisition alone on the accuracy command's frames, with the segment method
 and the number of segments and tracked hypotheses of :func:`vision.detect.acquire` chosen
@@ -854,24 +857,62 @@ def edge_thirds(seed: int, near: float, far: float) -> str:
     return "\n".join(rows)
 
 
-def correlation(seed: int, render: str | None = None) -> str:
-    scenario = Scenario(seed=seed)
-    sim = simulate(scenario if render is None else scenario.replace(**CONDITIONS[render]))
+def _prior_drawn_lines(sim: Simulation, seed: int) -> list:
+    """Each frame's lines tracked from a filter-like prior drawn afresh for it (None where
+    none were found, or out of the bands)."""
     tracker = LineTracker(sim.camera, sim.runway)
     rng = np.random.default_rng([seed, 23])
-    rate = sim.scenario.camera.rate_hz
-    rows = []  # per in-view frame: distance, then (z angle, z offset) per line (NaN: none)
+    out = []
     for f in sim.frames:
-        truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
         d = _distance(sim, f)
-        if not truth.in_view or d >= BANDS[-1][0]:
+        if not frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w).in_view \
+                or d >= BANDS[-1][0]:
+            out.append(None)
             continue
         cov = np.diag([0.3e-3**2] * 3 + [(0.3 + 5e-4 * d) ** 2] * 3)
         R, p = apply_pose_error(f.R_cw, f.position_w, rng.multivariate_normal(np.zeros(6), cov))
         det = tracker.track(sim.image(f), R, p, cov)
+        out.append(det.lines if det.found else None)
+    return out
+
+
+def _pipeline_lines(sim: Simulation) -> list:
+    """The lines ``runway-nav process`` finds in the simulation written as a log with JPEG
+    images and no lines (its first pass and the guided pass, the default configuration)."""
+    import tempfile
+    from pathlib import Path
+
+    from tools.process import ProcessConfig, RunwaySpec, process_log
+    from tools.sim.log import write_simulation
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "approach.mcap"
+        write_simulation(sim, path, simulated_lines=False)
+        r = sim.runway
+        res = process_log(path, ProcessConfig(runway=RunwaySpec(2 * r.half_length,
+                                                                 2 * r.half_width)))
+    if len(res.frames.lines) != len(sim.frames):
+        raise RuntimeError(f"the log has {len(res.frames.lines)} frames, the simulation "
+                           f"{len(sim.frames)}")
+    return list(res.frames.lines)
+
+
+def correlation(seed: int, render: str | None = None, pipeline: bool = False) -> str:
+    """The ``correlation`` command: each frame's lines tracked from a prior drawn afresh, or
+    (``pipeline``) the lines ``runway-nav process`` finds, the filter's prior guiding them."""
+    scenario = Scenario(seed=seed)
+    sim = simulate(scenario if render is None else scenario.replace(**CONDITIONS[render]))
+    rate = sim.scenario.camera.rate_hz
+    found = _pipeline_lines(sim) if pipeline else _prior_drawn_lines(sim, seed)
+    rows = []  # per frame in the bands: distance, then (z angle, z offset) per line (NaN: none)
+    for f, lines in zip(sim.frames, found, strict=True):
+        truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+        d = _distance(sim, f)
+        if not truth.in_view or d >= BANDS[-1][0]:
+            continue
         z = []
         for name in ("left", "right", "threshold"):
-            line = getattr(det.lines, name) if det.found else None
+            line = getattr(lines, name) if lines is not None else None
             if line is None:
                 z += [np.nan, np.nan]
                 continue
@@ -882,10 +923,10 @@ def correlation(seed: int, render: str | None = None) -> str:
         rows.append([d, *z])
     a = np.array(rows)
     lags_s = (1.0, 4.0, 8.0)
-    where = "" if render is None else f", {render}"
-    out = [f"| range m (seed {seed}{where}, every frame, {rate:.0f} Hz) | component | frames | E[z²] | "
-           + " | ".join(f"ρ {lag:g} s" for lag in lags_s) + " |",
-           "|---|---|---|---|" + "---|" * len(lags_s)]
+    where = ("" if render is None else f", {render}") + (", process's lines" if pipeline else "")
+    out = [f"| range m (seed {seed}{where}, every frame, {rate:.0f} Hz) | component | frames | "
+           "E[z²] | mean z | " + " | ".join(f"ρ {lag:g} s" for lag in lags_s) + " |",
+           "|---|---|---|---|---|" + "---|" * len(lags_s)]
     names = ("left angle", "left offset", "right angle", "right offset", "threshold angle",
              "threshold offset")
     for lo, hi in BANDS[:-1]:
@@ -903,7 +944,7 @@ def correlation(seed: int, render: str | None = None) -> str:
                 both = ok[:-n] & ok[n:]
                 rho.append(np.mean(zc[:-n][both] * zc[n:][both]) / power if both.sum() > 10
                            else np.nan)
-            out.append(f"| {lo}–{hi} | {name} | {ok.sum()} | {power:.2f} | "
+            out.append(f"| {lo}–{hi} | {name} | {ok.sum()} | {power:.2f} | {np.mean(zc[ok]):+.2f} | "
                        + " | ".join(f"{r:.2f}" for r in rho) + " |")
     return "\n".join(out)
 
@@ -993,6 +1034,10 @@ def main() -> int:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--render", choices=sorted(CONDITIONS), default=None,
                    help="the approach in this condition (default: the default scenario)")
+    c.add_argument("--pipeline", action="store_true",
+                   help="the lines runway-nav process finds in the approach written as a log "
+                        "(the filter's prior guiding them), not each tracked from a prior drawn "
+                        "afresh")
     q = sub.add_parser("acquisition")
     q.add_argument("--seeds", type=int, default=2)
     q.add_argument("--every", type=int, default=8, help="every N-th frame")
@@ -1082,7 +1127,7 @@ def main() -> int:
     elif args.what == "edge-thirds":
         print(edge_thirds(args.seed, args.near, args.far))
     elif args.what == "correlation":
-        print(correlation(args.seed, args.render))
+        print(correlation(args.seed, args.render, args.pipeline))
     else:
         print(speed(args.frames))
     return 0

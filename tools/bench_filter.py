@@ -17,8 +17,10 @@
   rendered, written as a log without lines and processed as ``runway-nav process`` does
   (detection, the guided second pass); on those detected lines, the paper's design and the
   ``lines`` mode, each taking the lines' errors as white and estimating their correlated part
-  (:data:`vision.detect.CORRELATED_ERRORS`), filtered and smoothed: the RMSE over the final 30 s
-  (``--window S``: S), the mean NEES and the restarts (``FilterConfig.restart_after_s``);
+  (:data:`vision.detect.CORRELATED_ERRORS`, or the ``[filter]`` ``line_bias_sigma`` and
+  ``line_bias_time_s`` of ``--process-config F`` where it sets them), filtered and smoothed:
+  the RMSE over the final 30 s (``--window S``: S), the mean NEES and the restarts
+  (``FilterConfig.restart_after_s``);
   ``--sigmas 0.05 0.2`` adds the paper's design with those ``line_bias_sigma`` on every
   component, ``--start-scales 4 16`` both modes (correlated errors estimated) with their start's
   covariance scaled so (``FilterConfig.init_covariance_scale``); ``--acquisition-range M``
@@ -372,21 +374,23 @@ def _detected_one(args: tuple[int, tuple[float, ...], float | None, str | None, 
     lines, stamps = res.frames.lines, res.log.frame_stamps
     truth = res.log.truth  # on the log's clock
     final = (truth.t[-1] - window_s, truth.t[-1])
+    # the correlated errors' model: the process configuration's where it sets one
+    bias_sigma, bias_time_s = ((config.filter.line_bias_sigma, config.filter.line_bias_time_s)
+                               if config.filter.line_bias_sigma is not None else CORRELATED_ERRORS)
     variants = {"line-position": FilterConfig(),
                 "line-position, correlated errors estimated": FilterConfig(
-                    line_bias_sigma=CORRELATED_ERRORS[0], line_bias_time_s=CORRELATED_ERRORS[1]),
+                    line_bias_sigma=bias_sigma, line_bias_time_s=bias_time_s),
                 "lines, errors taken as white": FilterConfig(mode="lines", line_bias_sigma=0.0),
                 "lines, correlated errors estimated": FilterConfig(
-                    mode="lines", line_bias_sigma=CORRELATED_ERRORS[0],
-                    line_bias_time_s=CORRELATED_ERRORS[1])}
+                    mode="lines", line_bias_sigma=bias_sigma, line_bias_time_s=bias_time_s)}
     for scale in start_scales:  # the start's covariance understated?
         for mode in ("line-position", "lines"):
             variants[f"{mode}, correlated errors estimated, start covariance x{scale:g}"] = (
-                FilterConfig(mode=mode, line_bias_sigma=CORRELATED_ERRORS[0],
-                             line_bias_time_s=CORRELATED_ERRORS[1], init_covariance_scale=scale))
+                FilterConfig(mode=mode, line_bias_sigma=bias_sigma, line_bias_time_s=bias_time_s,
+                             init_covariance_scale=scale))
     for sigma in sigmas:  # the paper's design's sensitivity to the model's size
         variants[f"line-position, σ {sigma:g} on every component"] = FilterConfig(
-            line_bias_sigma=sigma, line_bias_time_s=CORRELATED_ERRORS[1])
+            line_bias_sigma=sigma, line_bias_time_s=bias_time_s)
     rows = []
     for name, config in variants.items():
         result = run_filter(res.log.imu, stamps, lines, res.rig, res.runway, None, config)
