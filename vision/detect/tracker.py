@@ -96,6 +96,7 @@ class LineTracker:
         self.camera, self.runway = camera, runway
         self.config = config if config is not None else DetectorConfig()
         self.config.validate()
+        self._frame_model = _frame_model(self.config)
 
     # -- the image ------------------------------------------------------------------------
     def grey(self, image: ArrayLike) -> NDArray:
@@ -291,13 +292,14 @@ class LineTracker:
             first = fit_line(points[inliers], 1.0)
         contrast = median(np.abs(values[inliers]))
         faded = (cfg.min_gradient / max(contrast, 1e-3)) ** 2
-        frame = self._frame_covariance(points[inliers], first, name, flank, faded, pred.along_px)
+        terms = self._scatter_terms(points[inliers], first)
+        frame = self._frame_covariance(first, name, flank, faded, pred.along_px, terms)
         if cfg.filter_covariance == "frame":
             for_filter = frame * cfg.filter_frame_scale**2
         else:
             for_filter = self._fit_with_covariance(
                 points[inliers], first, math.hypot(floor, cfg.contrast_offset_px[kind] * faded),
-                math.hypot(end_floor, cfg.contrast_end_px[kind] * faded)).cov
+                math.hypot(end_floor, cfg.contrast_end_px[kind] * faded), terms).cov
         line = ImageLine(first.coeffs, frame, for_filter)
         return LineFit(line, points, inliers, n, contrast, float(np.mean(stripes[inliers])),
                        flank)
@@ -453,26 +455,28 @@ class LineTracker:
         return 1.4826 * median(np.abs(r - median(r)))
 
     def _fit_with_covariance(self, points: NDArray, unit: ImageLine, offset_floor: float,
-                             end_floor: float) -> ImageLine:
+                             end_floor: float, terms: tuple | None = None) -> ImageLine:
         """TLS line with the covariance of correlated, biased point errors: the robust residual
         spread, inflated by sqrt(correlation length / spacing); then, about the decoupling point,
         ``offset_floor`` px added to the offset and ``end_floor`` px at the segment's ends to the
-        angle (edge-location biases the scatter does not show)."""
-        scale, half_length, J = self._scatter_terms(points, unit)
+        angle (edge-location biases the scatter does not show). ``terms``:
+        :meth:`_scatter_terms` of ``points`` and ``unit`` where already known."""
+        scale, half_length, J = terms if terms is not None else self._scatter_terms(points, unit)
         extra = np.diag([(end_floor / half_length) ** 2, offset_floor**2])
         return ImageLine(unit.coeffs, unit.cov * scale**2 + J @ extra @ J.T)
 
-    def _frame_covariance(self, points: NDArray, unit: ImageLine, name: str, flank: str,
-                          faded: float, along_px: float) -> NDArray[np.float64]:
+    def _frame_covariance(self, unit: ImageLine, name: str, flank: str, faded: float,
+                          along_px: float, terms: tuple) -> NDArray[np.float64]:
         """The (theta, rho) covariance of the line's error in this frame
-        (:attr:`DetectorConfig.frame_scatter_scale` and the ``frame_*`` terms after it):
-        ``faded`` is ``(min_gradient / contrast)²``, ``along_px`` the predicted pixels per 100 m
-        along the runway at the threshold."""
-        scale, half_length, J = self._scatter_terms(points, unit)
+        (:attr:`DetectorConfig.frame_scatter_scale` and the ``frame_*`` terms after it), for
+        the inliers' TLS fit ``unit`` with their :meth:`_scatter_terms` ``terms``: ``faded`` is
+        ``(min_gradient / contrast)²``, ``along_px`` the predicted pixels per 100 m along the
+        runway at the threshold."""
+        scale, half_length, J = terms
         _, s_angle, s_offset = unit.local_uncertainty()
-        var_offset, var_angle = frame_error_variances(
-            self.config, name == "threshold", flank == "outer", scale * s_offset,
-            scale * s_angle, half_length, faded, along_px)
+        var_offset, var_angle = _variances(self._frame_model, name == "threshold",
+                                           flank == "outer", scale * s_offset, scale * s_angle,
+                                           half_length, faded, along_px)
         return J @ np.diag([float(var_angle), float(var_offset)]) @ J.T
 
     def _scatter_terms(self, points: NDArray, unit: ImageLine
@@ -494,7 +498,6 @@ class LineTracker:
         return sigma * inflation, half_length, J
 
 
-
 def frame_error_variances(config: DetectorConfig, threshold: ArrayLike, outer: ArrayLike,
                           scatter_offset_px: ArrayLike, scatter_angle: ArrayLike,
                           half_length_px: ArrayLike, faded: ArrayLike, along_px: ArrayLike
@@ -506,21 +509,39 @@ def frame_error_variances(config: DetectorConfig, threshold: ArrayLike, outer: A
     and angle (inflated for the points' correlation), the points' half-length about the
     decoupling point, ``faded`` = ``(min_gradient / contrast)²`` and the pixels per 100 m along
     the runway at the threshold."""
+    return _variances(_frame_model(config), threshold, outer, scatter_offset_px, scatter_angle,
+                      half_length_px, faded, along_px)
+
+
+def _variances(m: dict[str, NDArray[np.float64]], threshold: ArrayLike, outer: ArrayLike,
+               scatter_offset_px: ArrayLike, scatter_angle: ArrayLike, half_length_px: ArrayLike,
+               faded: ArrayLike, along_px: ArrayLike
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`frame_error_variances` with the configuration's model as :func:`_frame_model`'s
+    arrays."""
     kind = np.asarray(threshold, bool).astype(int)
     fading = np.where(kind == 1, 2, np.where(np.asarray(outer, bool), 0, 1))
-    scale = np.asarray(config.frame_scatter_scale, float).reshape(2, 2)[kind]
     faded = np.asarray(faded, float)
-    unresolved = (np.asarray(config.frame_unresolved_px, float)[kind]
-                  / np.maximum(np.asarray(along_px, float), 0.1) ** 2)
-    var_offset = ((scale[..., 0] * np.asarray(scatter_offset_px, float)) ** 2
-                  + np.asarray(config.frame_offset_px, float)[kind] ** 2 + unresolved**2
-                  + (np.asarray(config.frame_contrast_offset_px, float)[fading] * faded) ** 2)
-    var_angle = ((scale[..., 1] * np.asarray(scatter_angle, float)) ** 2
-                 + np.asarray(config.frame_angle_rad, float)[kind] ** 2
-                 + (np.asarray(config.frame_end_px, float)[kind] ** 2 + unresolved**2
-                    + (np.asarray(config.frame_contrast_end_px, float)[fading] * faded) ** 2)
+    unresolved = m["unresolved"][kind] / np.maximum(np.asarray(along_px, float), 0.1) ** 2
+    var_offset = ((m["scale"][kind, 0] * np.asarray(scatter_offset_px, float)) ** 2
+                  + m["offset"][kind] ** 2 + unresolved**2
+                  + (m["contrast_offset"][fading] * faded) ** 2)
+    var_angle = ((m["scale"][kind, 1] * np.asarray(scatter_angle, float)) ** 2
+                 + m["angle"][kind] ** 2
+                 + (m["end"][kind] ** 2 + unresolved**2 + (m["contrast_end"][fading] * faded) ** 2)
                  / np.asarray(half_length_px, float) ** 2)
     return var_offset, var_angle
+
+
+def _frame_model(config: DetectorConfig) -> dict[str, NDArray[np.float64]]:
+    """``config``'s frame model as arrays (a tracker keeps them: it fits three lines a frame)."""
+    return {"scale": np.asarray(config.frame_scatter_scale, float).reshape(2, 2),
+            "offset": np.asarray(config.frame_offset_px, float),
+            "end": np.asarray(config.frame_end_px, float),
+            "angle": np.asarray(config.frame_angle_rad, float),
+            "unresolved": np.asarray(config.frame_unresolved_px, float),
+            "contrast_offset": np.asarray(config.frame_contrast_offset_px, float),
+            "contrast_end": np.asarray(config.frame_contrast_end_px, float)}
 
 
 def _edges_problem(lines: RunwayLines, corners: NDArray, height: int) -> str | None:
