@@ -24,6 +24,9 @@ line. The table gives, for each band of the fitting and the checking frames, the
 the plain variance and the share of normalized errors beyond 5 (the gross errors) of the offsets
 and angles; then the fitted keys, as a ``[detector]`` table ``runway-nav process --config``
 accepts.
+
+For imagery with a surveyed truth (a flight with a reference trajectory), :func:`fit` takes any
+:class:`TrackedLines`: :func:`line_terms` reads what the model needs off each detection.
 """
 
 from __future__ import annotations
