@@ -70,7 +70,9 @@ def truth_at(truth: Trajectory, t: NDArray) -> tuple[NDArray, NDArray, Rotation]
     return pos, vel, rot
 
 
-def _nees(e: NDArray, cov: NDArray | None, block: slice) -> NDArray:
+def nees(e: NDArray, cov: NDArray | None, block: slice) -> NDArray:
+    """Per row, the normalized squared error ``e_n^T P_n^-1 e_n`` of errors ``e`` (n, k) with
+    ``P_n`` the ``block`` of covariances ``cov`` (n, m, m); NaN where there is no covariance."""
     if cov is None:
         return np.full(len(e), np.nan)
     P = cov[:, block, block]
@@ -84,8 +86,8 @@ def errors(history: StateHistory, truth: Trajectory) -> Errors:
     e_v = vel - history.velocity_w
     e_a = (rot * history.rotation.inv()).as_rotvec()
     cov = history.covariance
-    return Errors(history.t, e_p, e_v, e_a, _nees(e_p, cov, POS), _nees(e_v, cov, VEL),
-                  _nees(e_a, cov, ATT))
+    return Errors(history.t, e_p, e_v, e_a, nees(e_p, cov, POS), nees(e_v, cov, VEL),
+                  nees(e_a, cov, ATT))
 
 
 def summarize(history: StateHistory, truth: Trajectory, updates: UpdateLog | None = None,

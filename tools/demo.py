@@ -24,7 +24,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fusion.imu_model import preset
-from fusion.metrics import summarize, truth_at
+from fusion.metrics import nees, summarize, truth_at
 from fusion.pipeline import VisionFixes, run_filter, vision_fixes
 from tools.process import (
     ProcessConfig,
@@ -56,11 +56,10 @@ def _fix_nees(fixes: VisionFixes, truth) -> tuple[float | None, None, float | No
         return None, None, None
     p_true, _, rot_true = truth_at(truth, fixes.times[inside])
     cov = fixes.covariance[inside]
-    e_p = fixes.position_w[inside] - p_true
-    e_att = (Rotation.from_quat(fixes.quaternion[inside]) * rot_true.inv()).as_rotvec()
-    nees_p = np.einsum("ni,nij,nj->n", e_p, np.linalg.inv(cov[:, 3:, 3:]), e_p)
-    nees_att = np.einsum("ni,nij,nj->n", e_att, np.linalg.inv(cov[:, :3, :3]), e_att)
-    return float(np.mean(nees_p)), None, float(np.mean(nees_att))
+    e_p = p_true - fixes.position_w[inside]
+    e_att = (rot_true * Rotation.from_quat(fixes.quaternion[inside]).inv()).as_rotvec()
+    return (float(np.mean(nees(e_p, cov, slice(3, 6)))), None,
+            float(np.mean(nees(e_att, cov, slice(0, 3)))))
 
 
 def _nees_note(sim, scenario: Scenario) -> list[str]:

@@ -145,8 +145,9 @@ def with_parameters(config: DetectorConfig, parameters: tuple, values: NDArray) 
 
 
 def _cell_masks(lines: TrackedLines, min_lines: int) -> list[NDArray[np.bool_]]:
-    cells = np.array([hash(c) for c in lines.cells])
-    masks = [cells == key for key in np.unique(cells)]
+    index: dict[tuple, int] = {}
+    cells = np.array([index.setdefault(c, len(index)) for c in lines.cells])
+    masks = [cells == k for k in range(len(index))]
     return [m for m in masks if m.sum() >= min_lines]
 
 

@@ -75,7 +75,7 @@ from vision.errors import VisionError
 from vision.lines import ImageLine, RunwayLines
 from vision.pose import solve_pose
 from vision.runway import Runway
-from vision.uncertainty import estimate_pose
+from vision.uncertainty import PoseEstimate, estimate_pose
 
 LineSource = Literal["auto", "log", "detect"]
 
@@ -402,7 +402,7 @@ class FrameDetector:
                 self.predict(back, float(stamps[k]), backward=True)
                 if out[k][0] is not None and out[k][0].has_triangle:
                     with contextlib.suppress(VisionError):
-                        back.update(estimate_pose(out[k][0].for_filter(), self.camera.ideal, self.runway))
+                        back.update(self._estimate(out[k][0]))
             misses = 0
             k = lock.first - 1
             while k >= 0 and out[k][0] is None and misses <= self.MAX_COAST:
@@ -426,11 +426,15 @@ class FrameDetector:
                                      self.search_covariance(track))
             if not det.found or not det.lines.has_triangle:
                 return None
-            taken = track.update(estimate_pose(det.lines.for_filter(), self.camera.ideal,
-                                                self.runway))
+            taken = track.update(self._estimate(det.lines))
         except (LogError, VisionError):
             return None
         return det if taken else None
+
+    def _estimate(self, lines: RunwayLines) -> PoseEstimate:
+        """The frame's pose for the pose track, with the lines' covariance for a filter
+        (``ImageLine.for_filter``): the track averages frames as a filter does."""
+        return estimate_pose(lines.for_filter(), self.camera.ideal, self.runway)
 
     def _lose(self) -> None:
         self.pose, self.track, self.confirmations, self.coasted = None, None, 0, 0
@@ -442,8 +446,7 @@ class FrameDetector:
         rest. Weaving at 4°/s the image moves 4 px a frame 2 km out, more than a far edge's
         search window (a share of the runway's width), and the first frame tracked after the
         lock caught the shoulder. A confirmation the gate refuses leaves the last frame alone."""
-        estimates = [(estimate_pose(lines.for_filter(), self.camera.ideal, self.runway), t)
-                     for lines, t in confirmed]
+        estimates = [(self._estimate(lines), t) for lines, t in confirmed]
         track = PoseTrack(estimates[0][0], estimates[0][1], self.motion)
         for estimate, t in estimates[1:]:
             self.predict(track, t)
@@ -480,7 +483,7 @@ class FrameDetector:
             # (the last metres; the guided pass then follows the filter)
             return det, "found"
         try:
-            estimate = estimate_pose(det.lines.for_filter(), self.camera.ideal, self.runway)
+            estimate = self._estimate(det.lines)
         except VisionError as exc:
             return None, f"no pose from the lines ({exc})"
         if not track.update(estimate):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -84,7 +85,7 @@ class DetectorConfig:
     #: the frame's own times ``filter_frame_scale``². On 8 clear seeds the frame's own makes both
     #: filter modes overconfident (NEES 7-12), three times it honest but 0.1-0.2 m less accurate
     #: along the track than the floors (docs/BENCHMARKS.md, fifteenth session)
-    filter_covariance: str = "floors"
+    filter_covariance: Literal["floors", "frame"] = "floors"
     filter_frame_scale: float = 1.0
     #: A filter taking frames as independent needs another covariance: the same paint, texture
     #: and blur are fitted frame after frame, and part of the error repeats. The line's
