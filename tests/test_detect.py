@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tools.sim.bars import bar_boundary_errors
+from tools.sim.bars import bar_boundary_errors, edge_stripe_boundary_errors
 from tools.sim.render import frame_truth
 from tools.sim.scenario import RENDER_PRESETS, Scenario
 from tools.sim.simulator import simulate
@@ -1062,6 +1062,22 @@ def test_an_unresolved_threshold_bar_keeps_its_nominal_length():
     free = [abs(bar_boundary_errors(DetectorConfig(threshold_width_margin=1.0), length,
                                     0.9).mean()) for length in (1.0, 1.8)]
     assert min(free) > 0.15, free
+
+
+def test_an_edge_stripe_the_blur_does_not_resolve_is_placed_on_its_outer_side():
+    """On ideal profiles across a runway edge (asphalt, a side stripe of known width, a
+    shoulder; 3 DN of noise) a stripe 0.6-0.9 px wide, narrower than the blur resolves, gives
+    boundary points within 0.03 px of the true boundary on average and none a pixel off. A
+    stripe 0.3 px wide does not (the known limit, docs/BENCHMARKS.md: its crest sinks into the
+    noise and the points go outward, a fifth of them a pixel or more at a blur of 0.7 px)."""
+    for width in (0.6, 0.9):
+        for blur in (0.5, 0.7):
+            e = edge_stripe_boundary_errors(DetectorConfig(), width, blur, noise_dn=3.0)
+            assert len(e) > 500
+            assert abs(np.mean(e)) < 0.03, (width, blur, np.mean(e))
+            assert np.mean(np.abs(e) > 1.0) == 0.0, (width, blur)
+    thin = edge_stripe_boundary_errors(DetectorConfig(), 0.3, 0.7, noise_dn=3.0)
+    assert np.mean(thin) > 0.2 and np.mean(np.abs(thin) > 1.0) > 0.1
 
 
 def test_the_lower_ridge_levels_track_only_hypotheses_with_a_centreline(monkeypatch):

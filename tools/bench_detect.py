@@ -12,6 +12,7 @@
     python -m tools.bench_detect misses [--seeds 2] [--every 8]
     python -m tools.bench_detect ranking [--seeds 2] [--every 8]
     python -m tools.bench_detect stripes [--seeds 2] [--every 8]
+    python -m tools.bench_detect edge-stripes [--noise 1 3]
     python -m tools.bench_detect first-pass [--seed 0] [--track-back] [--acquisition-range M]
                                             [--render PRESET]
     python -m tools.bench_detect fix-bias [--seed 0] [--acquisition-range 0] [--stopway M]
@@ -74,6 +75,12 @@ segments (acquisition's), with gaps of 3 and of 6 px bridged.
 ``stripes``: on the same frames, the first ten hypotheses tracked as acquisition tracks them:
 how their threshold stripes, where wide enough to see, match the Annex 14 pattern, the right
 ones against the others, and how many of each the acquisition's ``min_match`` refuses.
+
+``edge-stripes``: an edge's stripe model on ideal blurred profiles across a runway edge
+(:func:`tools.sim.bars.edge_stripe_boundary_errors`: asphalt, a side stripe of known width, a
+shoulder, white noise): the boundary points' mean and median error (+ outward) and the share
+more than 1 px off, by the stripe's width in the image, blur and noise. Free of the renderer:
+what the detector itself makes of a stripe too thin to resolve.
 
 ``first-pass``: ``runway-nav process``'s first detection pass
 (:class:`tools.process.FrameDetector`, one process, gyro-aided from the simulated IMU as
@@ -758,6 +765,27 @@ def bars(margins: tuple[float, ...]) -> str:
     return "\n".join(rows)
 
 
+def edge_stripes(noises: tuple[float, ...]) -> str:
+    """An edge's stripe model on ideal blurred profiles (:mod:`tools.sim.bars`): the boundary
+    points' mean and median error (px, + outward) and their share more than 1 px off, by the
+    side stripe's width in the image, the blur and the noise (DN)."""
+    from tools.sim.bars import edge_stripe_boundary_errors
+
+    widths = (0.2, 0.3, 0.4, 0.6, 0.9)
+    rows = ["| noise DN | blur σ px | " + " | ".join(f"stripe {v:g} px" for v in widths) + " |",
+            "|---|---|" + "---|" * len(widths)]
+    config = DetectorConfig()
+    for noise in noises:
+        for blur in (0.5, 0.7, 0.9):
+            cells = []
+            for width in widths:
+                e = edge_stripe_boundary_errors(config, width, blur, noise)
+                cells.append(f"{np.mean(e):+.3f} / {np.median(e):+.3f} / "
+                             f"{100 * np.mean(np.abs(e) > 1.0):.0f} %")
+            rows.append(f"| {noise:g} | {blur:g} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 def _range_bias_one(args: tuple[int, float]) -> list[tuple[float, ...]]:
     seed, margin = args
     sim = simulate(Scenario(seed=seed))
@@ -1081,6 +1109,9 @@ def main() -> int:
     bb = sub.add_parser("bars")
     bb.add_argument("--margins", type=float, nargs="+", default=(1.0, 0.5),
                     help="threshold_width_margin values")
+    st = sub.add_parser("edge-stripes")
+    st.add_argument("--noise", type=float, nargs="+", default=(1.0, 3.0),
+                    help="white noise σ of the profiles, DN")
     ef = sub.add_parser("edge-flanks")
     ef.add_argument("--seeds", type=int, default=2)
     ef.add_argument("--every", type=int, default=8, help="every N-th frame")
@@ -1120,6 +1151,8 @@ def main() -> int:
         print(bias(args.seed))
     elif args.what == "bars":
         print(bars(tuple(args.margins)))
+    elif args.what == "edge-stripes":
+        print(edge_stripes(tuple(args.noise)))
     elif args.what == "edge-flanks":
         print(edge_flanks(args.seeds, args.every))
     elif args.what == "range-bias":

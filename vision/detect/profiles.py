@@ -285,8 +285,8 @@ def _window_medians(grad, window):
         if count == 0:
             out[r] = np.inf
             continue
-        a = np.sort(values[:count])
-        out[r] = 0.5 * (a[(count - 1) // 2] + a[count // 2])
+        # numba's median selects (quickselect) rather than sorts: half the time of a sort
+        out[r] = np.median(values[:count])
     return out
 
 
