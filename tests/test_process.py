@@ -104,7 +104,7 @@ def test_the_guided_pass_gives_the_same_lines_on_any_number_of_processes(tmp_pat
     others are sent a copy with each task."""
     import dataclasses
 
-    from tools.process import _guided, process_log, worker_pool
+    from tools.process import guided_lines, process_log, worker_pool
 
     sim = simulate(Scenario(seed=6).replace(approach={"start_distance_m": 900.0,
                                                       "duration_s": 4.0}))
@@ -117,10 +117,10 @@ def test_the_guided_pass_gives_the_same_lines_on_any_number_of_processes(tmp_pat
     if inherit:
         images = [None if e is None else _Unpicklable(e) for e in res.log.images]
         res.log = dataclasses.replace(res.log, images=images)
-    one = _guided(res.log, res.runway, config.detector, res.rig, res.result.smoothed, res.frames)
+    one = guided_lines(res.log, res.runway, config.detector, res.rig, res.result.smoothed, res.frames)
     with worker_pool(res.log.images, 2 if inherit else 1) as workers:
         assert (workers is not None) == inherit
-        two = _guided(res.log, res.runway, config.detector, res.rig, res.result.smoothed,
+        two = guided_lines(res.log, res.runway, config.detector, res.rig, res.result.smoothed,
                       res.frames, 2, workers)
     assert one.reasons == two.reasons and sum(x is not None for x in one.lines) > 20
     for a, b in zip(one.lines, two.lines, strict=True):

@@ -121,7 +121,7 @@ def first_pass(path: Path, config: ProcessConfig, repeats: int) -> str:
 
 
 def guided_pass(path: Path, config: ProcessConfig, repeats: int) -> str:
-    """The guided pass alone (:func:`tools.process._guided`) from the first pass's smoother,
+    """The guided pass alone (:func:`tools.process.guided_lines`) from the first pass's smoother,
     in two forked workers and in one process (which decodes ahead on a thread), taking turns
     ``repeats`` times: how far two processes are from twice one's throughput."""
     from fusion.measurements import CameraRig
@@ -140,7 +140,7 @@ def guided_pass(path: Path, config: ProcessConfig, repeats: int) -> str:
         for _ in range(repeats):
             for name, jobs in zip(seconds, (2, 1), strict=True):
                 started = time.perf_counter()
-                process._guided(log, runway, config.detector, rig, smoothed, first, jobs,
+                process.guided_lines(log, runway, config.detector, rig, smoothed, first, jobs,
                                 workers if jobs > 1 else None)
                 seconds[name].append(time.perf_counter() - started)
     rows = ["| the guided pass | s, each run | fastest | median |", "|---|---|---|---|"]

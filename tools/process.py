@@ -750,7 +750,7 @@ def _filtered(log: LogData, runway: Runway, config: ProcessConfig, rig: CameraRi
               earth: EarthModel, frames: FrameLines, jobs: int, workers: Workers | None,
               timings: dict[str, float], notes: list[str]) -> tuple[FrameLines, FilterResult]:
     """The filter and its smoother on ``frames``; for detected lines with the guided pass, the
-    frames detected again from the smoother's poses (:func:`_guided`, in ``jobs`` processes or
+    frames detected again from the smoother's poses (:func:`guided_lines`, in ``jobs`` processes or
     ``workers``) and filtered again, the first pass's result kept if that fails. Returns the
     lines used and their result; ``timings`` and ``notes`` gain theirs."""
     t1 = time.perf_counter()
@@ -760,7 +760,7 @@ def _filtered(log: LogData, runway: Runway, config: ProcessConfig, rig: CameraRi
     first = result
     if frames.source == "detect" and config.guided_pass and result.smoothed is not None:
         t2 = time.perf_counter()
-        guided = _guided(log, runway, config.detector, rig, result.smoothed, frames, jobs,
+        guided = guided_lines(log, runway, config.detector, rig, result.smoothed, frames, jobs,
                          workers)
         timings["detect_guided_s"] = time.perf_counter() - t2
         t3 = time.perf_counter()
@@ -867,7 +867,7 @@ def _worker_chunk(indices: NDArray, *args) -> list:
     return guided_chunk([_WORKER_IMAGES[k] for k in indices], *args)
 
 
-def _guided(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig,
+def guided_lines(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig,
             smoothed: StateHistory, first: FrameLines, jobs: int = 1,
             workers: Workers | None = None) -> FrameLines:
     """The second pass (:class:`FilterGuidedDetector`), in ``jobs`` processes (which decode

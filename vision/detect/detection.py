@@ -172,14 +172,12 @@ class DetectorConfig:
             if len(getattr(self, name)) != 2 or not all(v >= 0 for v in getattr(self, name)):
                 raise InvalidInputError(f"detector {name} must be two numbers >= 0 "
                                         "(edges, threshold)")
-        for name, what in (("frame_scatter_scale", "four numbers >= 0 (the edges' offset and "
-                            "angle, the threshold's)"),
-                           ("frame_contrast_offset_px", "three numbers >= 0 (an edge's outer "
-                            "flank, its inner flank or either, the threshold)"),
-                           ("frame_contrast_end_px", "three numbers >= 0 (an edge's outer "
-                            "flank, its inner flank or either, the threshold)")):
+        flanks = "three numbers >= 0 (an edge's outer flank, its inner flank or either, the threshold)"
+        for name, count, what in (
+                ("frame_scatter_scale", 4,
+                 "four numbers >= 0 (the edges' offset and angle, the threshold's)"),
+                ("frame_contrast_offset_px", 3, flanks), ("frame_contrast_end_px", 3, flanks)):
             value = getattr(self, name)
-            count = 4 if name == "frame_scatter_scale" else 3
             if len(value) != count or not all(v >= 0 for v in value):
                 raise InvalidInputError(f"detector {name} must be {what}")
         if self.filter_covariance not in ("floors", "frame"):
