@@ -48,7 +48,13 @@ from tools.bench_detect import (
     image_size,
     robust_variance,
 )
-from vision.detect import Detection, DetectorConfig, LineTracker, frame_error_variances
+from vision.detect import (
+    Detection,
+    DetectorConfig,
+    LineTracker,
+    frame_error_variances,
+    thin_stripe,
+)
 from vision.lines import fit_line
 
 #: The fitted keys of each kind of line: (key, index into its tuple) per parameter.
@@ -56,7 +62,7 @@ EDGE_PARAMETERS = (("frame_scatter_scale", 0), ("frame_scatter_scale", 1), ("fra
                    ("frame_end_px", 0), ("frame_angle_rad", 0), ("frame_unresolved_px", 0),
                    ("frame_contrast_offset_px", 0),
                    ("frame_contrast_offset_px", 1), ("frame_contrast_end_px", 0),
-                   ("frame_contrast_end_px", 1))
+                   ("frame_contrast_end_px", 1), ("frame_thin_px", 0), ("frame_thin_px", 1))
 THRESHOLD_PARAMETERS = (("frame_scatter_scale", 2), ("frame_scatter_scale", 3),
                         ("frame_offset_px", 1), ("frame_end_px", 1), ("frame_angle_rad", 1),
                         ("frame_unresolved_px", 1), ("frame_contrast_offset_px", 2),
@@ -69,8 +75,9 @@ class TrackedLines:
     """Tracked lines against the truth, one element per line: the cell (image width, condition,
     band's lower bound), whether it is the threshold, whether an edge came from its stripe's
     outer flank, its offset (px) and angle (rad) errors where they decouple, its scatter's σ of
-    both, its inlier points' half-length (px) about that point, ``(min_gradient / contrast)²``
-    and the predicted pixels per 100 m along the runway at the threshold."""
+    both, its inlier points' half-length (px) about that point, ``(min_gradient / contrast)²``,
+    the predicted pixels per 100 m along the runway at the threshold and an edge's
+    :func:`vision.detect.thin_stripe` (offset px, tilt rad)."""
 
     cells: list[tuple[int, str, int]]
     threshold: NDArray[np.bool_]
@@ -82,6 +89,8 @@ class TrackedLines:
     half_length: NDArray[np.float64]
     faded: NDArray[np.float64]
     along_px: NDArray[np.float64]
+    thin_px: NDArray[np.float64]
+    thin_tilt: NDArray[np.float64]
 
     def subset(self, mask: NDArray[np.bool_]) -> TrackedLines:
         return TrackedLines([c for c, m in zip(self.cells, mask, strict=True) if m],
@@ -93,7 +102,8 @@ def line_terms(tracker: LineTracker, det: Detection, name: str) -> tuple:
     detection ``det`` by ``tracker``: whether it is the threshold, whether it came from its
     stripe's outer flank, its scatter's σ of offset and angle, its inlier points' half-length
     about the point where they decouple, ``(min_gradient / contrast)²`` and the pixels per
-    100 m along the runway at the threshold from the pose the search started from."""
+    100 m along the runway at the threshold from the pose the search started from, and its
+    :func:`vision.detect.thin_stripe`."""
     fit = det.fits[name]
     _, s_angle, s_offset = tracker.scatter_line(fit).local_uncertainty()
     inliers = fit.points[fit.inliers]
@@ -102,8 +112,10 @@ def line_terms(tracker: LineTracker, det: Detection, name: str) -> tuple:
     tangent = np.array([-unit.coeffs[1], unit.coeffs[0]])
     half = max(float(np.max(np.abs((inliers - point) @ tangent))), 1.0)
     faded = (tracker.config.min_gradient / max(fit.contrast, 1e-3)) ** 2
+    thin = (0.0, 0.0) if fit.stripe_px is None else thin_stripe(
+        tracker.config, fit.stripe_px[fit.inliers], (inliers - point) @ tangent)
     return (name == "threshold", fit.flank == "outer", s_offset, s_angle, half, faded,
-            tracker.along_px(*det.pose))
+            tracker.along_px(*det.pose), *thin)
 
 
 def _line_records(seeds: range, every: int, config: DetectorConfig, camera: tuple[int, int]
@@ -132,7 +144,8 @@ def normalized_errors(lines: TrackedLines, config: DetectorConfig
     var_offset, var_angle = frame_error_variances(config, lines.threshold, lines.outer,
                                                   lines.scatter_offset, lines.scatter_angle,
                                                   lines.half_length, lines.faded,
-                                                  lines.along_px)
+                                                  lines.along_px, lines.thin_px,
+                                                  lines.thin_tilt)
     return lines.offset_error / np.sqrt(var_offset), lines.angle_error / np.sqrt(var_angle)
 
 

@@ -74,7 +74,13 @@ from vision.detect.detection import (
     LineFit,
 )
 from vision.detect.motion import CameraRotations, MotionModel, PoseTrack
-from vision.detect.tracker import LineTracker, distort_ideal, frame_error_variances, predicted_corners
+from vision.detect.tracker import (
+    LineTracker,
+    distort_ideal,
+    frame_error_variances,
+    predicted_corners,
+    thin_stripe,
+)
 
 __all__ = ["CORRELATED_ERRORS", "INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "MAX_SEGMENTS",
            "OUT_OF_VIEW", "REFUTED", "RIDGE_LEVELS", "RIDGE_MIN_SEGMENTS", "TOO_SMALL",
@@ -84,4 +90,4 @@ __all__ = ["CORRELATED_ERRORS", "INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "M
            "acquire", "distort_ideal", "find_segments", "frame_error_variances",
            "hypothesis_covariance", "hypothesis_tracker",
            "judge_hypothesis", "predicted_corners", "prepare_frame", "rank_hypotheses",
-           "searches_next_level", "tracked_hypotheses"]
+           "searches_next_level", "thin_stripe", "tracked_hypotheses"]

@@ -276,7 +276,7 @@ class LineTracker:
                                       / (2.0 * self.runway.half_width))
         if isinstance(found, str):
             return found
-        points, inliers, values, stripes, flank = found
+        points, inliers, values, stripes, flank, widths = found
         # bias floor: the markings' blur grows as they shrink (px per 100 m along the runway)
         kind = 1 if name == "threshold" else 0
         unresolved = cfg.unresolved_bias[kind] / max(pred.along_px, 0.1) ** 2
@@ -293,7 +293,9 @@ class LineTracker:
         contrast = median(np.abs(values[inliers]))
         faded = (cfg.min_gradient / max(contrast, 1e-3)) ** 2
         terms = self._scatter_terms(points[inliers], first)
-        frame = self._frame_covariance(first, name, flank, faded, pred.along_px, terms)
+        frame = self._frame_covariance(first, name, flank, faded, pred.along_px, terms,
+                                       thin_stripe(cfg, widths[inliers], points[inliers]
+                                                   @ np.array([-first.coeffs[1], first.coeffs[0]])))
         if cfg.filter_covariance == "frame":
             for_filter = frame * cfg.filter_frame_scale**2
         else:
@@ -302,12 +304,13 @@ class LineTracker:
                 math.hypot(end_floor, cfg.contrast_end_px[kind] * faded), terms).cov
         line = ImageLine(first.coeffs, frame, for_filter)
         return LineFit(line, points, inliers, n, contrast, float(np.mean(stripes[inliers])),
-                       flank)
+                       flank, widths)
 
     def _edge_points(self, prof: Profiles, centres: NDArray, normal: NDArray, need: float,
                      stripe_px: NDArray | None = None):
         """Edge points, one per profile, the RANSAC inliers, the points' gradients and stripe
-        flags, and the flank they came from (:attr:`LineFit.flank`).
+        flags, the flank they came from (:attr:`LineFit.flank`) and each point's predicted
+        stripe width (px, 0 where ``stripe_px`` is None).
 
         Markings are bright paint: first the boundary where the image darkens outward (the outer
         side of an edge stripe), then either polarity with the majority kept (no markings)."""
@@ -337,7 +340,8 @@ class LineTracker:
             inliers = ransac_line(points, cfg, np.random.default_rng(len(points)))
             if inliers.sum() >= need:
                 flank = {-1: "outer", 1: "inner"}.get(side, "either")
-                return points, inliers, prof.grad[rows, ks], stripes, flank
+                widths = np.zeros(len(rows)) if stripe_px is None else stripe_px[rows]
+                return points, inliers, prof.grad[rows, ks], stripes, flank, widths
         return LOW_CONTRAST if len(rows) < need else INCONSISTENT
 
     def _threshold_points(self, prof: Profiles, centres: NDArray, normal: NDArray, s: NDArray,
@@ -384,7 +388,7 @@ class LineTracker:
                 mask = np.zeros(len(points), bool)
                 mask[idx] = True
                 return (points[mask], np.ones(mask.sum(), bool), prof.grad[rows[mask], ks[mask]],
-                        stripes[mask], "outer")
+                        stripes[mask], "outer", bars_px[rows[mask]])
         return self._edge_points(prof, centres, normal, need, bars_px)
 
     def along_px(self, R_cw: NDArray, position_w: NDArray) -> float:
@@ -466,17 +470,18 @@ class LineTracker:
         return ImageLine(unit.coeffs, unit.cov * scale**2 + J @ extra @ J.T)
 
     def _frame_covariance(self, unit: ImageLine, name: str, flank: str, faded: float,
-                          along_px: float, terms: tuple) -> NDArray[np.float64]:
+                          along_px: float, terms: tuple, thin: tuple[float, float]
+                          ) -> NDArray[np.float64]:
         """The (theta, rho) covariance of the line's error in this frame
         (:attr:`DetectorConfig.frame_scatter_scale` and the ``frame_*`` terms after it), for
         the inliers' TLS fit ``unit`` with their :meth:`_scatter_terms` ``terms``: ``faded`` is
         ``(min_gradient / contrast)²``, ``along_px`` the predicted pixels per 100 m along the
-        runway at the threshold."""
+        runway at the threshold, ``thin`` the stripe's :func:`thin_stripe`."""
         scale, half_length, J = terms
         _, s_angle, s_offset = unit.local_uncertainty()
         var_offset, var_angle = _variances(self._frame_model, name == "threshold",
                                            flank == "outer", scale * s_offset, scale * s_angle,
-                                           half_length, faded, along_px)
+                                           half_length, faded, along_px, *thin)
         return J @ np.diag([float(var_angle), float(var_offset)]) @ J.T
 
     def _scatter_terms(self, points: NDArray, unit: ImageLine
@@ -498,36 +503,63 @@ class LineTracker:
         return sigma * inflation, half_length, J
 
 
+def thin_stripe(config: DetectorConfig, stripe_px: ArrayLike, along_line_px: ArrayLike
+                ) -> tuple[float, float]:
+    """What a side stripe thinner than the noise resolves does to an edge's fit, per unit of
+    the boundary's outward drift: the points' drift ``b = max(0, thin_stripe_px - w)`` (``w``
+    their predicted stripe widths, px) carried through the line's least-squares fit, as its
+    offset at the points' centre (the mean of ``b``, px) and its tilt (the slope of ``b``
+    along the line, rad; ``along_line_px`` the points' positions along it). (0, 0) for no
+    points. The stripe model cannot tell a stripe under about 0.35 px from a shift of the step
+    beside it (their blurred shapes differ only at second order), and its stripe, held
+    brighter than the pavement, lets the boundary drift outward but not inward; on rendered
+    approaches the edges drift by about 0.9 ``b`` at both resolutions, most at the far end,
+    where the stripe is thinnest (docs/BENCHMARKS.md, seventeenth session)."""
+    w = np.asarray(stripe_px, float)
+    if not w.size:
+        return 0.0, 0.0
+    b = np.maximum(config.thin_stripe_px - w, 0.0)
+    u = np.asarray(along_line_px, float)
+    u = u - u.mean()
+    spread = float(u @ u)
+    return float(b.mean()), float(b @ u / spread) if spread > 0 else 0.0
+
+
 def frame_error_variances(config: DetectorConfig, threshold: ArrayLike, outer: ArrayLike,
                           scatter_offset_px: ArrayLike, scatter_angle: ArrayLike,
-                          half_length_px: ArrayLike, faded: ArrayLike, along_px: ArrayLike
+                          half_length_px: ArrayLike, faded: ArrayLike, along_px: ArrayLike,
+                          thin_px: ArrayLike = 0.0, thin_tilt: ArrayLike = 0.0
                           ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The variances of a line's offset (px², at the point where it decouples from the angle)
     and angle (rad²) in one frame, by :attr:`DetectorConfig.frame_scatter_scale` and the
     ``frame_*`` terms after it; element-wise over lines: ``threshold`` (the threshold, else an
     edge), ``outer`` (an edge fitted from its stripe's outer flank), the scatter's σ of offset
     and angle (inflated for the points' correlation), the points' half-length about the
-    decoupling point, ``faded`` = ``(min_gradient / contrast)²`` and the pixels per 100 m along
-    the runway at the threshold."""
+    decoupling point, ``faded`` = ``(min_gradient / contrast)²``, the pixels per 100 m along
+    the runway at the threshold and an edge's :func:`thin_stripe` (offset px, tilt rad; the
+    threshold's are not used)."""
     return _variances(_frame_model(config), threshold, outer, scatter_offset_px, scatter_angle,
-                      half_length_px, faded, along_px)
+                      half_length_px, faded, along_px, thin_px, thin_tilt)
 
 
 def _variances(m: dict[str, NDArray[np.float64]], threshold: ArrayLike, outer: ArrayLike,
                scatter_offset_px: ArrayLike, scatter_angle: ArrayLike, half_length_px: ArrayLike,
-               faded: ArrayLike, along_px: ArrayLike
-               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+               faded: ArrayLike, along_px: ArrayLike, thin_px: ArrayLike = 0.0,
+               thin_tilt: ArrayLike = 0.0) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """:func:`frame_error_variances` with the configuration's model as :func:`_frame_model`'s
     arrays."""
     kind = np.asarray(threshold, bool).astype(int)
     fading = np.where(kind == 1, 2, np.where(np.asarray(outer, bool), 0, 1))
     faded = np.asarray(faded, float)
     unresolved = m["unresolved"][kind] / np.maximum(np.asarray(along_px, float), 0.1) ** 2
+    edge = kind == 0
+    thin = np.where(edge, np.asarray(thin_px, float), 0.0)
+    tilt = np.where(edge, np.asarray(thin_tilt, float), 0.0)
     var_offset = ((m["scale"][kind, 0] * np.asarray(scatter_offset_px, float)) ** 2
                   + m["offset"][kind] ** 2 + unresolved**2
-                  + (m["contrast_offset"][fading] * faded) ** 2)
+                  + (m["contrast_offset"][fading] * faded) ** 2 + (m["thin"][0] * thin) ** 2)
     var_angle = ((m["scale"][kind, 1] * np.asarray(scatter_angle, float)) ** 2
-                 + m["angle"][kind] ** 2
+                 + m["angle"][kind] ** 2 + (m["thin"][1] * tilt) ** 2
                  + (m["end"][kind] ** 2 + unresolved**2 + (m["contrast_end"][fading] * faded) ** 2)
                  / np.asarray(half_length_px, float) ** 2)
     return var_offset, var_angle
@@ -541,7 +573,8 @@ def _frame_model(config: DetectorConfig) -> dict[str, NDArray[np.float64]]:
             "angle": np.asarray(config.frame_angle_rad, float),
             "unresolved": np.asarray(config.frame_unresolved_px, float),
             "contrast_offset": np.asarray(config.frame_contrast_offset_px, float),
-            "contrast_end": np.asarray(config.frame_contrast_end_px, float)}
+            "contrast_end": np.asarray(config.frame_contrast_end_px, float),
+            "thin": np.asarray(config.frame_thin_px, float)}
 
 
 def _edges_problem(lines: RunwayLines, corners: NDArray, height: int) -> str | None:
