@@ -53,7 +53,7 @@ from vision.detect import (
     DetectorConfig,
     LineTracker,
     frame_error_variances,
-    thin_stripe,
+    stripe_drifts,
 )
 from vision.lines import fit_line
 
@@ -62,7 +62,8 @@ EDGE_PARAMETERS = (("frame_scatter_scale", 0), ("frame_scatter_scale", 1), ("fra
                    ("frame_end_px", 0), ("frame_angle_rad", 0), ("frame_unresolved_px", 0),
                    ("frame_contrast_offset_px", 0),
                    ("frame_contrast_offset_px", 1), ("frame_contrast_end_px", 0),
-                   ("frame_contrast_end_px", 1), ("frame_thin_px", 0), ("frame_thin_px", 1))
+                   ("frame_contrast_end_px", 1), ("frame_thin_px", 0), ("frame_thin_px", 1),
+                   ("frame_inner_px", 0), ("frame_inner_px", 1))
 THRESHOLD_PARAMETERS = (("frame_scatter_scale", 2), ("frame_scatter_scale", 3),
                         ("frame_offset_px", 1), ("frame_end_px", 1), ("frame_angle_rad", 1),
                         ("frame_unresolved_px", 1), ("frame_contrast_offset_px", 2),
@@ -77,7 +78,7 @@ class TrackedLines:
     outer flank, its offset (px) and angle (rad) errors where they decouple, its scatter's σ of
     both, its inlier points' half-length (px) about that point, ``(min_gradient / contrast)²``,
     the predicted pixels per 100 m along the runway at the threshold and an edge's
-    :func:`vision.detect.thin_stripe` (offset px, tilt rad)."""
+    :func:`vision.detect.stripe_drifts` (n, 4)."""
 
     cells: list[tuple[int, str, int]]
     threshold: NDArray[np.bool_]
@@ -89,8 +90,7 @@ class TrackedLines:
     half_length: NDArray[np.float64]
     faded: NDArray[np.float64]
     along_px: NDArray[np.float64]
-    thin_px: NDArray[np.float64]
-    thin_tilt: NDArray[np.float64]
+    drifts: NDArray[np.float64]
 
     def subset(self, mask: NDArray[np.bool_]) -> TrackedLines:
         return TrackedLines([c for c, m in zip(self.cells, mask, strict=True) if m],
@@ -103,7 +103,7 @@ def line_terms(tracker: LineTracker, det: Detection, name: str) -> tuple:
     stripe's outer flank, its scatter's σ of offset and angle, its inlier points' half-length
     about the point where they decouple, ``(min_gradient / contrast)²`` and the pixels per
     100 m along the runway at the threshold from the pose the search started from, and its
-    :func:`vision.detect.thin_stripe`."""
+    :func:`vision.detect.stripe_drifts` (zeros for the threshold)."""
     fit = det.fits[name]
     _, s_angle, s_offset = tracker.scatter_line(fit).local_uncertainty()
     inliers = fit.points[fit.inliers]
@@ -112,10 +112,11 @@ def line_terms(tracker: LineTracker, det: Detection, name: str) -> tuple:
     tangent = np.array([-unit.coeffs[1], unit.coeffs[0]])
     half = max(float(np.max(np.abs((inliers - point) @ tangent))), 1.0)
     faded = (tracker.config.min_gradient / max(fit.contrast, 1e-3)) ** 2
-    thin = (0.0, 0.0) if fit.stripe_px is None else thin_stripe(
-        tracker.config, fit.stripe_px[fit.inliers], (inliers - point) @ tangent)
+    drifts = (np.zeros(4) if name == "threshold" or fit.stripe_px is None else
+              stripe_drifts(tracker.config, fit.flank, fit.stripe_px[fit.inliers],
+                            (inliers - point) @ tangent))
     return (name == "threshold", fit.flank == "outer", s_offset, s_angle, half, faded,
-            tracker.along_px(*det.pose), *thin)
+            tracker.along_px(*det.pose), drifts)
 
 
 def _line_records(seeds: range, every: int, config: DetectorConfig, camera: tuple[int, int]
@@ -144,8 +145,7 @@ def normalized_errors(lines: TrackedLines, config: DetectorConfig
     var_offset, var_angle = frame_error_variances(config, lines.threshold, lines.outer,
                                                   lines.scatter_offset, lines.scatter_angle,
                                                   lines.half_length, lines.faded,
-                                                  lines.along_px, lines.thin_px,
-                                                  lines.thin_tilt)
+                                                  lines.along_px, lines.drifts)
     return lines.offset_error / np.sqrt(var_offset), lines.angle_error / np.sqrt(var_angle)
 
 
@@ -178,14 +178,21 @@ def _residuals(log_values: NDArray, lines: TrackedLines, config: DetectorConfig,
 
 def fit(lines: TrackedLines, config: DetectorConfig, min_lines: int = 10) -> DetectorConfig:
     """``config`` with the edges' and the threshold's ``frame_*`` parameters fitted to ``lines``
-    (module docstring): cells of fewer than ``min_lines`` lines are left out."""
+    (module docstring): cells of fewer than ``min_lines`` lines are left out, and so is a
+    parameter whose term none of the lines has (an inner flank's drift where every edge came
+    from its outer flank): it would only slow the fit and leave it short of the optimum."""
     for threshold, parameters in ((False, EDGE_PARAMETERS), (True, THRESHOLD_PARAMETERS)):
         subset = lines.subset(lines.threshold == threshold)
-        start = np.array([max(getattr(config, k)[i], 1e-4) for k, i in parameters])
-        result = least_squares(_residuals, np.log(start),
-                               args=(subset, config, parameters, _cell_masks(subset, min_lines)),
+        masks = _cell_masks(subset, min_lines)
+        start = np.log([max(getattr(config, k)[i], 1e-4) for k, i in parameters])
+        at_start = _residuals(start, subset, config, parameters, masks)
+        used = [p for j, p in enumerate(parameters)
+                if not np.allclose(_residuals(start + np.eye(len(start))[j], subset, config,
+                                              parameters, masks), at_start, rtol=0, atol=1e-12)]
+        start = np.log([max(getattr(config, k)[i], 1e-4) for k, i in used])
+        result = least_squares(_residuals, start, args=(subset, config, used, masks),
                                bounds=(np.log(1e-6), np.log(10.0)))
-        config = with_parameters(config, parameters, np.exp(result.x))
+        config = with_parameters(config, used, np.exp(result.x))
     return config
 
 

@@ -79,7 +79,7 @@ from vision.detect.tracker import (
     distort_ideal,
     frame_error_variances,
     predicted_corners,
-    thin_stripe,
+    stripe_drifts,
 )
 
 __all__ = ["CORRELATED_ERRORS", "INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "MAX_SEGMENTS",
@@ -90,4 +90,4 @@ __all__ = ["CORRELATED_ERRORS", "INCONSISTENT", "LINE_NAMES", "LOW_CONTRAST", "M
            "acquire", "distort_ideal", "find_segments", "frame_error_variances",
            "hypothesis_covariance", "hypothesis_tracker",
            "judge_hypothesis", "predicted_corners", "prepare_frame", "rank_hypotheses",
-           "searches_next_level", "thin_stripe", "tracked_hypotheses"]
+           "searches_next_level", "stripe_drifts", "tracked_hypotheses"]

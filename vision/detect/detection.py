@@ -73,19 +73,21 @@ class DetectorConfig:
     #: polarity, the threshold; g the ``min_gradient``, C the inliers' median gradient). Fitted
     #: to the errors of lines tracked on rendered frames at 1280x720 and 640x360, with frames of
     #: other seeds to check it (``python -m tools.line_calibration``; docs/BENCHMARKS.md,
-    #: fifteenth session). An edge whose side stripe is thinner than ``thin_stripe_px`` where
-    #: its points lie adds ``frame_thin_px · t`` to its offset and at its ends, ``t`` the mean
-    #: over its inliers of ``max(0, thin_stripe_px - w)``, ``w`` the stripe's predicted width:
-    #: a stripe under what the noise resolves is placed outward (docs/BENCHMARKS.md, sixteenth
-    #: and seventeenth sessions)
-    frame_scatter_scale: tuple[float, float, float, float] = (0.0417, 0.342, 1.04, 0.49)
-    frame_offset_px: tuple[float, float] = (0.0273, 0.126)
-    frame_end_px: tuple[float, float] = (0.0139, 0.0419)
-    frame_angle_rad: tuple[float, float] = (0.000826, 0.00164)
+    #: fifteenth session). An edge's stripe moves its points (``vision.detect.stripe_drifts``):
+    #: outward by ``max(0, thin_stripe_px - w)`` where it is thinner than the noise resolves,
+    #: inward by up to ``w`` for an edge from an inner flank or either polarity (``w`` the
+    #: stripe's predicted width); carried through the line's fit, each drift's offset and tilt
+    #: times ``frame_thin_px`` and ``frame_inner_px`` (offset, tilt) are added to the edge's
+    #: (docs/BENCHMARKS.md, sixteenth and seventeenth sessions)
+    frame_scatter_scale: tuple[float, float, float, float] = (0.0232, 0.301, 1.04, 0.49)
+    frame_offset_px: tuple[float, float] = (0.0272, 0.126)
+    frame_end_px: tuple[float, float] = (0.0121, 0.0419)
+    frame_angle_rad: tuple[float, float] = (0.000857, 0.00164)
     frame_unresolved_px: tuple[float, float] = (0.0001, 0.00683)
-    frame_contrast_offset_px: tuple[float, float, float] = (0.177, 1.18, 0.0923)
-    frame_contrast_end_px: tuple[float, float, float] = (0.285, 0.877, 0.073)
-    frame_thin_px: tuple[float, float] = (0.888, 0.77)  # offset, tilt; per px of drift
+    frame_contrast_offset_px: tuple[float, float, float] = (0.15, 1.21, 0.0923)
+    frame_contrast_end_px: tuple[float, float, float] = (0.292, 0.901, 0.073)
+    frame_thin_px: tuple[float, float] = (0.886, 0.781)  # offset, tilt; per px of drift
+    frame_inner_px: tuple[float, float] = (0.466, 0.959)
     thin_stripe_px: float = 0.35
     #: The covariance for a filter (``ImageLine.filter_cov``): "floors", as follows, or "frame":
     #: the frame's own times ``filter_frame_scale``². On 8 clear seeds the frame's own makes both
@@ -178,9 +180,10 @@ class DetectorConfig:
             if len(getattr(self, name)) != 2 or not all(v >= 0 for v in getattr(self, name)):
                 raise InvalidInputError(f"detector {name} must be two numbers >= 0 "
                                         "(edges, threshold)")
-        if len(self.frame_thin_px) != 2 or not all(v >= 0 for v in self.frame_thin_px):
-            raise InvalidInputError("detector frame_thin_px must be two numbers >= 0 "
-                                    "(an edge's offset, its ends)")
+        for name in ("frame_thin_px", "frame_inner_px"):
+            if len(getattr(self, name)) != 2 or not all(v >= 0 for v in getattr(self, name)):
+                raise InvalidInputError(f"detector {name} must be two numbers >= 0 "
+                                        "(an edge's offset, its tilt)")
         if not 0 <= self.thin_stripe_px < math.inf:
             raise InvalidInputError("detector thin_stripe_px must be a number >= 0")
         flanks = "three numbers >= 0 (an edge's outer flank, its inner flank or either, the threshold)"

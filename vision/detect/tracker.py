@@ -293,9 +293,10 @@ class LineTracker:
         contrast = median(np.abs(values[inliers]))
         faded = (cfg.min_gradient / max(contrast, 1e-3)) ** 2
         terms = self._scatter_terms(points[inliers], first)
-        frame = self._frame_covariance(first, name, flank, faded, pred.along_px, terms,
-                                       thin_stripe(cfg, widths[inliers], points[inliers]
-                                                   @ np.array([-first.coeffs[1], first.coeffs[0]])))
+        drifts = (stripe_drifts(cfg, flank, widths[inliers], points[inliers]
+                                @ np.array([-first.coeffs[1], first.coeffs[0]]))
+                  if name != "threshold" else None)
+        frame = self._frame_covariance(first, name, flank, faded, pred.along_px, terms, drifts)
         if cfg.filter_covariance == "frame":
             for_filter = frame * cfg.filter_frame_scale**2
         else:
@@ -470,18 +471,18 @@ class LineTracker:
         return ImageLine(unit.coeffs, unit.cov * scale**2 + J @ extra @ J.T)
 
     def _frame_covariance(self, unit: ImageLine, name: str, flank: str, faded: float,
-                          along_px: float, terms: tuple, thin: tuple[float, float]
+                          along_px: float, terms: tuple, drifts: NDArray | None
                           ) -> NDArray[np.float64]:
         """The (theta, rho) covariance of the line's error in this frame
         (:attr:`DetectorConfig.frame_scatter_scale` and the ``frame_*`` terms after it), for
         the inliers' TLS fit ``unit`` with their :meth:`_scatter_terms` ``terms``: ``faded`` is
         ``(min_gradient / contrast)²``, ``along_px`` the predicted pixels per 100 m along the
-        runway at the threshold, ``thin`` the stripe's :func:`thin_stripe`."""
+        runway at the threshold, ``drifts`` an edge's :func:`stripe_drifts`."""
         scale, half_length, J = terms
         _, s_angle, s_offset = unit.local_uncertainty()
         var_offset, var_angle = _variances(self._frame_model, name == "threshold",
                                            flank == "outer", scale * s_offset, scale * s_angle,
-                                           half_length, faded, along_px, *thin)
+                                           half_length, faded, along_px, drifts)
         return J @ np.diag([float(var_angle), float(var_offset)]) @ J.T
 
     def _scatter_terms(self, points: NDArray, unit: ImageLine
@@ -503,32 +504,46 @@ class LineTracker:
         return sigma * inflation, half_length, J
 
 
-def thin_stripe(config: DetectorConfig, stripe_px: ArrayLike, along_line_px: ArrayLike
-                ) -> tuple[float, float]:
-    """What a side stripe thinner than the noise resolves does to an edge's fit, per unit of
-    the boundary's outward drift: the points' drift ``b = max(0, thin_stripe_px - w)`` (``w``
-    their predicted stripe widths, px) carried through the line's least-squares fit, as its
-    offset at the points' centre (the mean of ``b``, px) and its tilt (the slope of ``b``
-    along the line, rad; ``along_line_px`` the points' positions along it). (0, 0) for no
-    points. The stripe model cannot tell a stripe under about 0.35 px from a shift of the step
-    beside it (their blurred shapes differ only at second order), and its stripe, held
-    brighter than the pavement, lets the boundary drift outward but not inward; on rendered
-    approaches the edges drift by about 0.9 ``b`` at both resolutions, most at the far end,
-    where the stripe is thinnest (docs/BENCHMARKS.md, seventeenth session)."""
+def stripe_drifts(config: DetectorConfig, flank: str, stripe_px: ArrayLike,
+                  along_line_px: ArrayLike) -> NDArray[np.float64]:
+    """How an edge's side stripe moves its points, carried through the line's least-squares
+    fit: ``(thin offset, thin tilt, inner offset, inner tilt)``, each drift's mean (px, the
+    offset at the points' centre) and its slope along the line (rad; ``along_line_px`` the
+    points' positions along it), per unit of the drift; zeros for no points. ``stripe_px``:
+    the stripe's predicted width at each point (px).
+
+    - A stripe thinner than the noise resolves drifts outward by ``max(0, thin_stripe_px -
+      w)``. Under about 0.35 px its blurred profile is, to first order, a shift of the step
+      beside it, and the stripe model, which holds the stripe brighter than the pavement, lets
+      the boundary move outward but not inward: by about 0.9 times this on rendered
+      approaches at both resolutions, most at the far end, where the stripe is thinnest.
+    - An edge taken from its stripe's inner flank or either polarity (``flank`` not "outer"),
+      whose peaks stand for the boundary itself, lies inward by up to the stripe's width
+      ``w``: 0.6-1.0 of it in haze (0 where :attr:`DetectorConfig.lone_inner_flank_model`
+      turns those peaks into the stripe's outer side).
+
+    docs/BENCHMARKS.md, seventeenth session."""
     w = np.asarray(stripe_px, float)
+    out = np.zeros(4)
     if not w.size:
-        return 0.0, 0.0
-    b = np.maximum(config.thin_stripe_px - w, 0.0)
+        return out
     u = np.asarray(along_line_px, float)
     u = u - u.mean()
     spread = float(u @ u)
-    return float(b.mean()), float(b @ u / spread) if spread > 0 else 0.0
+
+    def carried(b: NDArray) -> tuple[float, float]:
+        return float(b.mean()), float(b @ u / spread) if spread > 0 else 0.0
+
+    out[:2] = carried(np.maximum(config.thin_stripe_px - w, 0.0))
+    if flank != "outer" and not config.lone_inner_flank_model:
+        out[2:] = carried(w)
+    return out
 
 
 def frame_error_variances(config: DetectorConfig, threshold: ArrayLike, outer: ArrayLike,
                           scatter_offset_px: ArrayLike, scatter_angle: ArrayLike,
                           half_length_px: ArrayLike, faded: ArrayLike, along_px: ArrayLike,
-                          thin_px: ArrayLike = 0.0, thin_tilt: ArrayLike = 0.0
+                          drifts: ArrayLike | None = None
                           ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The variances of a line's offset (px², at the point where it decouples from the angle)
     and angle (rad²) in one frame, by :attr:`DetectorConfig.frame_scatter_scale` and the
@@ -536,30 +551,31 @@ def frame_error_variances(config: DetectorConfig, threshold: ArrayLike, outer: A
     edge), ``outer`` (an edge fitted from its stripe's outer flank), the scatter's σ of offset
     and angle (inflated for the points' correlation), the points' half-length about the
     decoupling point, ``faded`` = ``(min_gradient / contrast)²``, the pixels per 100 m along
-    the runway at the threshold and an edge's :func:`thin_stripe` (offset px, tilt rad; the
-    threshold's are not used)."""
+    the runway at the threshold and an edge's :func:`stripe_drifts` (the last axis; None: no
+    drift; the threshold's are not used)."""
     return _variances(_frame_model(config), threshold, outer, scatter_offset_px, scatter_angle,
-                      half_length_px, faded, along_px, thin_px, thin_tilt)
+                      half_length_px, faded, along_px, drifts)
 
 
 def _variances(m: dict[str, NDArray[np.float64]], threshold: ArrayLike, outer: ArrayLike,
                scatter_offset_px: ArrayLike, scatter_angle: ArrayLike, half_length_px: ArrayLike,
-               faded: ArrayLike, along_px: ArrayLike, thin_px: ArrayLike = 0.0,
-               thin_tilt: ArrayLike = 0.0) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+               faded: ArrayLike, along_px: ArrayLike, drifts: ArrayLike | None = None
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """:func:`frame_error_variances` with the configuration's model as :func:`_frame_model`'s
     arrays."""
     kind = np.asarray(threshold, bool).astype(int)
     fading = np.where(kind == 1, 2, np.where(np.asarray(outer, bool), 0, 1))
     faded = np.asarray(faded, float)
     unresolved = m["unresolved"][kind] / np.maximum(np.asarray(along_px, float), 0.1) ** 2
-    edge = kind == 0
-    thin = np.where(edge, np.asarray(thin_px, float), 0.0)
-    tilt = np.where(edge, np.asarray(thin_tilt, float), 0.0)
+    d = np.zeros(4) if drifts is None else np.asarray(drifts, float)
+    # an edge's drifts, each scaled by its factor: (thin offset, thin tilt, inner ..., ...)
+    d = np.where((kind == 0)[..., None], d, 0.0) * m["drift"]
     var_offset = ((m["scale"][kind, 0] * np.asarray(scatter_offset_px, float)) ** 2
                   + m["offset"][kind] ** 2 + unresolved**2
-                  + (m["contrast_offset"][fading] * faded) ** 2 + (m["thin"][0] * thin) ** 2)
+                  + (m["contrast_offset"][fading] * faded) ** 2
+                  + d[..., 0] ** 2 + d[..., 2] ** 2)
     var_angle = ((m["scale"][kind, 1] * np.asarray(scatter_angle, float)) ** 2
-                 + m["angle"][kind] ** 2 + (m["thin"][1] * tilt) ** 2
+                 + m["angle"][kind] ** 2 + d[..., 1] ** 2 + d[..., 3] ** 2
                  + (m["end"][kind] ** 2 + unresolved**2 + (m["contrast_end"][fading] * faded) ** 2)
                  / np.asarray(half_length_px, float) ** 2)
     return var_offset, var_angle
@@ -574,7 +590,7 @@ def _frame_model(config: DetectorConfig) -> dict[str, NDArray[np.float64]]:
             "unresolved": np.asarray(config.frame_unresolved_px, float),
             "contrast_offset": np.asarray(config.frame_contrast_offset_px, float),
             "contrast_end": np.asarray(config.frame_contrast_end_px, float),
-            "thin": np.asarray(config.frame_thin_px, float)}
+            "drift": np.asarray(config.frame_thin_px + config.frame_inner_px, float)}
 
 
 def _edges_problem(lines: RunwayLines, corners: NDArray, height: int) -> str | None:
