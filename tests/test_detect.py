@@ -855,11 +855,12 @@ def _threshold_angle_errors(seed, config):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_tilted_threshold_is_dropped_against_the_predicted_angle(seed):
     """Without the angle check some thresholds are a straight line through the threshold on one
-    side and a neighbouring feature on the other, tilted by 15-20 of their own σ (measured 19.3
-    and 14.4); with it the frame keeps its edges, the thresholds kept have the angle variance
-    their covariance says (measured 0.85, 0.87) and three in four are kept (19 and 20 of 25)."""
+    side and a neighbouring feature on the other, tilted by 9-11 of their own σ (measured 10.7
+    and 8.6; 17 and 30 with a profile every 2 px, ``threshold_spacing_px``); with it the frame
+    keeps its edges, the thresholds kept have the angle variance their covariance says
+    (measured 1.55, 0.44) and nearly all are kept (24 of 25 each; 20 and 23 at 2 px)."""
     frames, z = _threshold_angle_errors(seed, DetectorConfig(threshold_angle_sigmas=0.0))
-    assert len(z) == frames and np.abs(z).max() > 10.0
+    assert len(z) == frames and np.abs(z).max() > 8.0
     frames, z = _threshold_angle_errors(seed, DetectorConfig())
     assert len(z) >= 0.7 * frames and np.abs(z).max() < 5.0 and 0.4 <= np.var(z) <= 1.6, z
 
@@ -1095,6 +1096,33 @@ def test_an_unresolved_threshold_bar_keeps_its_nominal_length():
     free = [abs(bar_boundary_errors(DetectorConfig(threshold_width_margin=1.0), length,
                                     0.9).mean()) for length in (1.0, 1.8)]
     assert min(free) > 0.15, free
+
+
+def test_the_thresholds_dense_profiles_average_out_their_beat_against_the_bars():
+    """Profiles as far apart as a threshold bar is wide beat against the bars and their gaps
+    and tilt the line; a profile every half pixel (``threshold_spacing_px``) averages the beat
+    out. 1 km to 400 m out at 1280x720 (seed 4, not used to choose it), the threshold's angle
+    errors have a robust σ of 2.9 mrad (measured; RMS 3.7), 4.9 with a profile every 2 px (RMS
+    5.8)."""
+    sim = simulate(Scenario(seed=4).replace(approach={"start_distance_m": 1000.0,
+                                                      "end_distance_m": 400.0}))
+    spread = {}
+    for spacing in (0.5, 2.0):
+        tracker = LineTracker(sim.camera, sim.runway, DetectorConfig(threshold_spacing_px=spacing))
+        rng = np.random.default_rng(2)
+        errors = []
+        for f in sim.frames[::3]:
+            truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
+            det = tracker.track(sim.image(f), *_prior(f, rng, sim.runway))
+            assert det.found, det.reason
+            # a threshold dropped as tilted against the prediction is left out: 4 of 58 frames
+            # at 2 px, 1 at 0.5 px, all within 500 m
+            if det.lines.threshold is not None:
+                errors.append((det.lines.threshold.theta - truth.lines.threshold.theta
+                               + np.pi / 2) % np.pi - np.pi / 2)
+        assert len(errors) > 50
+        spread[spacing] = 1.4826 * np.median(np.abs(errors - np.median(errors)))
+    assert spread[0.5] < 3.5e-3 and spread[2.0] > 4.2e-3, spread
 
 
 def test_an_edge_stripe_the_blur_does_not_resolve_is_placed_on_its_outer_side():

@@ -13,7 +13,8 @@
   start epoch, and the mean normalised attitude error per axis (0 when unbiased).
 * The Monte Carlo commands stratify the runs' turn-on biases (``tools.sim.monte_carlo``; each
   run's draw is still the grade's normal); ``--plain-draws`` takes them from each seed instead.
-* ``python -m tools.bench_filter detected [--seeds N]``: the default approach of seeds 0..N-1
+* ``python -m tools.bench_filter detected [--seeds N] [--first-seed K]``: the default approach
+  of seeds K..K+N-1 (0..N-1 by default)
   rendered, written as a log without lines and processed as ``runway-nav process`` does
   (detection, the guided second pass); on those detected lines, the paper's design and the
   ``lines`` mode, each taking the lines' errors as white and estimating their correlated part
@@ -442,7 +443,8 @@ def correlated(seeds: int) -> None:
 
 def detected(seeds: int, sigmas: tuple[float, ...] = (), acquisition_range_m: float | None = None,
              process_config: str | None = None, render: str | None = None,
-             window_s: float = 30.0, start_scales: tuple[float, ...] = ()) -> None:
+             window_s: float = 30.0, start_scales: tuple[float, ...] = (), first_seed: int = 0
+             ) -> None:
     print(f"RMSE over the final {window_s:g} s")
     print("| seed | method | cross m | along m | height m | NEES pos | vel | att | restarts | "
           "frames with lines |")
@@ -450,7 +452,7 @@ def detected(seeds: int, sigmas: tuple[float, ...] = (), acquisition_range_m: fl
     with ProcessPoolExecutor(max_workers=2) as pool:
         for rows in pool.map(_detected_one, [(seed, sigmas, acquisition_range_m, process_config,
                                               render, window_s, start_scales)
-                                             for seed in range(seeds)]):
+                                             for seed in range(first_seed, first_seed + seeds)]):
             for seed, label, rmse, nees, restarts, found in rows:
                 print(f"| {seed} | {label} | {rmse[0]:.3f} | {rmse[1]:.3f} | {rmse[2]:.3f} | "
                       f"{nees[0]:.2f} | {nees[1]:.2f} | {nees[2]:.2f} | {restarts} | {found} |")
@@ -477,6 +479,8 @@ def main() -> None:
                              "begin at other ranges over a span all of them cover)")
     parser.add_argument("--start-scales", type=float, nargs="*", default=(),
                         help="detected: also both modes with the start's covariance scaled so")
+    parser.add_argument("--first-seed", type=int, default=0, metavar="K",
+                        help="detected: seeds K .. K+N-1 (N: --seeds)")
     parser.add_argument("--plain-draws", action="store_true",
                         help="draw the turn-on biases from each seed instead of stratifying them "
                              "over the runs")
@@ -487,7 +491,7 @@ def main() -> None:
         speed()
     elif args.what == "detected":
         detected(args.seeds, tuple(args.sigmas), args.acquisition_range, args.process_config,
-                 args.render, args.window, tuple(args.start_scales))
+                 args.render, args.window, tuple(args.start_scales), args.first_seed)
     elif args.what == "correlated":
         correlated(args.seeds)
     elif args.what == "initialisation":

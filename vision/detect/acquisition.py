@@ -342,11 +342,14 @@ def hypothesis_tracker(camera: Camera, runway: Runway, config: DetectorConfig | 
     threshold angle carries no evidence to check the fitted one against; nor can it hold an
     edge fitted from a stripe's inner flank (on the accuracy command's frames that took one
     false runway more), or a threshold held to the bars' nominal length (one false runway more,
-    its threshold on the aiming point markings 3 km out: crosswind, seed 0, frame 288)."""
-    return LineTracker(camera, runway, replace(config if config is not None else DetectorConfig(),
-                                               threshold_angle_sigmas=0.0,
+    its threshold on the aiming point markings 3 km out: crosswind, seed 0, frame 288). Its
+    threshold is sampled as sparsely as the edges: a dozen hypotheses a frame are judged, and
+    the beat against the bars the denser profiles average out does not decide a runway."""
+    base = config if config is not None else DetectorConfig()
+    return LineTracker(camera, runway, replace(base, threshold_angle_sigmas=0.0,
                                                inner_flank_stripes=False,
-                                               threshold_width_margin=1.0))
+                                               threshold_width_margin=1.0,
+                                               threshold_spacing_px=base.sample_spacing_px))
 
 
 def hypothesis_covariance(camera: Camera, runway: Runway, R_cw: NDArray, position_w: NDArray,

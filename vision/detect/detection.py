@@ -46,6 +46,12 @@ class DetectorConfig:
     min_search_px: float = 4.0
     max_search_px: float = 40.0
     sample_spacing_px: float = 2.0  # between profiles along a line
+    #: between the threshold's profiles: its bars and their gaps alternate every 1.8 m, and
+    #: profiles as far apart as a bar is wide beat against them (a profile on a gap sees the
+    #: bars' blurred ends 0.3-0.7 px from where one on a bar does), tilting the line by 3-7
+    #: mrad 0.5-1.5 km out at 1280x720; a profile every half pixel averages the beat out
+    #: (docs/BENCHMARKS.md, seventeenth session)
+    threshold_spacing_px: float = 0.5
     max_profiles: int = 160  # per line
     step_px: float = 0.5  # along a profile
     derivative_sigma_px: float = 1.0
@@ -166,6 +172,7 @@ class DetectorConfig:
 
     def validate(self) -> None:
         for name in ("search_sigmas", "min_search_px", "max_search_px", "sample_spacing_px",
+                     "threshold_spacing_px",
                      "step_px", "derivative_sigma_px", "ransac_threshold_px", "correlation_px"):
             if not getattr(self, name) > 0:
                 raise InvalidInputError(f"detector {name} must be positive")

@@ -246,7 +246,8 @@ class LineTracker:
         if usable < 4.0:
             return TOO_SMALL
         # short lines (far away) are sampled more densely, down to a profile per pixel
-        n = int(min(cfg.max_profiles, max(min(16, 2 * usable), usable / cfg.sample_spacing_px)))
+        spacing = cfg.threshold_spacing_px if name == "threshold" else cfg.sample_spacing_px
+        n = int(min(cfg.max_profiles, max(min(16, 2 * usable), usable / spacing)))
         s = (start + cfg.corner_margin_px / length
              + (usable / length) * (np.arange(n) + 0.5) / n)
         centres = a + s[:, None] * (b - a)
