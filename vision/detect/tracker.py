@@ -529,16 +529,18 @@ def stripe_drifts(config: DetectorConfig, flank: str, stripe_px: ArrayLike,
     if not w.size:
         return out
     u = np.asarray(along_line_px, float)
-    u = u - u.mean()
-    spread = float(u @ u)
-
-    def carried(b: NDArray) -> tuple[float, float]:
-        return float(b.mean()), float(b @ u / spread) if spread > 0 else 0.0
-
-    out[:2] = carried(np.maximum(config.thin_stripe_px - w, 0.0))
+    out[:2] = _through_fit(np.maximum(config.thin_stripe_px - w, 0.0), u)
     if flank != "outer" and not config.lone_inner_flank_model:
-        out[2:] = carried(w)
+        out[2:] = _through_fit(w, u)
     return out
+
+
+def _through_fit(drift: NDArray, along_line_px: NDArray) -> tuple[float, float]:
+    """What points moved across their line by ``drift`` do to its least-squares fit: the
+    offset at their centre (the drift's mean) and the tilt (its slope along the line)."""
+    u = along_line_px - along_line_px.mean()
+    spread = float(u @ u)
+    return float(drift.mean()), float(drift @ u / spread) if spread > 0 else 0.0
 
 
 def frame_error_variances(config: DetectorConfig, threshold: ArrayLike, outer: ArrayLike,
