@@ -68,7 +68,7 @@ def _prior(frame, rng, runway):
 def test_tracked_lines_against_rendered_truth(approach):
     """Every frame found; lines within 0.5 px of the true corners (median 0.2); offsets and
     angles normalized by their own covariance (the frame's) have a variance near 1 (not 10,
-    not 0.1): 1.7 at this 640x360 camera (measured), 2.65 without the frame model's term for
+    not 0.1): 1.5 at this 640x360 camera (measured), 2.8 without the frame model's term for
     side stripes thinner than the noise resolves (``frame_thin_px``), which the edges of a
     low-resolution camera cross 1-2 km out (``python -m tools.line_calibration``); at
     1280x720 the next test holds it within 50 % of 1."""
@@ -97,11 +97,11 @@ def test_tracked_lines_against_rendered_truth(approach):
 def test_a_lines_stated_covariance_is_its_error_in_the_frame():
     """At 1280x720, over a clear approach from 2.6 km to 300 m of a seed the frame model was
     not fitted on (seed 4; fitted on 0-1 at 1280x720 and 640x360), the offsets' and angles'
-    errors normalized by the lines' own covariance have variances 1.12 and 1.26 (measured),
-    none beyond 5 (4.6). With the filter's covariance instead (the floors: cautious in clear
-    air) 0.08 and 0.20; with the points' scatter alone the offsets' is 9.9. Broken, the model
-    fails it: without its contrast terms 1.4 and 1.8, without its constant offset and tilt 49
-    and 2.3, with the scatter unscaled 0.84 and 0.60."""
+    errors normalized by the lines' own covariance have variances 1.08 and 1.14 (measured),
+    none beyond 5 (3.5). With the filter's covariance instead (the floors: cautious in clear
+    air) 0.07 and 0.21; with the points' scatter alone the offsets' is 6.4. Broken, the model
+    fails it: without its constant offset and tilt 60 and 2.7, with the scatter unscaled 0.79
+    and 0.51 (its contrast terms, which matter in haze, are the haze tests' to check)."""
     sim = simulate(Scenario(seed=4).replace(approach={"start_distance_m": 2600.0,
                                                       "end_distance_m": 300.0}))
     tracker = LineTracker(sim.camera, sim.runway)
@@ -185,29 +185,48 @@ def test_the_calibration_models_the_covariance_the_tracker_states(approach):
 
 def test_a_stripes_drifts_are_carried_through_the_lines_fit():
     """:func:`stripe_drifts` states what points drifting outward by ``max(0, 0.35 - w)`` (a
-    thin stripe) or inward by ``w`` (an inner flank) do to the total-least-squares line
-    through them: its offset at their centre and its tilt, the same as fitting the drifted
-    points (``fit_line``) to 1e-3 of the drift."""
+    thin stripe) or inward by ``inward_px`` (lone inner-flank peaks, here the far half's) do to
+    the total-least-squares line through them: its offset at their centre and its tilt, the
+    same as fitting the drifted points (``fit_line``) to 1e-3 of the drift."""
     rng = np.random.default_rng(11)
     u = np.sort(rng.uniform(-40.0, 25.0, 60))  # positions along an edge, px
     widths = np.interp(u, [-40.0, 25.0], [0.6, 0.12])  # the stripe thinning toward the far end
+    inward = np.where(u > 0.0, widths, 0.0)
     direction = np.array([np.cos(1.1), np.sin(1.1)])
     normal = np.array([-direction[1], direction[0]])
     base = np.array([300.0, 200.0]) + u[:, None] * direction
     config = DetectorConfig()
-    drifts = stripe_drifts(config, "inner", widths, u)
+    drifts = stripe_drifts(config, widths, inward, u)
     for drift, (offset, tilt) in ((np.maximum(config.thin_stripe_px - widths, 0.0), drifts[:2]),
-                                  (widths, drifts[2:])):
+                                  (inward, drifts[2:])):
         true, moved = fit_line(base, 1.0), fit_line(base + drift[:, None] * normal, 1.0)
         assert offset > 0.04 and abs(tilt) > 1e-3
         centre = base.mean(axis=0)
         np.testing.assert_allclose(abs(moved.distance(centre[None])[0]), offset, rtol=1e-3)
         angle = (moved.theta - true.theta + np.pi / 2) % np.pi - np.pi / 2
         np.testing.assert_allclose(abs(angle), abs(tilt), rtol=1e-3)
-    assert np.all(stripe_drifts(config, "outer", widths, u)[2:] == 0.0)
-    assert np.all(stripe_drifts(dataclasses.replace(config, lone_inner_flank_model=True),
-                                "inner", widths, u)[2:] == 0.0)
-    assert np.all(stripe_drifts(config, "outer", np.full(10, 0.5), np.arange(10.0)) == 0.0)
+    assert np.all(stripe_drifts(config, np.full(10, 0.5), np.zeros(10), np.arange(10.0)) == 0.0)
+
+
+def test_only_lone_inner_flank_peaks_may_lie_inward():
+    """:attr:`LineFit.inward_px`: 2 km out in haze both edges come from the inner flank; the
+    points whose peak has no outer flank to partner it stand for the boundary and may lie a
+    stripe's width inward, those the stripe model turned into the outer side do not, and with
+    :attr:`DetectorConfig.lone_inner_flank_model` none do (measured: 60 % and 57 % of the
+    inliers lone, 0 with the model). In clear air (outer flanks) none."""
+    for render, config, lone in (("haze", DetectorConfig(), True),
+                                 ("haze", DetectorConfig(lone_inner_flank_model=True), False),
+                                 ("clear", DetectorConfig(), False)):
+        sim, _, image = _rendered_frame(0, 580, render=RENDER_PRESETS[render])
+        f = sim.frames[580]
+        det = LineTracker(sim.camera, sim.runway, config).track(
+            image, f.R_cw, f.position_w, np.diag([0.3e-3**2] * 3 + [0.5**2] * 3))
+        assert det.found
+        for side in ("left", "right"):
+            fit = det.fits[side]
+            share = np.mean(fit.inward_px[fit.inliers] > 0)
+            assert (0.4 < share < 0.8) if lone else share == 0.0, (render, side, share)
+            assert np.all((fit.inward_px == 0) | (fit.inward_px == fit.stripe_px))
 
 
 def test_a_hypothesis_is_judged_by_the_runway_it_shows(approach):
@@ -1001,10 +1020,10 @@ def test_a_fading_edges_own_covariance_states_its_bias_in_haze():
     """The frame's own covariance has its contrast terms fitted (``frame_contrast_*``) and an
     inner flank's inward drift (``frame_inner_px``: these edges come from it where the outer
     flank fades): on the same hazy edges its normalized errors' variance is 1.7 (offset) and
-    3.0 (angle: a few fits on a neighbouring feature, which a gate catches; measured); 2.0 and
-    3.9 without the inner flank's drift, 95 and 45 without either."""
+    1.8 (angle; measured); 8.8 and 5.3 without the inner flank's drift, 16 and 12 without the
+    contrast terms, 85 and 32 without either."""
     offset, angle = _haze_line_z(DetectorConfig(), for_filter=False)
-    assert offset < 2.0 and angle < 3.5, (offset, angle)
+    assert offset < 2.0 and angle < 2.5, (offset, angle)
     offset, angle = _haze_line_z(DetectorConfig(frame_contrast_offset_px=(0.0, 0.0, 0.0),
                                                 frame_contrast_end_px=(0.0, 0.0, 0.0),
                                                 frame_inner_px=(0.0, 0.0)),

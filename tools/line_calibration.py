@@ -113,8 +113,8 @@ def line_terms(tracker: LineTracker, det: Detection, name: str) -> tuple:
     half = max(float(np.max(np.abs((inliers - point) @ tangent))), 1.0)
     faded = (tracker.config.min_gradient / max(fit.contrast, 1e-3)) ** 2
     drifts = (np.zeros(4) if name == "threshold" or fit.stripe_px is None else
-              stripe_drifts(tracker.config, fit.flank, fit.stripe_px[fit.inliers],
-                            (inliers - point) @ tangent))
+              stripe_drifts(tracker.config, fit.stripe_px[fit.inliers],
+                            fit.inward_px[fit.inliers], (inliers - point) @ tangent))
     return (name == "threshold", fit.flank == "outer", s_offset, s_angle, half, faded,
             tracker.along_px(*det.pose), drifts)
 

@@ -40,7 +40,7 @@ def bar_boundary_errors(config: DetectorConfig, length_px: float, blur_px: float
     prof, t0 = _ideal_profiles(config, seed, (100.0, 160.0, 110.0), length_px, blur_px,
                                noise_dn, profiles)
     rows, ks = prof.peaks(-1)
-    offsets, _ = prof.boundary(rows, ks, -1, np.full(len(rows), length_px), width_free=True)
+    offsets, _, _ = prof.boundary(rows, ks, -1, np.full(len(rows), length_px), width_free=True)
     return offsets - t0[rows]
 
 
@@ -58,5 +58,5 @@ def edge_stripe_boundary_errors(config: DetectorConfig, width_px: float, blur_px
     prof, t0 = _ideal_profiles(config, seed, (82.0, 226.0, 112.0), width_px, blur_px, noise_dn,
                                profiles)
     rows, ks = prof.peaks(-1)
-    offsets, _ = prof.boundary(rows, ks, -1, np.full(len(rows), width_px))
+    offsets, _, _ = prof.boundary(rows, ks, -1, np.full(len(rows), width_px))
     return offsets - t0[rows]

@@ -81,19 +81,19 @@ class DetectorConfig:
     #: other seeds to check it (``python -m tools.line_calibration``; docs/BENCHMARKS.md,
     #: fifteenth session). An edge's stripe moves its points (``vision.detect.stripe_drifts``):
     #: outward by ``max(0, thin_stripe_px - w)`` where it is thinner than the noise resolves,
-    #: inward by up to ``w`` for an edge from an inner flank or either polarity (``w`` the
+    #: inward by up to ``w`` where a lone inner flank's peak stands for the boundary (``w`` the
     #: stripe's predicted width); carried through the line's fit, each drift's offset and tilt
     #: times ``frame_thin_px`` and ``frame_inner_px`` (offset, tilt) are added to the edge's
     #: (docs/BENCHMARKS.md, sixteenth and seventeenth sessions)
-    frame_scatter_scale: tuple[float, float, float, float] = (0.0232, 0.301, 1.04, 0.49)
-    frame_offset_px: tuple[float, float] = (0.0272, 0.126)
-    frame_end_px: tuple[float, float] = (0.0121, 0.0419)
-    frame_angle_rad: tuple[float, float] = (0.000857, 0.00164)
-    frame_unresolved_px: tuple[float, float] = (0.0001, 0.00683)
-    frame_contrast_offset_px: tuple[float, float, float] = (0.15, 1.21, 0.0923)
-    frame_contrast_end_px: tuple[float, float, float] = (0.292, 0.901, 0.073)
-    frame_thin_px: tuple[float, float] = (0.886, 0.781)  # offset, tilt; per px of drift
-    frame_inner_px: tuple[float, float] = (0.466, 0.959)
+    frame_scatter_scale: tuple[float, float, float, float] = (4.91e-06, 0.391, 1.04, 0.49)
+    frame_offset_px: tuple[float, float] = (0.0271, 0.126)
+    frame_end_px: tuple[float, float] = (0.000503, 0.0419)
+    frame_angle_rad: tuple[float, float] = (0.000896, 0.00164)
+    frame_unresolved_px: tuple[float, float] = (4.1e-06, 0.00683)
+    frame_contrast_offset_px: tuple[float, float, float] = (0.132, 0.384, 0.0923)
+    frame_contrast_end_px: tuple[float, float, float] = (0.237, 0.7, 0.073)
+    frame_thin_px: tuple[float, float] = (1.04, 0.832)  # offset, tilt; per px of drift
+    frame_inner_px: tuple[float, float] = (3.96, 3.86)
     thin_stripe_px: float = 0.35
     #: The covariance for a filter (``ImageLine.filter_cov``): "floors", as follows, or "frame":
     #: the frame's own times ``filter_frame_scale``². On 8 clear seeds the frame's own makes both
@@ -231,6 +231,10 @@ class LineFit:
     #: per point, the markings' predicted width across the line (px): an edge's side stripe,
     #: the threshold's bars along the runway (None: not known)
     stripe_px: NDArray[np.float64] | None = None
+    #: per point, how far inward of the boundary it may lie (px): the stripe's width where the
+    #: point is a peak where the image brightens outward standing for the boundary itself (a
+    #: lone inner flank, not modelled; the majority of either polarity), else 0
+    inward_px: NDArray[np.float64] | None = None
 
     @property
     def support(self) -> float:

@@ -85,7 +85,7 @@ class Profiles:
 
     def boundary(self, rows: NDArray, ks: NDArray, polarity: int,
                  stripe_px: NDArray | None = None, width_free: bool = False
-                 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+                 ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_]]:
         """The boundary's offsets at peaks ``ks`` of profiles ``rows``: the peak itself
         (sub-pixel), or for a bright stripe that the blur does not resolve, the stripe's outer
         side. ``polarity`` -1: the peaks are where the image darkens outward (a stripe's outer
@@ -100,7 +100,11 @@ class Profiles:
         the predicted scale). A resolved stripe's outer flank is the boundary itself. A dark
         band outside (a stopway, a shoulder) is never taken for the stripe. A peak with no
         flank of the other sign within reach is the boundary itself, but for an inner flank
-        with :attr:`DetectorConfig.lone_inner_flank_model` (:meth:`_lone_inner_flanks`)."""
+        with :attr:`DetectorConfig.lone_inner_flank_model` (:meth:`_lone_inner_flanks`).
+
+        Returns the offsets, the stripe flags (the outer flank's paint, for acquisition's
+        score) and which inner-flank peaks stand for the boundary themselves (lone, not
+        modelled: they lie inward by up to the stripe's width)."""
         n = len(rows)
         offsets, centre = np.empty(n), np.empty(n)
         j, c = np.empty(n, np.int64), np.empty(n, np.int64)
@@ -112,11 +116,12 @@ class Profiles:
                 np.ascontiguousarray(rows, np.int64), np.ascontiguousarray(ks, np.int64),
                 polarity, self.reach, offsets, j, c, ridge, centre)
         flags = ridge
-        if polarity > 0 and stripe_px is not None and self.cfg.lone_inner_flank_model \
-                and not ridge.all():
+        modelled = polarity > 0 and stripe_px is not None and self.cfg.lone_inner_flank_model
+        lone = ~ridge if polarity > 0 and not modelled else np.zeros(n, bool)
+        if modelled and not ridge.all():
             self._lone_inner_flanks(rows, ks, np.asarray(stripe_px, float), ridge, offsets)
         if polarity == 0 or not ridge.any():
-            return offsets, flags
+            return offsets, flags, lone
         r, cc = rows[ridge], c[ridge]
         centre = centre[ridge]
         mag, dt = np.abs(self.grad), self.dt
@@ -133,7 +138,7 @@ class Profiles:
             # the stripe share is evidence of the outer flank's paint; an inner flank whose
             # outer one is too faint to count is not (acquisition scores by it)
             flags = np.zeros(len(rows), bool)
-        return offsets, flags
+        return offsets, flags, lone
 
     def _lone_inner_flanks(self, rows: NDArray, ks: NDArray, stripe_px: NDArray,
                            ridge: NDArray, offsets: NDArray) -> None:

@@ -277,7 +277,7 @@ class LineTracker:
                                       / (2.0 * self.runway.half_width))
         if isinstance(found, str):
             return found
-        points, inliers, values, stripes, flank, widths = found
+        points, inliers, values, stripes, flank, widths, inward = found
         # bias floor: the markings' blur grows as they shrink (px per 100 m along the runway)
         kind = 1 if name == "threshold" else 0
         unresolved = cfg.unresolved_bias[kind] / max(pred.along_px, 0.1) ** 2
@@ -294,7 +294,7 @@ class LineTracker:
         contrast = median(np.abs(values[inliers]))
         faded = (cfg.min_gradient / max(contrast, 1e-3)) ** 2
         terms = self._scatter_terms(points[inliers], first)
-        drifts = (stripe_drifts(cfg, flank, widths[inliers], points[inliers]
+        drifts = (stripe_drifts(cfg, widths[inliers], inward[inliers], points[inliers]
                                 @ np.array([-first.coeffs[1], first.coeffs[0]]))
                   if name != "threshold" else None)
         frame = self._frame_covariance(first, name, flank, faded, pred.along_px, terms, drifts)
@@ -306,13 +306,14 @@ class LineTracker:
                 math.hypot(end_floor, cfg.contrast_end_px[kind] * faded), terms).cov
         line = ImageLine(first.coeffs, frame, for_filter)
         return LineFit(line, points, inliers, n, contrast, float(np.mean(stripes[inliers])),
-                       flank, widths)
+                       flank, widths, inward)
 
     def _edge_points(self, prof: Profiles, centres: NDArray, normal: NDArray, need: float,
                      stripe_px: NDArray | None = None):
         """Edge points, one per profile, the RANSAC inliers, the points' gradients and stripe
-        flags, the flank they came from (:attr:`LineFit.flank`) and each point's predicted
-        stripe width (px, 0 where ``stripe_px`` is None).
+        flags, the flank they came from (:attr:`LineFit.flank`), each point's predicted
+        stripe width (px, 0 where ``stripe_px`` is None) and how far inward it may lie
+        (:attr:`LineFit.inward_px`).
 
         Markings are bright paint: first the boundary where the image darkens outward (the outer
         side of an edge stripe), then either polarity with the majority kept (no markings)."""
@@ -336,14 +337,16 @@ class LineTracker:
                 side = 1 if ridge else 0
             if len(rows) < need:
                 continue
-            offsets, stripes = prof.boundary(rows, ks, side,
-                                             None if stripe_px is None else stripe_px[rows])
+            offsets, stripes, lone = prof.boundary(rows, ks, side,
+                                                   None if stripe_px is None else stripe_px[rows])
             points = centres[rows] + offsets[:, None] * normal
             inliers = ransac_line(points, cfg, np.random.default_rng(len(points)))
             if inliers.sum() >= need:
                 flank = {-1: "outer", 1: "inner"}.get(side, "either")
                 widths = np.zeros(len(rows)) if stripe_px is None else stripe_px[rows]
-                return points, inliers, prof.grad[rows, ks], stripes, flank, widths
+                # raw peaks where the image brightens outward: a stripe's inner flank
+                inward = np.where(lone | (side == 0 and majority > 0), widths, 0.0)
+                return points, inliers, prof.grad[rows, ks], stripes, flank, widths, inward
         return LOW_CONTRAST if len(rows) < need else INCONSISTENT
 
     def _threshold_points(self, prof: Profiles, centres: NDArray, normal: NDArray, s: NDArray,
@@ -357,7 +360,7 @@ class LineTracker:
         # weak candidates too: unresolved bars in haze are fainter than the aiming point
         rows, ks = prof.peaks(-1, per_row=4, relative=0.1)
         if len(rows) >= need:
-            offsets, stripes = prof.boundary(rows, ks, -1, bars_px[rows], width_free=True)
+            offsets, stripes, _ = prof.boundary(rows, ks, -1, bars_px[rows], width_free=True)
             points = centres[rows] + offsets[:, None] * normal
             band = float(np.clip(bars_px[0], 1.0, 12.0))
             best, best_score = None, -np.inf
@@ -390,7 +393,7 @@ class LineTracker:
                 mask = np.zeros(len(points), bool)
                 mask[idx] = True
                 return (points[mask], np.ones(mask.sum(), bool), prof.grad[rows[mask], ks[mask]],
-                        stripes[mask], "outer", bars_px[rows[mask]])
+                        stripes[mask], "outer", bars_px[rows[mask]], np.zeros(mask.sum()))
         return self._edge_points(prof, centres, normal, need, bars_px)
 
     def along_px(self, R_cw: NDArray, position_w: NDArray) -> float:
@@ -505,23 +508,23 @@ class LineTracker:
         return sigma * inflation, half_length, J
 
 
-def stripe_drifts(config: DetectorConfig, flank: str, stripe_px: ArrayLike,
+def stripe_drifts(config: DetectorConfig, stripe_px: ArrayLike, inward_px: ArrayLike,
                   along_line_px: ArrayLike) -> NDArray[np.float64]:
     """How an edge's side stripe moves its points, carried through the line's least-squares
     fit: ``(thin offset, thin tilt, inner offset, inner tilt)``, each drift's mean (px, the
     offset at the points' centre) and its slope along the line (rad; ``along_line_px`` the
     points' positions along it), per unit of the drift; zeros for no points. ``stripe_px``:
-    the stripe's predicted width at each point (px).
+    the stripe's predicted width at each point, ``inward_px``: how far inward each may lie
+    (:attr:`LineFit.inward_px`; px).
 
     - A stripe thinner than the noise resolves drifts outward by ``max(0, thin_stripe_px -
       w)``. Under about 0.35 px its blurred profile is, to first order, a shift of the step
       beside it, and the stripe model, which holds the stripe brighter than the pavement, lets
       the boundary move outward but not inward: by about 0.9 times this on rendered
       approaches at both resolutions, most at the far end, where the stripe is thinnest.
-    - An edge taken from its stripe's inner flank or either polarity (``flank`` not "outer"),
-      whose peaks stand for the boundary itself, lies inward by up to the stripe's width
-      ``w``: 0.6-1.0 of it in haze (0 where :attr:`DetectorConfig.lone_inner_flank_model`
-      turns those peaks into the stripe's outer side).
+    - A lone inner-flank peak, which stands for the boundary itself, lies inward by up to the
+      stripe's width (``inward_px``): edges from an inner flank lie inward by 0.6-1.0 of it in
+      haze.
 
     docs/BENCHMARKS.md, seventeenth session."""
     w = np.asarray(stripe_px, float)
@@ -530,8 +533,7 @@ def stripe_drifts(config: DetectorConfig, flank: str, stripe_px: ArrayLike,
         return out
     u = np.asarray(along_line_px, float)
     out[:2] = _through_fit(np.maximum(config.thin_stripe_px - w, 0.0), u)
-    if flank != "outer" and not config.lone_inner_flank_model:
-        out[2:] = _through_fit(w, u)
+    out[2:] = _through_fit(np.asarray(inward_px, float), u)
     return out
 
 
