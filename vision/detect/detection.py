@@ -84,7 +84,9 @@ class DetectorConfig:
     #: inward by up to ``w`` where a lone inner flank's peak stands for the boundary (``w`` the
     #: stripe's predicted width); carried through the line's fit, each drift's offset and tilt
     #: times ``frame_thin_px`` and ``frame_inner_px`` (offset, tilt) are added to the edge's
-    #: (docs/BENCHMARKS.md, sixteenth and seventeenth sessions)
+    #: (docs/BENCHMARKS.md, sixteenth and seventeenth sessions). The threshold's terms are as
+    #: fitted before its profiles were sampled every half pixel: refitted, they held fewer of
+    #: the checking frames' cells (seventeenth session)
     frame_scatter_scale: tuple[float, float, float, float] = (4.91e-06, 0.391, 1.04, 0.49)
     frame_offset_px: tuple[float, float] = (0.0271, 0.126)
     frame_end_px: tuple[float, float] = (0.000503, 0.0419)
