@@ -907,18 +907,9 @@ def _prior_drawn_lines(sim: Simulation, seed: int) -> list:
 def _pipeline_lines(sim: Simulation) -> list:
     """The lines ``runway-nav process`` finds in the simulation written as a log with JPEG
     images and no lines (its first pass and the guided pass, the default configuration)."""
-    import tempfile
-    from pathlib import Path
+    from tools.sim.log import process_simulation
 
-    from tools.process import ProcessConfig, RunwaySpec, process_log
-    from tools.sim.log import write_simulation
-
-    with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / "approach.mcap"
-        write_simulation(sim, path, simulated_lines=False)
-        r = sim.runway
-        res = process_log(path, ProcessConfig(runway=RunwaySpec(2 * r.half_length,
-                                                                 2 * r.half_width)))
+    res = process_simulation(sim)
     if len(res.frames.lines) != len(sim.frames):
         raise RuntimeError(f"the log has {len(res.frames.lines)} frames, the simulation "
                            f"{len(sim.frames)}")

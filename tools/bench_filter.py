@@ -353,25 +353,17 @@ def speed() -> None:
 def _detected_one(args: tuple[int, tuple[float, ...], float | None, str | None, str | None,
                               float]) -> list[tuple]:
     seed, sigmas, acquisition_range_m, process_config, render, window_s, start_scales = args
-    import tempfile
-    from pathlib import Path
-
-    from tools.process import RunwaySpec, history_subset, load_config, process_log
-    from tools.sim.log import write_simulation
+    from tools.process import history_subset, load_config
+    from tools.sim.log import process_simulation
     from vision.detect import CORRELATED_ERRORS
 
     scenario = Scenario(seed=seed)
     sim = simulate(scenario if render is None else
                    scenario.replace(render=RENDER_PRESETS[render]))
-    with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / "approach.mcap"
-        write_simulation(sim, path, simulated_lines=False)
-        r = sim.runway
-        config = dataclasses.replace(load_config(process_config),
-                                     runway=RunwaySpec(2 * r.half_length, 2 * r.half_width))
-        if acquisition_range_m is not None:
-            config = dataclasses.replace(config, acquisition_range_m=acquisition_range_m)
-        res = process_log(path, config)
+    config = load_config(process_config)
+    if acquisition_range_m is not None:
+        config = dataclasses.replace(config, acquisition_range_m=acquisition_range_m)
+    res = process_simulation(sim, config)
     lines, stamps = res.frames.lines, res.log.frame_stamps
     truth = res.log.truth  # on the log's clock
     final = (truth.t[-1] - window_s, truth.t[-1])

@@ -116,3 +116,25 @@ def _write_frame(log: LogWriter, sim: Simulation, frame, epoch: float, images: s
         lines = {name: (line.coeffs, line.cov, len(obs.edge_points.get(name, ())))
                  for name, line in obs.lines.items()}
         log.runway_lines("/runway/lines", stamp, CAMERA_FRAME, lines)
+
+
+def process_simulation(sim: Simulation, config=None):
+    """``sim`` written as a log as a camera records one (JPEG images, no lines) in a temporary
+    folder and processed as ``runway-nav process`` does (:func:`tools.process.process_log`),
+    with ``config`` (a :class:`tools.process.ProcessConfig`; None: the default) and the
+    simulation's runway: the benchmarks' way to the lines and filters a real log would get."""
+    import dataclasses
+    import tempfile
+    from pathlib import Path
+
+    # the product's command, imported here: it sits above the simulator, which it never needs
+    from tools.process import ProcessConfig, RunwaySpec, process_log
+
+    r = sim.runway
+    config = dataclasses.replace(config if config is not None else ProcessConfig(),
+                                 runway=RunwaySpec(2 * r.half_length, 2 * r.half_width))
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "approach.mcap"
+        write_simulation(sim, path, simulated_lines=False)
+        return process_log(path, config)
+
