@@ -21,7 +21,7 @@ plausible date; the log time of each message is its stamp.
 from __future__ import annotations
 
 import os
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -29,6 +29,9 @@ from scipy.spatial.transform import Rotation
 from data.mcap_writer import BASE_FRAME, CAMERA_FRAME, IMU_FRAME, RUNWAY_FRAME, LogWriter
 from tools.sim.render import frame_truth
 from tools.sim.simulator import Simulation
+
+if TYPE_CHECKING:  # the product's command sits above the simulator
+    from tools.process import ProcessConfig, ProcessResult
 
 DEFAULT_EPOCH = 1_765_000_000.0  # 2025-12-06, an arbitrary recording date
 
@@ -118,7 +121,7 @@ def _write_frame(log: LogWriter, sim: Simulation, frame, epoch: float, images: s
         log.runway_lines("/runway/lines", stamp, CAMERA_FRAME, lines)
 
 
-def process_simulation(sim: Simulation, config=None):
+def process_simulation(sim: Simulation, config: ProcessConfig | None = None) -> ProcessResult:
     """``sim`` written as a log as a camera records one (JPEG images, no lines) in a temporary
     folder and processed as ``runway-nav process`` does (:func:`tools.process.process_log`),
     with ``config`` (a :class:`tools.process.ProcessConfig`; None: the default) and the
@@ -127,7 +130,6 @@ def process_simulation(sim: Simulation, config=None):
     import tempfile
     from pathlib import Path
 
-    # the product's command, imported here: it sits above the simulator, which it never needs
     from tools.process import ProcessConfig, RunwaySpec, process_log
 
     r = sim.runway
