@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from data.mcap_reader import LogReader
 from data.mcap_writer import LogWriter
+from fusion.metrics import summarize
 from tools import plots
 from tools.cli import main
 from tools.configfile import ConfigError
@@ -66,12 +67,19 @@ def test_process_a_log_with_lines(log_with_lines, tmp_path, capsys):
         assert sum(1 for row in csv.DictReader(fh) if row["kind"] == "smoother") > 200
 
 
-def test_process_detects_lines_in_images(tmp_path):
-    """A log with images and no lines: detection, then the filter, against the truth."""
+@pytest.fixture(scope="module")
+def short_image_log(tmp_path_factory):
+    """4 s from 900 m out, written with images and no lines: the simulation and the log."""
     sim = simulate(Scenario(seed=6).replace(approach={"start_distance_m": 900.0,
                                                       "duration_s": 4.0}))
-    log = tmp_path / "images.mcap"
-    write_simulation(sim, log, simulated_lines=False)
+    path = tmp_path_factory.mktemp("logs") / "images.mcap"
+    write_simulation(sim, path, simulated_lines=False)
+    return sim, path
+
+
+def test_process_detects_lines_in_images(short_image_log, tmp_path):
+    """A log with images and no lines: detection, then the filter, against the truth."""
+    _, log = short_image_log
     out = tmp_path / "out"
     assert main(["process", str(log), "--out", str(out), "-q", *_RUNWAY]) == 0
     summary = json.loads((out / "summary.json").read_text())
@@ -97,7 +105,7 @@ class _Unpicklable:
 
 
 @pytest.mark.parametrize("inherit", [True, False])
-def test_the_guided_pass_gives_the_same_lines_on_any_number_of_processes(tmp_path, inherit):
+def test_the_guided_pass_gives_the_same_lines_on_any_number_of_processes(short_image_log, inherit):
     """Each frame of the second pass has its own prior (the first pass's smoother), so its
     frames split over two processes give the same lines as one; workers forked holding the
     images (:func:`tools.process.worker_pool`) take them by their indices (none is pickled),
@@ -106,14 +114,11 @@ def test_the_guided_pass_gives_the_same_lines_on_any_number_of_processes(tmp_pat
 
     from tools.process import guided_lines, process_log, worker_pool
 
-    sim = simulate(Scenario(seed=6).replace(approach={"start_distance_m": 900.0,
-                                                      "duration_s": 4.0}))
-    log = tmp_path / "images.mcap"
-    write_simulation(sim, log, simulated_lines=False)
-    config = load_config(None)
-    config = type(config)(runway=type(config.runway)(3000.0, 45.0))
+    _, log = short_image_log
+    config = ProcessConfig(single_pass=False, runway=RunwaySpec(3000.0, 45.0))
     res = process_log(log, config)
     assert res.result is not None and res.result.smoothed is not None
+    assert res.frames.source == "detect (guided by the first pass's smoother)"
     if inherit:
         images = [None if e is None else _Unpicklable(e) for e in res.log.images]
         res.log = dataclasses.replace(res.log, images=images)
@@ -128,6 +133,100 @@ def test_the_guided_pass_gives_the_same_lines_on_any_number_of_processes(tmp_pat
         if a is not None:
             for (_, la), (_, lb) in zip(a.items(), b.items(), strict=True):
                 np.testing.assert_array_equal(la.coeffs, lb.coeffs)
+
+
+def test_one_pass_guided_by_the_running_filter_is_the_same_on_any_number_of_processes(short_image_log):
+    """``single_pass``: the frames detected once, in order, each from the running filter's
+    prediction (:mod:`tools.single_pass`). Each frame's prior is the filter having absorbed the
+    frames up to ``LAG`` before it, so two workers give the lines one process gives; the lines
+    lie on the true runway and the smoother meets the two-pass test's bounds."""
+    import dataclasses
+
+    from tools.single_pass import SOURCE
+
+    sim, log = short_image_log
+    config = ProcessConfig(single_pass=True, runway=RunwaySpec(3000.0, 45.0))
+    one = process_log(log, config)
+    two = process_log(log, config, jobs=2)
+    assert one.frames.source == two.frames.source == SOURCE
+    assert one.frames.reasons == two.frames.reasons
+    errors = []
+    for k, (a, b) in enumerate(zip(one.frames.lines, two.frames.lines, strict=True)):
+        assert (a is None) == (b is None)
+        if a is not None:
+            for (_, la), (_, lb) in zip(a.items(), b.items(), strict=True):
+                np.testing.assert_array_equal(la.coeffs, lb.coeffs)
+            errors.append(_line_error(a, sim, sim.frames[k]))
+    # the frames before the filter's span (acquisition's confirmation, the 1 s start) have none
+    assert len(errors) >= 0.65 * len(sim.frames)
+    # measured: median 0.31, 95 % 0.69, largest 1.02 px (the two passes: 0.32, 0.64, 0.91)
+    assert np.median(errors) < 0.4 and np.percentile(errors, 95) < 0.85 and max(errors) < 1.5
+    rmse = summarize(one.result.smoothed, one.log.truth).rmse_position
+    assert rmse[0] < 0.5 and rmse[1] < 5.0 and rmse[2] < 0.5
+    # without the guided pass, the first pass searches every frame until the filter starts
+    alone = process_log(log, dataclasses.replace(config, guided_pass=False))
+    assert alone.frames.source == SOURCE and "detect_guided_s" not in alone.timings
+    assert not any(r.startswith("not searched") for r in alone.frames.reasons)
+    assert sum(x is not None for x in alone.frames.lines) >= 0.65 * len(sim.frames)
+
+
+class _Dark:
+    """A frame with nothing in it (the lens covered, a sensor fault)."""
+
+    def __init__(self, event) -> None:
+        self.event = event
+
+    def gray(self):
+        return np.full_like(self.event.gray(), 40)
+
+
+def test_one_pass_acquires_again_where_its_guide_loses_the_runway(tmp_path):
+    """1.5 s of dark frames: the filter guiding the search accepts no lines for longer than
+    ``restart_after_s``, so the runway is acquired again after them, the filter started again
+    from the new lock, and the frames after it tracked from it (the note says so)."""
+    import dataclasses
+
+    from fusion.measurements import CameraRig
+    from fusion.pipeline import run_filter
+    from tools.logdata import load_log
+    from tools.process import earth_model, filter_config, guided_lines
+    from tools.single_pass import SOURCE, single_pass_lines
+
+    sim = simulate(Scenario(seed=6).replace(approach={"start_distance_m": 1000.0,
+                                                      "duration_s": 6.0}))
+    path = tmp_path / "images.mcap"
+    write_simulation(sim, path, simulated_lines=False)
+    config = ProcessConfig(single_pass=True, runway=RunwaySpec(3000.0, 45.0))
+    log = load_log(path)
+    dark = range(50, 80)
+    log = dataclasses.replace(log, images=[_Dark(e) if k in dark else e
+                                           for k, e in enumerate(log.images)])
+    rig = CameraRig(log.camera, *log.mounting)
+    frames, searched_first, notes = single_pass_lines(log, config.runway.build(), config, rig,
+                                                      earth_model(config.earth))
+    assert frames.source == SOURCE
+    assert len(notes) == 1 and "lost the runway" in notes[0], notes
+    assert not any(frames.lines[k] is not None for k in dark)
+    again = np.flatnonzero(searched_first[80:]) + 80
+    assert len(again) and again[0] < 100  # acquired again soon after the dark frames
+    tracked = [k for k in range(again[-1] + 1, len(frames.lines)) if frames.lines[k] is not None]
+    assert len(tracked) > 0.9 * (len(frames.lines) - again[-1] - 1)
+    errors = [_line_error(frames.lines[k], sim, sim.frames[k]) for k in tracked]
+    assert np.percentile(errors, 95) < 0.85
+    # the guided pass searches again the frames acquired from images alone inside the
+    # smoother's span, and keeps the others' lines as they are
+    fconfig = filter_config(config.filter, frames.source)
+    result = run_filter(log.imu, log.frame_stamps, frames.lines, rig, config.runway.build(),
+                        earth_model(config.earth), fconfig)
+    redone = guided_lines(log, config.runway.build(), config.detector, rig, result.smoothed,
+                          frames, only=searched_first)
+    assert redone.source == SOURCE
+    assert all(redone.lines[k] is frames.lines[k] for k in np.flatnonzero(~searched_first))
+    inside = [k for k in again if redone.lines[k] is not None]
+    assert len(inside) >= 0.9 * len(again)  # measured: all 27
+    assert all(redone.lines[k] is not frames.lines[k] for k in inside)
+    errors = [_line_error(redone.lines[k], sim, sim.frames[k]) for k in inside]
+    assert np.percentile(errors, 95) < 0.85  # measured 0.68 px
 
 
 def _ros_log(sim, path):
@@ -216,12 +315,16 @@ def test_the_line_error_model_is_one_number_or_six(tmp_path, text, expected):
 
 
 def test_the_acquisition_keys_are_validated_and_set_the_envelope(tmp_path):
+    """Each key's bad value named; track_back only with the two passes."""
     path = tmp_path / "c.toml"
     for text, message in (("acquisition_range_m = 10.0", "acquisition_range_m: must exceed 30 m, got 10"),
                           ("acquisition_min_match = 1.5", "acquisition_min_match: must be in")):
         path.write_text(text + "\n")
         with pytest.raises(ConfigError, match=message):
             load_config(path)
+    path.write_text("track_back = true\n")
+    with pytest.raises(ConfigError, match=r"track_back: .* set single_pass = false with it"):
+        load_config(path)
     path.write_text("acquisition_range_m = 1800.0\nacquisition_min_match = 0.0\n")
     prior = load_config(path).approach_prior
     assert prior.range_m == (30.0, 1800.0) and prior.min_match == 0.0  # 0: the check is off

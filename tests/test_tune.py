@@ -56,9 +56,10 @@ def test_the_line_cache_is_keyed_by_every_key_that_changes_the_lines(log):
     base = _config()
     keys = {_cache_key(log, c) for c in (
         base, replace(base, acquisition_min_match=0.0), replace(base, acquisition_range_m=1800.0),
-        replace(base, guided_pass=False), replace(base, track_back=True),
+        replace(base, guided_pass=False), replace(base, single_pass=False),
+        replace(base, single_pass=False, track_back=True),
         replace(base, filter=base.filter.replace(noise_scale=2.0)))}
-    assert len(keys) == 6 and _cache_key(log, _config()) == _cache_key(log, base)
+    assert len(keys) == 7 and _cache_key(log, _config()) == _cache_key(log, base)
 
 
 def test_tune_on_sqlite_writes_a_config_process_accepts(log, tmp_path, capsys):

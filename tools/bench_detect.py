@@ -904,25 +904,29 @@ def _prior_drawn_lines(sim: Simulation, seed: int) -> list:
     return out
 
 
-def _pipeline_lines(sim: Simulation) -> list:
+def _pipeline_lines(sim: Simulation, process_config: str | None = None) -> list:
     """The lines ``runway-nav process`` finds in the simulation written as a log with JPEG
-    images and no lines (its first pass and the guided pass, the default configuration)."""
+    images and no lines, with the config file ``process_config`` (None: the defaults, one pass
+    guided by the running filter)."""
+    from tools.process import load_config
     from tools.sim.log import process_simulation
 
-    res = process_simulation(sim)
+    res = process_simulation(sim, load_config(process_config))
     if len(res.frames.lines) != len(sim.frames):
         raise RuntimeError(f"the log has {len(res.frames.lines)} frames, the simulation "
                            f"{len(sim.frames)}")
     return list(res.frames.lines)
 
 
-def correlation(seed: int, render: str | None = None, pipeline: bool = False) -> str:
+def correlation(seed: int, render: str | None = None, pipeline: bool = False,
+                process_config: str | None = None) -> str:
     """The ``correlation`` command: each frame's lines tracked from a prior drawn afresh, or
-    (``pipeline``) the lines ``runway-nav process`` finds, the filter's prior guiding them."""
+    (``pipeline``) the lines ``runway-nav process`` finds (with ``process_config``), the
+    filter's prior guiding them."""
     scenario = Scenario(seed=seed)
     sim = simulate(scenario if render is None else scenario.replace(**CONDITIONS[render]))
     rate = sim.scenario.camera.rate_hz
-    found = _pipeline_lines(sim) if pipeline else _prior_drawn_lines(sim, seed)
+    found = _pipeline_lines(sim, process_config) if pipeline else _prior_drawn_lines(sim, seed)
     rows = []  # per frame in the bands: distance, then (z angle, z offset) per line (NaN: none)
     for f, lines in zip(sim.frames, found, strict=True):
         truth = frame_truth(sim.camera, sim.runway, f.R_cw, f.position_w)
@@ -1057,6 +1061,8 @@ def main() -> int:
                    help="the lines runway-nav process finds in the approach written as a log "
                         "(the filter's prior guiding them), not each tracked from a prior drawn "
                         "afresh")
+    c.add_argument("--process-config", default=None, metavar="FILE",
+                   help="with --pipeline: process the log with this `runway-nav process` config")
     q = sub.add_parser("acquisition")
     q.add_argument("--seeds", type=int, default=2)
     q.add_argument("--every", type=int, default=8, help="every N-th frame")
@@ -1151,7 +1157,7 @@ def main() -> int:
     elif args.what == "edge-thirds":
         print(edge_thirds(args.seed, args.near, args.far))
     elif args.what == "correlation":
-        print(correlation(args.seed, args.render, args.pipeline))
+        print(correlation(args.seed, args.render, args.pipeline, args.process_config))
     else:
         print(speed(args.frames))
     return 0

@@ -14,10 +14,11 @@
 * The Monte Carlo commands stratify the runs' turn-on biases (``tools.sim.monte_carlo``; each
   run's draw is still the grade's normal); ``--plain-draws`` takes them from each seed instead.
 * ``python -m tools.bench_filter detected [--seeds N] [--first-seed K]``: the default approach
-  of seeds K..K+N-1 (0..N-1 by default)
-  rendered, written as a log without lines and processed as ``runway-nav process`` does
-  (detection, the guided second pass); on those detected lines, the paper's design and the
-  ``lines`` mode, each taking the lines' errors as white and estimating their correlated part
+  of seeds K..K+N-1 (0..N-1 by default) rendered, written as a log without lines and
+  processed as ``runway-nav process`` does (detection in one pass guided by the running
+  filter, or as ``--process-config F`` sets it: with ``single_pass = false`` the first pass
+  and the guided second pass); on those detected lines, the paper's design and the ``lines``
+  mode, each taking the lines' errors as white and estimating their correlated part
   (:data:`vision.detect.CORRELATED_ERRORS`, or the ``[filter]`` ``line_bias_sigma`` and
   ``line_bias_time_s`` of ``--process-config F`` where it sets them), filtered and smoothed:
   the RMSE over the final 30 s (``--window S``: S), the mean NEES and the restarts

@@ -9,7 +9,11 @@ lines, as ``runway-nav simulate --no-lines`` writes it. Each variant processes t
 folder), the variants taking turns ``--repeats`` times; the table gives each phase's fastest
 time (s), the whole run's (``total``: the command's own ``timings_s.total_s``, what it prints;
 ``+ outputs``: with the outputs written), the log's duration over each, and the smoother's RMSE
-over the last 30 s against the log's truth. The machine is shared and noisy: compare variants within a run.
+over the last 30 s against the log's truth. "detection" is the first pass (two passes) or the
+one pass (``single_pass``); "again from the smoother" the guided second pass, or the one pass's
+frames acquired from images alone inside the smoother's span searched again (after a lost
+runway; none on the default log). The machine is shared and noisy: compare
+variants within a run.
 ``--first-pass`` times the first pass alone, its acquisitions run ahead in two workers or in
 order (:func:`first_pass`); ``--guided`` the guided pass alone, in two workers or in one process
 (:func:`guided_pass`).
@@ -43,20 +47,27 @@ class Variant:
 
 
 def variants(base: ProcessConfig) -> list[Variant]:
-    """The defaults in one and two processes; with two: the first pass's acquisitions in
-    order in the main process (``tools.process.ACQUIRE_AHEAD`` off, as before the twelfth
-    session; the workers still forked warm before the first pass), no workers before the
-    guided pass, which is sent the images pickled (``tools.process.INHERIT_IMAGES`` off: the
-    tenth session's way), and the first pass tracking every fourth frame
-    (``first_pass_track_every = 4``, not the default: ``tools.process.ProcessConfig``)."""
-    sparse = dataclasses.replace(base, first_pass_track_every=4)
+    """The defaults in one and two processes; the other design of detection in one and two
+    (``single_pass``: one pass guided by the running filter, or a first pass and a second
+    guided by its smoother, ``tools.process.ProcessConfig``); with two and the two passes: the
+    first pass's acquisitions in order in the main process (``tools.process.ACQUIRE_AHEAD``
+    off, as before the twelfth session; the workers still forked warm before the first pass),
+    no workers before the guided pass, which is sent the images pickled
+    (``tools.process.INHERIT_IMAGES`` off: the tenth session's way), and the first pass
+    tracking every fourth frame (``first_pass_track_every = 4``, not the default)."""
+    other = dataclasses.replace(base, single_pass=not base.single_pass)
+    two = other if base.single_pass else base
+    sparse = dataclasses.replace(two, first_pass_track_every=4)
+    name = "single_pass = true" if other.single_pass else "single_pass = false"
     return [
         Variant("the defaults, 1 process", base, 1),
         Variant("the defaults, --jobs 2", base, 2),
-        Variant("acquisitions in order, --jobs 2", base, 2, acquire_ahead=False),
-        Variant("no workers before the guided pass, images pickled, --jobs 2", base, 2,
-                inherit_images=False),
-        Variant("first_pass_track_every = 4, --jobs 2", sparse, 2),
+        Variant(f"{name}, 1 process", other, 1),
+        Variant(f"{name}, --jobs 2", other, 2),
+        Variant("two passes, acquisitions in order, --jobs 2", two, 2, acquire_ahead=False),
+        Variant("two passes, no workers before the guided pass, images pickled, --jobs 2", two,
+                2, inherit_images=False),
+        Variant("two passes, first_pass_track_every = 4, --jobs 2", sparse, 2),
     ]
 
 
@@ -79,7 +90,7 @@ def bench(path: Path, config: ProcessConfig, repeats: int) -> str:
             for k, variant in enumerate(variants(config)):
                 runs.setdefault(variant.name, []).append(
                     _run(path, variant, Path(scratch) / str(k)))
-    rows = ["| variant | frames with lines | read | workers started | first pass | guided pass "
+    rows = ["| variant | frames with lines | read | workers started | detection | again from the smoother "
             "| filters | total | + outputs | × real time (total / + outputs) "
             "| smoothed RMSE last 30 s (cross / along / height) m |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]

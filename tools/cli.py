@@ -85,9 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
                          help="filter measurement model (default: line-position, the paper's)")
     process.add_argument("--jobs", "-j", type=int, default=1, metavar="N",
                          help="worker processes: logs in parallel, or one log's detection "
-                              "(the first pass tracks in order, decoding on a second thread, "
-                              "its acquisitions run ahead in the workers; the second pass is "
-                              "split over them)")
+                              "(the frames searched from the running filter are decoded and "
+                              "tracked in the workers while the filter runs in order; before "
+                              "it starts, acquisitions run ahead in them)")
     process.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     tune = sub.add_parser(
         "tune", help="tune the filter's noise parameters over logs (Optuna)",

@@ -68,13 +68,20 @@ def _nees_note(sim, scenario: Scenario) -> list[str]:
     return ["NEES is the mean normalised squared error: about 3 when the covariance tells the "
             "truth. The filter estimates the part of",
             "the detected lines' errors shared from frame to frame as states (fusion.line_bias; "
-            "taken as white, this log's NEES is ~8 / 5 /",
-            "11 in the paper's design and ~6 / 5 / 3 tightly coupled: python -m tools.bench_filter "
-            "detected). The paper's design sees the heading only through the lateral position, "
-            "and this run's gyro",
-            f"turn-on biases are {z[0]:+.1f} / {z[1]:+.1f} / {z[2]:+.1f} sigma of the grade (x, y, "
-            "z of the IMU); over 20 seeds its NEES is near 3",
+            "taken as white, the default approach's NEES",
+            "is ~4 / 3.5 / 6 in the paper's design and ~6.5 / 4 / 3 tightly coupled, seed 0 of "
+            "python -m tools.bench_filter detected).",
+            "The paper's design sees the heading only through the lateral position, and this "
+            f"run's gyro turn-on biases are {z[0]:+.1f} / {z[1]:+.1f} / {z[2]:+.1f}",
+            "sigma of the grade (x, y, z of the IMU); over 20 seeds its NEES is near 3 "
             "(python -m tools.bench_filter accuracy)."]
+
+
+def _detection_s(timings: dict[str, float]) -> str:
+    """Detection's time, and its search again from the smoother where that took any."""
+    again = timings.get("detect_guided_s", 0.0)
+    text = f"{timings.get('detect_s', 0.0):.1f} s"
+    return text + (f", again from the smoother {again:.1f} s" if again >= 0.05 else "")
 
 
 def run(scenario: Scenario | None = None, out: Path | None = None, jobs: int = 1) -> str:
@@ -138,8 +145,7 @@ def run(scenario: Scenario | None = None, out: Path | None = None, jobs: int = 1
         timings.append(f"  {mode}: {used} updates, {gated} gated, {seconds:.2f} s")
     on_processes = f" on {jobs} processes" if jobs > 1 else ""
     out_lines += ["", f"simulate and write the log: {t_sim:.1f} s; process it{on_processes}: "
-                  f"{t_proc:.1f} s (detection {res.timings.get('detect_s', 0.0):.1f} s, guided pass "
-                  f"{res.timings.get('detect_guided_s', 0.0):.1f} s, filters:)", *timings, "",
+                  f"{t_proc:.1f} s (detection {_detection_s(res.timings)}, filters:)", *timings, "",
                   f"plots, trajectories and the report: {folder / 'out'}",
                   *_nees_note(sim, scenario)]
     return "\n".join(out_lines)

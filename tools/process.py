@@ -1,12 +1,8 @@
 """``runway-nav process``: a log in, a trajectory, plots and a report out.
 
 Per log: read it (:func:`tools.logdata.load_log`), find the runway lines in its images
-(:mod:`vision.detect`: acquisition, then tracking from a constant-velocity track of the frames'
-poses, forward and, if the configuration asks, backward from each lock; then a second pass
-guided by the first pass's smoother; with ``--jobs``, the first pass's next acquisitions run
-ahead in worker processes and the second pass is split over them) or take the log's own
-``RunwayLines``, run the error-state filter and its smoother (:func:`fusion.pipeline.run_filter`),
-and write into the output folder:
+(:mod:`vision.detect`) or take the log's own ``RunwayLines``, run the error-state filter and
+its smoother (:func:`fusion.pipeline.run_filter`), and write into the output folder:
 
 * ``result.mcap``: filtered and smoothed IMU poses with covariance, the vision-only fixes, the
   detected lines as Foxglove image annotations (raw pixels, over the log's images), and one
@@ -17,6 +13,15 @@ and write into the output folder:
   timings; against the log's ground truth when it has one: RMSE per axis over the run and the
   final 30 s, NEES, NIS;
 * ``trajectory.png``, ``errors.png`` (with ±3σ), ``nis.png``, ``detections.png``.
+
+Detection, by default (``single_pass``), is one pass over the frames in order: acquisition
+from images alone until the lines start the filter, then each frame tracked where the running
+filter predicts the runway (:mod:`tools.single_pass`), the frames decoded and tracked in the
+``--jobs`` workers while the filter runs here. With ``single_pass = false`` it is two passes: a
+first from images alone (acquisition, then tracking from a constant-velocity track of the
+frames' poses, forward and, if the configuration asks, backward from each lock; its next
+acquisitions run ahead in the workers), filtered and smoothed, then every frame again from the
+smoother (``guided_pass``), split over the workers.
 
 The configuration is TOML (:class:`ProcessConfig`), strictly validated; ``--print-config``
 prints the defaults as a file this command accepts.
@@ -33,7 +38,7 @@ import multiprocessing
 import sys
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -140,7 +145,10 @@ class ProcessConfig:
     """Everything ``process`` takes from a config file."""
 
     lines: LineSource = "auto"  # auto: the log's RunwayLines when it has them, else detect
-    #: detect a second time with the first pass's smoothed poses as the tracking prior
+    #: detect a second time with the smoothed poses as the tracking prior: every frame after a
+    #: first pass from images alone; with ``single_pass``, the frames searched from images alone
+    #: inside the smoother's span (after the guided search lost the runway and acquired it
+    #: again; those before the filter started lie outside it)
     guided_pass: bool = True
     #: with the guided pass, the first pass searches every this-many-th frame: it only gives
     #: the second pass its prior. 2 cost nothing over 4 seeds of the default approach (the
@@ -161,8 +169,19 @@ class ProcessConfig:
     #: --process-config F``, F holding ``first_pass_track_every = 4``; docs/BENCHMARKS.md). The
     #: default mode's hazy figures being worse, 2 stays the default
     first_pass_track_every: int = 2
+    #: detect the frames once, in order, each from the running filter's prediction
+    #: (:mod:`tools.single_pass`), instead of a first pass from images alone and a second
+    #: guided by its smoother (``guided_pass``). On the default log 3.6-3.9 s instead of
+    #: 4.7-4.9 s with ``--jobs 2`` (``python -m tools.bench_process``); over 16 hazy seeds the
+    #: paper's design's smoothed RMSE of the last 20 s 0.153 / 0.716 / 0.507 m against
+    #: 0.176 / 0.675 / 0.708 (height −0.16 ± 0.07 m paired), its NEES 1.5 / 1.8 / 2.6 against
+    #: 2.0 / 2.3 / 3.3; the tightly coupled mode's 0.069 / 0.651 / 0.219 against 0.084 / 0.597 /
+    #: 0.243; 8 clear seeds alike (``python -m tools.bench_filter detected --seeds 16 --window
+    #: 20 --render haze --process-config F``, F holding ``single_pass = false``;
+    #: docs/BENCHMARKS.md)
+    single_pass: bool = True
     #: also track each first-pass lock backward in time, into the frames before it (beyond
-    #: ``acquisition_range_m``). Off:
+    #: ``acquisition_range_m``; the two passes only, ``single_pass = false``). Off:
     #: on the default approach the lines then reach 2.57 km and are right (95 % within 0.5 px),
     #: but the filter's model of their errors does not hold that far out: the smoothed height
     #: of the last 30 s was 2.6 m off instead of 0.17 m (docs/BENCHMARKS.md)
@@ -198,6 +217,9 @@ class ProcessConfig:
             value = getattr(self, name)
             check(type(value) is int and value >= 1, name,
                   f"must be an integer >= 1, got {value!r}")
+        check(not (self.track_back and self.single_pass), "track_back",
+              "tracks the first pass's locks backward, which only the two passes have: set "
+              "single_pass = false with it")
         check(0.0 <= self.acquisition_min_match < 1.0, "acquisition_min_match",
               f"must be in [0, 1) (0 disables it), got {self.acquisition_min_match:g}")
         try:  # also where the log's own lines leave the detector unused
@@ -243,7 +265,8 @@ class FrameLines:
     lines: list[RunwayLines | None]
     reasons: list[str]
     quality: NDArray[np.float64]
-    source: str  # "log" or "detect"
+    #: "log", or where the detection searched: "detect" (images alone), "detect (guided by ...)"
+    source: str
     detect_s: float = 0.0
 
 
@@ -565,20 +588,29 @@ class FilterGuidedDetector:
         if not self.covers(t):
             return None
         i = int(np.clip(np.searchsorted(h.t, t), 0, len(h.t) - 1))
-        C_bw = Rotation.from_quat(h.quaternion[i]).as_matrix()
-        R_cw = self.rig.R_cb @ C_bw.T
-        p_cam = h.position_w[i] + C_bw @ self.rig.lever_arm_b
-        P = h.covariance[i]
-        idx = [6, 7, 8, 0, 1, 2]  # [δθ, δp] of the camera, the lever arm's share neglected
-        cov = P[np.ix_(idx, idx)] * 4.0 + np.diag([1e-7] * 3 + [0.01] * 3)  # margin for dt
-        return R_cw, p_cam, cov
+        return camera_prior(self.rig, h.quaternion[i], h.position_w[i], h.covariance[i])
+
+
+def camera_prior(rig: CameraRig, quaternion: NDArray, position_w: NDArray, P: NDArray
+                 ) -> tuple[NDArray, NDArray, NDArray]:
+    """The tracker's prior from a filter's IMU pose (attitude ``C_b^w`` as a Hamilton
+    quaternion, position in ``w``) and its error covariance ``P`` (``[δp, δv, δθ, ...]``):
+    ``(R_cw, camera position in w, 6x6 covariance over [δθ_w, δp_w])``, the covariance doubled
+    in σ with a margin for the frame's time."""
+    C_bw = Rotation.from_quat(quaternion).as_matrix()
+    R_cw = rig.R_cb @ C_bw.T
+    p_cam = position_w + C_bw @ rig.lever_arm_b
+    idx = [6, 7, 8, 0, 1, 2]  # [δθ, δp] of the camera, the lever arm's share neglected
+    cov = P[np.ix_(idx, idx)] * 4.0 + np.diag([1e-7] * 3 + [0.01] * 3)  # margin for dt
+    return R_cw, p_cam, cov
 
 
 def first_pass_lines(images: list, stamps: NDArray, camera, runway: Runway,
                      config: DetectorConfig, track_back: bool = False,
                      progress: Progress | None = None, rotations: CameraRotations | None = None,
                      prior: ApproachPrior | None = None, every: int = 1,
-                     track_every: int | None = None, workers: Workers | None = None
+                     track_every: int | None = None, workers: Workers | None = None,
+                     stop: Callable[[int, list], bool] | None = None, begin: int = 0
                      ) -> list[tuple[RunwayLines | None, str, float]]:
     """:class:`FrameDetector` over consecutive frames, every ``every``-th of them while it
     acquires and every ``track_every``-th (``every`` unless given) while it tracks (the others
@@ -586,29 +618,36 @@ def first_pass_lines(images: list, stamps: NDArray, camera, runway: Runway,
     updated after each; each lock also tracked backward if ``track_back``, gyro-aided with
     ``rotations``, acquiring inside ``prior``; with ``workers`` (holding these ``images``,
     :func:`worker_pool`), its next tries acquired ahead in them (:class:`AcquisitionsAhead`,
-    the same lines)."""
+    the same lines). The results are those of frames ``begin`` on (the first searched on the
+    cadence, a multiple of ``every``); ``stop(k, results)``, asked after each frame ``k``
+    searched, ends the pass there (the results so far returned, up to frame ``k``)."""
+    if track_back and begin:
+        raise ValueError("track_back needs the pass to begin at the first frame")
     ahead = None if workers is None else AcquisitionsAhead(workers, images, camera, runway,
                                                            config, prior)
     detector = FrameDetector(camera, runway, config, keep_locks=track_back, rotations=rotations,
                              prior=prior, ahead=ahead)
     track_every = every if track_every is None else track_every
-    results = []
+    first = -(-begin // every) * every
+    results = [(None, NOT_SEARCHED, 0.0)] * (min(first, len(stamps)) - begin)
     with DecodeAhead(images, DECODE_AHEAD, every) as frames, \
             ahead if ahead is not None else contextlib.nullcontext():
         if ahead is not None:  # the first frame is the first call
-            ahead.expect_after(detector, -every, every)
-        for k, t in enumerate(stamps):
+            ahead.expect_after(detector, first - every, every)
+        for k in range(first, len(stamps)):
             step = every if detector.track is None else track_every
             if k % step:
                 results.append((None, NOT_SEARCHED, 0.0))
             else:
                 # frames an acquisition backing off passes over are not decoded
                 results.append(detector(frames.take(k, detector.passing_over * every, step),
-                                        float(t), k))
+                                        float(stamps[k]), k))
                 if ahead is not None:
                     ahead.expect_after(detector, k, every)
+                if stop is not None and stop(k, results):
+                    break
             if progress:
-                progress.update(len(results))
+                progress.update(begin + len(results))
     return detector.track_back(images, stamps, results) if track_back else results
 
 
@@ -706,8 +745,8 @@ class ProcessResult:
 
 def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
                 show_progress: bool = False) -> ProcessResult:
-    """One log end to end (see the module docstring), the guided detection pass in ``jobs``
-    processes (the first runs in order in this one, its next acquisitions run ahead in them:
+    """One log end to end (see the module docstring), detection's guided searches in ``jobs``
+    processes (a first pass runs in order in this one, its next acquisitions run ahead in them:
     :class:`AcquisitionsAhead`); ``show_progress`` draws the detection's progress bar on
     stderr."""
     t0 = time.perf_counter()
@@ -725,16 +764,24 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
                      config.detector) as workers:
         if workers is not None:  # detection's warm-up, then the forks
             timings["workers_s"] = time.perf_counter() - t_workers
-        frames = frame_lines(log, runway, config, progress,
-                             None if mounting is None else mounting[0], workers)
+        earth = earth_model(config.earth)
+        searched_first = None
+        if config.single_pass and rig is not None and _detects(log, config):
+            from tools.single_pass import single_pass_lines  # it builds on this module
+
+            frames, searched_first, lost = single_pass_lines(log, runway, config, rig, earth,
+                                                             progress, workers)
+            notes += lost
+        else:
+            frames = frame_lines(log, runway, config, progress,
+                                 None if mounting is None else mounting[0], workers)
         if progress is not None:
             progress.update(progress.total)
         timings["detect_s"] = frames.detect_s
-        earth = earth_model(config.earth)
         result = free = None
         if rig is not None and any(line is not None for line in frames.lines):
             frames, result = _filtered(log, runway, config, rig, earth, frames, jobs, workers,
-                                       timings, notes)
+                                       timings, notes, searched_first)
         else:
             notes.append("no runway lines (or no camera model / mounting): nothing to filter; "
                          "the log's IMU is integrated alone from the truth's first pose"
@@ -748,20 +795,26 @@ def process_log(path: str | Path, config: ProcessConfig, jobs: int = 1,
 
 def _filtered(log: LogData, runway: Runway, config: ProcessConfig, rig: CameraRig,
               earth: EarthModel, frames: FrameLines, jobs: int, workers: Workers | None,
-              timings: dict[str, float], notes: list[str]) -> tuple[FrameLines, FilterResult]:
+              timings: dict[str, float], notes: list[str],
+              searched_first: NDArray[np.bool_] | None = None) -> tuple[FrameLines, FilterResult]:
     """The filter and its smoother on ``frames``; for detected lines with the guided pass, the
     frames detected again from the smoother's poses (:func:`guided_lines`, in ``jobs`` processes or
-    ``workers``) and filtered again, the first pass's result kept if that fails. Returns the
-    lines used and their result; ``timings`` and ``notes`` gain theirs."""
+    ``workers``) and filtered again, the first pass's result kept if that fails: every frame
+    after a first pass; after one pass guided by the running filter (:mod:`tools.single_pass`),
+    those ``searched_first`` from images alone (the smoother's span holds those acquired again
+    where the guide lost the runway). Returns the lines
+    used and their result; ``timings`` and ``notes`` gain theirs."""
     t1 = time.perf_counter()
     result = run_filter(log.imu, log.frame_stamps, frames.lines, rig, runway, earth,
                         filter_config(config.filter, frames.source))
     timings["filter_s"] = time.perf_counter() - t1
     first = result
-    if frames.source == "detect" and config.guided_pass and result.smoothed is not None:
+    one_pass = frames.source != "detect" and searched_first is not None
+    again = config.guided_pass and (frames.source == "detect" or one_pass)
+    if again and result.smoothed is not None:
         t2 = time.perf_counter()
         guided = guided_lines(log, runway, config.detector, rig, result.smoothed, frames, jobs,
-                         workers)
+                              workers, searched_first if one_pass else None)
         timings["detect_guided_s"] = time.perf_counter() - t2
         t3 = time.perf_counter()
         try:
@@ -868,8 +921,9 @@ def _worker_chunk(indices: NDArray, *args) -> list:
 
 
 def guided_lines(log: LogData, runway: Runway, config: DetectorConfig, rig: CameraRig,
-            smoothed: StateHistory, first: FrameLines, jobs: int = 1,
-            workers: Workers | None = None) -> FrameLines:
+                 smoothed: StateHistory, first: FrameLines, jobs: int = 1,
+                 workers: Workers | None = None, only: NDArray[np.bool_] | None = None
+                 ) -> FrameLines:
     """The second pass (:class:`FilterGuidedDetector`), in ``jobs`` processes (which decode
     each frame when they come to it: a decoding thread each would crowd the cores), else in
     this one, decoding ahead; a frame the first pass saw and this one does not keeps no lines
@@ -877,12 +931,18 @@ def guided_lines(log: LogData, runway: Runway, config: DetectorConfig, rig: Came
     searched, in equal shares (split over all frames, the worker with the approach's far half
     had nothing to do). ``workers`` holding the images (:func:`worker_pool`) take the shares by
     their indices, instead of 89 MB pickled through the pipes with the tasks (the default log's
-    600 frames); without them, ``jobs`` workers are started here and sent the shares."""
+    600 frames); without them, ``jobs`` workers are started here and sent the shares.
+    ``only``: only these frames are searched again, the others keep ``first``'s lines (those
+    a one-pass detection searched from the running filter, :mod:`tools.single_pass`)."""
     n = len(log.images)
     detector = FilterGuidedDetector(log.camera, runway, config, rig, smoothed)
-    work = np.flatnonzero([image is not None and detector.covers(float(t))
-                           for image, t in zip(log.images, log.frame_stamps, strict=True)])
+    redo = np.ones(n, bool) if only is None else only
+    work = np.flatnonzero([redo[k] and image is not None and detector.covers(float(t))
+                           for k, (image, t) in enumerate(zip(log.images, log.frame_stamps,
+                                                              strict=True))])
     out: list = [None] * n
+    for k in np.flatnonzero(~redo):
+        out[k] = (first.lines[k], first.reasons[k], float(first.quality[k]))
     shares = np.array_split(work, jobs) if jobs > 1 and len(work) >= 2 * jobs else [work]
     if len(shares) > 1:
         with contextlib.ExitStack() as stack:
@@ -904,8 +964,9 @@ def guided_lines(log: LogData, runway: Runway, config: DetectorConfig, rig: Came
     for k in range(n):
         if out[k] is None:
             out[k] = detector(log.images[k], float(log.frame_stamps[k]))
+    source = "detect (guided by the first pass's smoother)" if only is None else first.source
     return FrameLines([o[0] for o in out], [o[1] for o in out], np.array([o[2] for o in out]),
-                      "detect (guided by the first pass's smoother)", first.detect_s)
+                      source, first.detect_s)
 
 
 def camera_mounting(log: LogData, config: ProcessConfig) -> tuple[NDArray, NDArray] | None:

@@ -110,8 +110,8 @@ def _cache_key(path: Path, config: ProcessConfig) -> str:
 
 def prepare_log(path: str | Path, config: ProcessConfig, cache_dir: Path | None = None
                 ) -> TuningLog:
-    """Read ``path`` and find its lines (as ``process`` does: the log's own, or detection with
-    the guided second pass), once: the result is pickled in ``cache_dir`` under a key of the
+    """Read ``path`` and find its lines (as ``process`` does: the log's own, or detection as
+    its configuration sets it), once: the result is pickled in ``cache_dir`` under a key of the
     file's identity, the whole configuration and the software's version (:func:`_cache_key`)."""
     from data.mcap_reader import resolve_log_path
 
