@@ -13,6 +13,7 @@ from data.mcap_reader import LogReader
 from data.mcap_writer import LogWriter
 from fusion.metrics import summarize
 from tools import plots
+from tools import process as process_module
 from tools.cli import main
 from tools.configfile import ConfigError
 from tools.fuzz_logs import top_level_records
@@ -397,6 +398,54 @@ def test_several_logs_in_parallel(log_with_lines, tmp_path):
         assert (out / folder / "errors.png").stat().st_size > 0
     with (out / "summary.csv").open() as fh:
         assert len(list(csv.DictReader(fh))) == 2
+
+
+def _dying_worker(args, worker=process_module._worker):
+    """A log's pool worker (``worker``, the real one) killed on log ``b`` before it is done
+    (out of memory, a signal)."""
+    import os
+
+    if str(args[0]).endswith("b.mcap"):
+        os._exit(3)
+    return worker(args)
+
+
+def test_a_worker_dying_costs_only_the_logs_not_yet_done(log_with_lines, tmp_path, monkeypatch,
+                                                         capsys):
+    import shutil
+
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    shutil.copy(log_with_lines, a)
+    shutil.copy(log_with_lines, b)
+    monkeypatch.setattr(process_module, "_worker", _dying_worker)  # the forked workers inherit it
+    out = tmp_path / "many"
+    assert main(["process", str(a), str(b), "--out", str(out), "-q", "--jobs", "1",
+                 *_RUNWAY]) == 1
+    err = capsys.readouterr().err
+    assert f"{b}: {process_module.BROKEN_POOL}" in err and f"{a}:" not in err
+    assert (out / "a" / "summary.json").exists() and not (out / "b").exists()
+    with (out / "summary.csv").open() as fh:
+        assert [row["log"] for row in csv.DictReader(fh)] == [str(a)]
+
+
+def _dying_search(*args):
+    """A detection worker killed in the middle of its frame."""
+    import os
+
+    os._exit(3)
+
+
+def test_a_detection_worker_dying_is_one_clear_line(short_image_log, tmp_path, monkeypatch,
+                                                     capsys):
+    import tools.single_pass
+
+    _, log = short_image_log
+    monkeypatch.setattr(tools.single_pass, "_search_in_worker", _dying_search)
+    out = tmp_path / "out"
+    assert main(["process", str(log), "--out", str(out), "-q", "--jobs", "2", *_RUNWAY]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "a worker process ended abruptly" in err[0], err
+    assert not (out / "summary.json").exists()
 
 
 def test_a_plot_failing_in_its_background_process_fails_the_outputs(log_with_lines, tmp_path,

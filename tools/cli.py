@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from concurrent.futures.process import BrokenProcessPool
 from importlib.metadata import PackageNotFoundError, version
 
 from data.errors import LogError
@@ -304,6 +305,11 @@ def main(argv: list[str] | None = None) -> int:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         hint = " (runway-nav inspect LOG lists them)" if first.endswith("topics in the file:") else ""
         print(f"runway-nav: error: {first.removesuffix('; topics in the file:')}{hint}",
+              file=sys.stderr)
+        return 2
+    except BrokenProcessPool:  # a worker killed (out of memory, a signal): nothing written for it
+        print("runway-nav: error: a worker process ended abruptly (out of memory, or killed); "
+              "no output of the logs it held was written: run again, with fewer --jobs",
               file=sys.stderr)
         return 2
     except OSError as exc:  # unreadable input, unwritable output, full disk

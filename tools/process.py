@@ -40,6 +40,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -1283,6 +1284,11 @@ def _one(path: str, config: ProcessConfig, out: Path, jobs: int, quiet: bool) ->
     return write_outputs(process_log(path, config, jobs, show_progress=not quiet), out)
 
 
+#: why a log of :func:`process_many` has no output when its pool broke
+BROKEN_POOL = ("a worker process ended abruptly (out of memory, or killed) before this log "
+               "was done: no output; process it again, with fewer --jobs")
+
+
 def _worker(args) -> tuple[str, dict | None, str | None]:
     path, config, out = args
     try:
@@ -1303,8 +1309,13 @@ def process_many(paths: list[str], config: ProcessConfig, out: Path, jobs: int =
         summaries.append(_one(paths[0], config, folders[0], jobs, quiet))
     else:
         with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
-            for path, summary, error in pool.map(_worker, [(p, config, f) for p, f in
-                                                           zip(paths, folders, strict=True)]):
+            futures = [pool.submit(_worker, (p, config, f))
+                       for p, f in zip(paths, folders, strict=True)]
+            for path, future in zip(paths, futures, strict=True):
+                try:
+                    _, summary, error = future.result()
+                except BrokenProcessPool:  # every log not yet done when a worker died
+                    summary, error = None, BROKEN_POOL
                 if error:
                     failures.append(f"{path}: {error}")
                 else:
