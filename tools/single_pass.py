@@ -8,9 +8,9 @@ frames are searched once, in order, as issue 10 describes: the first pass runs o
 lock's lines start the filter (:class:`FilterStart`, the vision start of
 :func:`fusion.initialisation.initialise_from_lines`); from there each frame is tracked from the
 pose that :class:`fusion.guiding.GuidingFilter` predicts for it, having absorbed the lines of the
-frames up to :data:`LAG` before it. So two frames are searched at a time (decoded and tracked in
-the workers, :func:`tools.process.worker_pool`) while the filter runs in order here, and the lines
-do not depend on the number of workers. Where the guide loses the runway, the frames from there
+frames up to :data:`LAG` before it. So up to LAG frames are in the workers at once (decoded
+and tracked there, :func:`tools.process.worker_pool`) while the filter runs in order here, and
+the lines do not depend on the number of workers. Where the guide loses the runway, the frames from there
 are acquired again from images alone; those that lie in the smoother's span are then searched
 again from the smoother's poses, as the two-pass design searches all of them
 (:func:`tools.process.process_log`, with ``guided_pass``).
@@ -41,8 +41,8 @@ from vision.lines import RunwayLines
 from vision.runway import Runway
 
 #: frame ``k`` is searched from the guiding filter having absorbed the frames up to ``k - LAG``
-#: (the state propagated over the rest by the IMU, 0.1 s at 20 Hz): two frames in the search at
-#: once, whatever the number of workers
+#: (the state propagated over the rest by the IMU, 0.15 s at 20 Hz): frames ``k - 2`` to ``k``
+#: in the workers at once, whatever the number of workers
 LAG = 3
 
 #: the source of the lines in :class:`tools.process.FrameLines`
