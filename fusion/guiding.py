@@ -23,10 +23,10 @@ from numpy.typing import NDArray
 from fusion.config import FilterConfig
 from fusion.earth import EarthModel
 from fusion.errors import FusionError
-from fusion.eskf import ErrorStateKalmanFilter, ImuGrid
 from fusion.initialisation import Initialisation
 from fusion.ins import ImuSamples
 from fusion.measurements import CameraRig, LinePosition, MeasurementUnavailable
+from fusion.pipeline import start_on_grid
 from vision.lines import RunwayLines
 from vision.runway import Runway
 
@@ -43,25 +43,13 @@ class GuidingFilter:
                  earth: EarthModel, config: FilterConfig, initial: Initialisation) -> None:
         self.rig, self.runway, self.config = rig, runway, config
         self.exposure = np.asarray(exposure, float)
-        self.filter = ErrorStateKalmanFilter(initial.state, initial.covariance, config.noise(),
-                                             earth, None, config.line_bias)
-        errors = self.filter.line_errors
-        if errors is not None and initial.line_sensitivity is not None:
-            self.filter.P = errors.correlate_start(self.filter.P, initial.line_sensitivity)
         t0 = initial.state.time
-        if not (imu.t[0] <= t0 < imu.t[-1]):
-            raise FusionError(f"the initial state at t = {t0:.6f} s is outside the IMU data "
-                              f"({imu.t[0]:.6f}..{imu.t[-1]:.6f} s)")
         frames = np.flatnonzero((self.exposure > t0) & (self.exposure <= imu.t[-1])
                                 & (np.arange(len(self.exposure)) >= initial.first_frame))
-        t, gyro, accel, index = imu.with_times([t0, *self.exposure[frames], imu.t[-1]])
-        start = index[0]
-        self.grid = ImuGrid.on(imu.t, t[start:], gyro[start:], accel[start:], config.gap_s,
-                               config.gap_rate_sigma, config.gap_accel_sigma,
-                               len(self.filter.P))
+        self.filter, self.grid, index = start_on_grid(imu, self.exposure[frames], earth, config,
+                                                      config.noise(), initial)
         #: each covered frame's sample on the grid
-        self.sample = {int(k): int(i - start) for k, i in zip(frames, index[1:-1], strict=True)}
-        self.filter.time = float(self.grid.t[0])  # a start on an IMU sample is on that sample
+        self.sample = {int(k): int(i) for k, i in zip(frames, index[1:-1], strict=True)}
         self._cursor = 0
         self.absorbed = -1  # the last frame absorbed
 

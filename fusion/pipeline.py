@@ -159,6 +159,35 @@ def _vision_start(config: FilterConfig, exposure: NDArray, lines: Sequence[Runwa
     return initial
 
 
+def start_on_grid(imu: ImuSamples, epoch_times: Sequence[float], earth: EarthModel,
+                  config: FilterConfig, noise: ImuNoise, initial: Initialisation,
+                  time_offset: bool = False
+                  ) -> tuple[ErrorStateKalmanFilter, ImuGrid, NDArray[np.int64]]:
+    """The filter at the start ``initial`` (with the camera-IMU time offset as a state if
+    ``time_offset``, the lines' correlated errors as ``config`` has them, each correlated with
+    the start where ``initial`` says how), and the IMU grid from the start through the
+    ``epoch_times`` (after it, inside the IMU data, in order) to the IMU's last sample; with
+    the grid index of the start (0), of each epoch and of the last sample."""
+    filt = ErrorStateKalmanFilter(initial.state, initial.covariance, noise, earth,
+                                  (0.0, config.time_offset_sigma_s) if time_offset else None,
+                                  config.line_bias)
+    t0 = initial.state.time
+    if not (imu.t[0] <= t0 < imu.t[-1]):
+        raise FusionError(f"the initial state at t = {t0:.6f} s is outside the IMU data "
+                          f"({imu.t[0]:.6f}..{imu.t[-1]:.6f} s)")
+    t, gyro, accel, index = imu.with_times([t0, *epoch_times, imu.t[-1]])
+    start = index[0]
+    if time_offset and initial.time_sensitivity is not None:
+        filt.P = correlate_initial_state(filt.P, initial.time_sensitivity)
+    if filt.line_errors is not None and initial.line_sensitivity is not None:
+        filt.P = filt.line_errors.correlate_start(filt.P, initial.line_sensitivity)
+    grid = ImuGrid.on(imu.t, t[start:], gyro[start:], accel[start:], config.gap_s,
+                      config.gap_rate_sigma, config.gap_accel_sigma, len(filt.P))
+    # a start within with_times' tolerance of an IMU sample is on that sample
+    filt.time = float(grid.t[0])
+    return filt, grid, (index - start).astype(np.int64)
+
+
 class _FilterLoop:
     """One pass of the filter over the merged IMU grid; collects what the result needs.
 
@@ -177,13 +206,7 @@ class _FilterLoop:
         self.offset = config.estimate_time_offset
         self.compiled = (compiled and not self.offset and len(measurements) == 1
                          and type(measurements[0]) is LinePosition)
-        self.filter = ErrorStateKalmanFilter(
-            initial.state, initial.covariance, noise, earth,
-            (0.0, config.time_offset_sigma_s) if self.offset else None, config.line_bias)
         t0 = initial.state.time
-        if not (imu.t[0] <= t0 < imu.t[-1]):
-            raise FusionError(f"the initial state at t = {t0:.6f} s is outside the IMU data "
-                              f"({imu.t[0]:.6f}..{imu.t[-1]:.6f} s)")
         epochs = []
         for source, m in enumerate(measurements):
             use = (m.times > t0) & (m.times <= imu.t[-1])
@@ -192,19 +215,9 @@ class _FilterLoop:
             epochs += [(float(m.times[i]), source, int(i)) for i in np.flatnonzero(use)]
         epochs.sort()
         self.epochs = epochs
-        t, gyro, accel, index = imu.with_times([t0] + [e[0] for e in epochs] + [imu.t[-1]])
-        start = index[0]
-        if self.offset and initial.time_sensitivity is not None:
-            self.filter.P = correlate_initial_state(self.filter.P, initial.time_sensitivity)
-        if self.filter.line_errors is not None and initial.line_sensitivity is not None:
-            self.filter.P = self.filter.line_errors.correlate_start(self.filter.P,
-                                                                    initial.line_sensitivity)
+        self.filter, self.grid, self.index = start_on_grid(
+            imu, [e[0] for e in epochs], earth, config, noise, initial, self.offset)
         n_x, n_e = len(self.filter.x), len(self.filter.P)
-        self.grid = ImuGrid.on(imu.t, t[start:], gyro[start:], accel[start:], config.gap_s,
-                               config.gap_rate_sigma, config.gap_accel_sigma, n_e)
-        self.index = (index - start).astype(np.int64)
-        # a start within with_times' tolerance of an IMU sample is on that sample
-        self.filter.time = float(self.grid.t[0])
         m = len(epochs) + 1
         self.epoch_t = np.array([t0] + [e[0] for e in epochs])
         self.epoch_x, self.pred_x = np.empty((m, n_x)), np.empty((m, n_x))

@@ -181,6 +181,42 @@ class _Dark:
         return np.full_like(self.event.gray(), 40)
 
 
+class _Undecodable:
+    """An image whose bytes do not decode (a damaged JPEG)."""
+
+    def gray(self):
+        from data.errors import LogError
+
+        raise LogError("/camera at t = 3.000000: jpeg image does not decode")
+
+
+def test_one_pass_says_which_frame_did_not_decode_in_one_process_or_two(short_image_log):
+    """A frame that does not decode has no lines and says why, whether it is searched here or
+    in a worker; the frames after it are tracked as before."""
+    import dataclasses
+
+    from fusion.measurements import CameraRig
+    from tools.logdata import load_log
+    from tools.process import earth_model, worker_pool
+    from tools.single_pass import single_pass_lines
+
+    _, path = short_image_log
+    config = ProcessConfig(runway=RunwaySpec(3000.0, 45.0))
+    runway = config.runway.build()
+    log = load_log(path)
+    log = dataclasses.replace(log, images=[_Undecodable() if k == 60 else e
+                                           for k, e in enumerate(log.images)])
+    rig = CameraRig(log.camera, *log.mounting)
+    here, _, _ = single_pass_lines(log, runway, config, rig, earth_model(config.earth))
+    with worker_pool(log.images, 2, log.camera, runway, config.detector) as workers:
+        there, _, _ = single_pass_lines(log, runway, config, rig, earth_model(config.earth),
+                                        workers=workers)
+    for frames in (here, there):
+        assert frames.lines[60] is None and "does not decode" in frames.reasons[60]
+        assert all(frames.lines[k] is not None for k in range(61, 70))
+    assert here.reasons == there.reasons
+
+
 def test_one_pass_acquires_again_where_its_guide_loses_the_runway(tmp_path):
     """1.5 s of dark frames: the filter guiding the search accepts no lines for longer than
     ``restart_after_s``, so the runway is acquired again after them, the filter started again

@@ -173,7 +173,8 @@ class ProcessConfig:
     #: detect the frames once, in order, each from the running filter's prediction
     #: (:mod:`tools.single_pass`), instead of a first pass from images alone and a second
     #: guided by its smoother (``guided_pass``). On the default log 3.6-3.9 s instead of
-    #: 4.7-4.9 s with ``--jobs 2`` (``python -m tools.bench_process``); over 16 hazy seeds the
+    #: 4.7-4.9 s with ``--jobs 2`` (``runway-nav process L ... --jobs 2``, its ``timings_s``;
+    #: ``python -m tools.bench_process`` gives the same ratio); over 16 hazy seeds the
     #: paper's design's smoothed RMSE of the last 20 s 0.153 / 0.716 / 0.507 m against
     #: 0.176 / 0.675 / 0.708 (height −0.16 ± 0.07 m paired), its NEES 1.5 / 1.8 / 2.6 against
     #: 2.0 / 2.3 / 3.3; the tightly coupled mode's 0.069 / 0.651 / 0.219 against 0.084 / 0.597 /
@@ -573,11 +574,7 @@ class FilterGuidedDetector:
         prior = self._camera_pose(t)
         if prior is None:
             return None, "outside the filtered span", 0.0
-        try:
-            det = self.tracker.track(image.gray(), *prior)
-        except (LogError, VisionError) as exc:
-            return None, str(exc), 0.0
-        return det.lines, det.reason or "found", det.quality
+        return track_frame(self.tracker, image, prior)
 
     def covers(self, t: float) -> bool:
         """Whether the smoother's span (with covariance) holds time ``t``."""
@@ -590,6 +587,18 @@ class FilterGuidedDetector:
             return None
         i = int(np.clip(np.searchsorted(h.t, t), 0, len(h.t) - 1))
         return camera_prior(self.rig, h.quaternion[i], h.position_w[i], h.covariance[i])
+
+
+def track_frame(tracker: LineTracker, image, prior: tuple[NDArray, NDArray, NDArray]
+                ) -> tuple[RunwayLines | None, str, float]:
+    """Frame ``image`` (a log's image: :meth:`gray` decodes it) tracked from ``prior``
+    (:func:`camera_prior`): its lines, "found" or why not, and the detection's quality; an
+    image that does not decode gives no lines and says why, as a failed search does."""
+    try:
+        det = tracker.track(image.gray(), *prior)
+    except (LogError, VisionError) as exc:
+        return None, str(exc), 0.0
+    return det.lines, det.reason or "found", det.quality
 
 
 def camera_prior(rig: CameraRig, quaternion: NDArray, position_w: NDArray, P: NDArray

@@ -25,7 +25,6 @@ from concurrent.futures import Future
 import numpy as np
 from numpy.typing import NDArray
 
-from data.errors import LogError
 from data.prefetch import DecodeAhead
 from fusion.config import FilterConfig
 from fusion.earth import EarthModel
@@ -36,7 +35,6 @@ from fusion.measurements import CameraRig
 from tools import process
 from tools.logdata import LogData
 from vision.detect import DetectorConfig, LineTracker
-from vision.errors import VisionError
 from vision.lines import RunwayLines
 from vision.runway import Runway
 
@@ -85,22 +83,9 @@ class FilterStart:
         return True
 
 
-class _Done:
-    """A search made here, in a future's shape."""
-
-    def __init__(self, value: Result) -> None:
-        self.value = value
-
-    def result(self) -> Result:
-        return self.value
-
-    def cancel(self) -> bool:
-        return False
-
-
 class GuidedSearch:
     """Frames tracked from given priors: in the workers holding the log's images (each decodes
-    its frame), else here, decoded ahead on a thread."""
+    its frame), else here, decoded ahead on a thread; each search's result a future."""
 
     def __init__(self, log: LogData, runway: Runway, config: DetectorConfig,
                  workers: process.Workers | None) -> None:
@@ -109,32 +94,23 @@ class GuidedSearch:
         self.frames = (DecodeAhead(log.images, process.DECODE_AHEAD) if workers is None
                        else None)
 
-    def submit(self, k: int, prior: tuple[NDArray, NDArray, NDArray]) -> Future | _Done:
+    def submit(self, k: int, prior: tuple[NDArray, NDArray, NDArray]) -> Future:
         if self.workers is not None:
             return self.workers.pool.submit(_search_in_worker, k, self.log.camera, self.runway,
                                             self.config, prior)
-        return _Done(_search(self.tracker, self.frames.take(k).gray(), prior))
+        done: Future = Future()
+        done.set_result(process.track_frame(self.tracker, self.frames.take(k), prior))
+        return done
 
     def close(self) -> None:
         if self.frames is not None:
             self.frames.close()
 
 
-def _search(tracker: LineTracker, image: NDArray, prior) -> Result:
-    try:
-        det = tracker.track(image, *prior)
-    except VisionError as exc:
-        return None, str(exc), 0.0
-    return det.lines, det.reason or "found", det.quality
-
-
 def _search_in_worker(k: int, camera, runway: Runway, config: DetectorConfig, prior) -> Result:
-    """:func:`_search` on frame ``k`` of the images the worker kept."""
-    try:
-        image = process._WORKER_IMAGES[k].gray()
-    except LogError as exc:
-        return None, str(exc), 0.0
-    return _search(LineTracker(camera, runway, config), image, prior)
+    """:func:`tools.process.track_frame` on frame ``k`` of the images the worker kept."""
+    return process.track_frame(LineTracker(camera, runway, config), process._WORKER_IMAGES[k],
+                               prior)
 
 
 def single_pass_lines(log: LogData, runway: Runway, config: process.ProcessConfig,
@@ -205,7 +181,8 @@ class _GuidedPass:
         self.log, self.rig, self.guide, self.out = log, rig, guide, out
         self.lost_after_s = lost_after_s
         self.search = GuidedSearch(log, runway, config, workers)
-        self.pending: deque[tuple[int, Future | _Done]] = deque()
+        self.pending: deque[tuple[int, Future]] = deque()
+        self.last = -1  # the last frame submitted
         self._accepted_t: float | None = None  # the exposure of the last accepted frame
         self.lost_at = float("nan")  # s into the frames
 
@@ -222,6 +199,7 @@ class _GuidedPass:
                 x, P = self.guide.prior(k)
                 prior = process.camera_prior(self.rig, x[6:10], x[0:3], P)
                 self.pending.append((k, self.search.submit(k, prior)))
+                self.last = k
                 if progress:
                     progress.update(k + 1)
             while self.pending:
@@ -248,9 +226,8 @@ class _GuidedPass:
         return False
 
     def _stop(self) -> int:
-        """The frames still searched kept as they come; the frame after them."""
-        last = self.pending[-1][0] if self.pending else -1
+        """The frames still searched kept as they come; the frame after the last submitted."""
         while self.pending:
             k, future = self.pending.popleft()
             self.out[k] = future.result()
-        return max(last, int(np.flatnonzero([o is not None for o in self.out]).max())) + 1
+        return self.last + 1
